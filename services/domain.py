@@ -1,0 +1,102 @@
+"""Domain records: requests, stops and the planning view of a vehicle.
+
+A schedule is a tuple of stops. A vehicle's planning position is the next network node it will
+pass and the time it gets there (a vehicle always finishes the street it is on).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from services.ids import NodeId, RequestId, VehicleId
+
+
+class StopKind(str, Enum):
+    PICKUP = "pickup"
+    DROPOFF = "dropoff"
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceParams:
+    """Service design parameters of the paper's case study (§5)."""
+
+    capacity_seats: int = 4
+    max_wait_s: float = 360.0
+    max_detour: float = 0.4
+    boarding_s: float = 30.0
+    batch_interval_s: float = 60.0
+    repositioning_interval_s: float = 900.0
+    assignment_reward_s: float = 100_000.0
+    """π of eq. 5: reward per served request, in seconds of system time."""
+
+
+@dataclass(frozen=True, slots=True)
+class Request:
+    """A trip request for one seat, with its time windows derived from the service parameters."""
+
+    id: RequestId
+    time_s: float
+    origin: NodeId
+    destination: NodeId
+    direct_time_s: float
+    direct_distance_m: float
+    latest_pickup_s: float
+    max_ride_time_s: float
+
+    @staticmethod
+    def create(
+        id: RequestId,
+        time_s: float,
+        origin: NodeId,
+        destination: NodeId,
+        *,
+        direct_time_s: float,
+        direct_distance_m: float,
+        params: ServiceParams,
+    ) -> Request:
+        return Request(
+            id=id,
+            time_s=float(time_s),
+            origin=origin,
+            destination=destination,
+            direct_time_s=float(direct_time_s),
+            direct_distance_m=float(direct_distance_m),
+            latest_pickup_s=float(time_s) + params.max_wait_s,
+            max_ride_time_s=float(direct_time_s) * (1.0 + params.max_detour),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    node: NodeId
+    request_id: RequestId
+    kind: StopKind
+
+    @property
+    def is_pickup(self) -> bool:
+        return self.kind is StopKind.PICKUP
+
+
+Schedule = tuple[Stop, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class VehiclePlan:
+    """What the planner knows of a vehicle: where and when it is free, who is on board."""
+
+    id: VehicleId
+    node: NodeId
+    time_s: float
+    """When the vehicle reaches `node` (or finishes boarding there) and can drive on."""
+    capacity_seats: int
+    onboard: tuple[RequestId, ...] = ()
+    """Requests on board, sorted by id."""
+    ride_deadline_s: dict[RequestId, float] = field(default_factory=dict)
+    """Latest drop-off arrival of each on-board request (pick-up departure + max ride time)."""
+    schedule: Schedule = ()
+    """The schedule the vehicle currently follows (assigned, not yet served stops)."""
+
+    @property
+    def onboard_seats(self) -> int:
+        return len(self.onboard)
