@@ -26,7 +26,7 @@ from services.domain import Request
 from services.ids import RequestId, VehicleId
 from simulator_client.events import Assigned, Event, Reassigned, Rejected, RequestReceived
 from simulator_client.kpis import RunResult, compute_kpis, fleet_state_table, zone_table
-from simulator_client.rng import derive_rng
+from services.rng import derive_rng
 from simulator_client.timefmt import format_hhmm
 from simulator_client.world import World
 

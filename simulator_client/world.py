@@ -21,7 +21,7 @@ from services.ids import NodeId, RequestId, VehicleId
 from services.network import RoadNetwork
 from services.schedules import Timing
 from simulator_client.events import Event, VehicleState
-from simulator_client.rng import derive_rng
+from services.rng import derive_rng
 from simulator_client.vehicle import Motion, SimVehicle
 
 

@@ -1,0 +1,147 @@
+"""The `ridepool` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig, build_scenario
+
+EPILOG = """examples:
+  ridepool scenario show                       summary of the default Chicago day
+  ridepool scenario show --json                the same as one JSON object
+  ridepool simulate --fleet 200 --out runs/a   a whole day embedded, no repositioning
+  ridepool simulate --fleet 200 --repositioning sampling --forecast perfect --out runs/b
+"""
+
+
+def _stderr(msg: str) -> None:
+    sys.stderr.write(msg + "\n")
+    sys.stderr.flush()
+
+
+def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("scenario")
+    g.add_argument(
+        "--scenario",
+        choices=SCENARIOS,
+        default="chicago",
+        help="chicago: taxi day 2022-05-16 on the clipped TNTP network (default); "
+        "fleetpy-example: FleetPy's example network and demand",
+    )
+    g.add_argument(
+        "--trips",
+        type=Path,
+        default=None,
+        help="chicago: another Chicago Data Portal trips export (taxi or TNC columns)",
+    )
+    g.add_argument(
+        "--graphml",
+        type=Path,
+        default=None,
+        help="chicago: an osmnx GraphML street graph instead of the TNTP network",
+    )
+    g.add_argument(
+        "--demand",
+        choices=FLEETPY_DEMANDS,
+        default="example_400",
+        help="fleetpy-example: which demand file (default example_400)",
+    )
+    g.add_argument("--date", default=None, help="keep only trips starting on this date YYYY-MM-DD")
+    g.add_argument(
+        "--subsample",
+        type=float,
+        default=None,
+        help="keep this fraction of the requests (0-1], drawn from the seed",
+    )
+    g.add_argument(
+        "--time-factor",
+        type=float,
+        default=None,
+        help="travel-time factor instead of the calibrated one",
+    )
+    g.add_argument(
+        "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
+    )
+
+
+def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
+    return ScenarioConfig(
+        name=args.scenario,
+        trips=args.trips,
+        graphml=args.graphml,
+        demand=args.demand,
+        date=args.date,
+        subsample=args.subsample,
+        seed=args.seed,
+        time_factor=args.time_factor,
+    )
+
+
+def cmd_scenario_show(args: argparse.Namespace) -> int:
+    scenario = build_scenario(scenario_config(args), progress=None if args.json else _stderr)
+    s = scenario.summary
+    if args.json:
+        print(json.dumps(s, sort_keys=True))  # noqa: T201
+        return 0
+    lines = [
+        f"scenario            {s['scenario']} ({s['source']})",
+        f"nodes               {s['nodes']:,} ({s['access_nodes']:,} access)",
+        f"edges               {s['edges']:,}",
+        f"zones               {s['zones']}"
+        + ("" if s["zones_optimal"] else " (not proven optimal)"),
+        f"requests            {s['requests']:,} of {s['rows_read']:,} rows",
+        f"calibration factor  {s['calibration_factor']:.3f}"
+        + ("" if s["calibrated"] else " (given, not calibrated)"),
+        "dropped rows        "
+        + (", ".join(f"{k} {v:,}" for k, v in s["dropped"].items()) or "none"),
+        "requests per hour   "
+        + " ".join(f"{h:02d}:{n}" for h, n in enumerate(s["requests_per_hour"]) if n),
+    ]
+    for e in s["malformed_examples"][:5]:
+        lines.append(f"  malformed line {e['line']}: {e['message']}")
+    print("\n".join(lines))  # noqa: T201
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ridepool",
+        description="Ride-pooling dispatch with predictive vehicle repositioning "
+        "(Engelhardt, Mahmassani, Bogenberger).",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    scen = sub.add_parser("scenario", help="build or inspect a scenario")
+    scen_sub = scen.add_subparsers(dest="action", required=True, metavar="ACTION")
+    show = scen_sub.add_parser(
+        "show", help="build (or load from cache) a scenario and summarise it"
+    )
+    add_scenario_options(show)
+    show.add_argument("--json", action="store_true", help="print one JSON object")
+    show.set_defaults(func=cmd_scenario_show)
+
+    from simulator_client.cli_simulate import add_simulate_parser
+
+    add_simulate_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ValueError, KeyError, FileNotFoundError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        _stderr(f"ridepool: error: {message}")
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

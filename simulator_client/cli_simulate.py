@@ -1,0 +1,114 @@
+"""`ridepool simulate`: a scenario run embedded (one process, in-memory state)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from simulator_client.timefmt import parse_time_s
+
+REPOSITIONING = ("none", "react", "qt", "hor", "sampling")
+FORECASTS = ("perfect", "myopic", "historical")
+
+
+def add_simulate_parser(sub: Any) -> None:
+    from simulator_client.cli import add_scenario_options
+
+    p = sub.add_parser(
+        "simulate",
+        help="run a scenario embedded: dispatcher, repositioner and world in one process",
+        description="Run a scenario embedded (one process, in-memory state). Writes kpis.json, "
+        "events.parquet, fleet_states.csv and zones.csv to --out and prints the KPI table.",
+    )
+    add_scenario_options(p)
+    g = p.add_argument_group("run")
+    g.add_argument("--fleet", type=int, required=True, help="number of vehicles")
+    g.add_argument(
+        "--start",
+        default=None,
+        help="simulation start, e.g. 0h, 7h30m (default 0h; fleetpy-example 0h)",
+    )
+    g.add_argument(
+        "--end", default=None, help="last request time, e.g. 24h (default 24h; fleetpy-example 2h)"
+    )
+    g.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("--json", action="store_true", help="print kpis.json instead of the table")
+    a = p.add_argument_group("assignment")
+    a.add_argument(
+        "--assignment",
+        choices=("v2rb", "insertion"),
+        default="v2rb",
+        help="v2rb: bundles + ILP (paper, default); insertion: cheaper heuristic",
+    )
+    r = p.add_argument_group("repositioning")
+    r.add_argument(
+        "--repositioning",
+        choices=REPOSITIONING,
+        default="none",
+        help="algorithm run every 900 s (default none)",
+    )
+    r.add_argument(
+        "--forecast",
+        choices=FORECASTS,
+        default="perfect",
+        help="demand forecast for qt, hor and sampling (default perfect)",
+    )
+    r.add_argument(
+        "--history-trips",
+        type=Path,
+        default=None,
+        help="historical forecast: trips export of another day (default: the other "
+        "taxi day in data/chicago)",
+    )
+    r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
+    r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
+    r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
+    r.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="sampling: processes for the samples (results do not depend on it)",
+    )
+    p.set_defaults(func=cmd_simulate)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from dispatcher.types import AssignmentConfig
+    from services.scenario_build import build_scenario
+    from simulator_client.cli import _stderr, scenario_config
+    from simulator_client.embedded import run_embedded
+    from simulator_client.kpis import format_kpi_table, write_outputs
+    from simulator_client.setup import make_forecast_for, make_repositioner_for
+
+    if args.fleet <= 0:
+        raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
+    fleetpy = args.scenario == "fleetpy-example"
+    start_s = parse_time_s(args.start) if args.start else 0.0
+    end_s = parse_time_s(args.end) if args.end else (7200.0 if fleetpy else 86400.0)
+    if end_s <= start_s:
+        raise ValueError(f"--end {args.end} must be after --start {args.start}")
+    scenario = build_scenario(scenario_config(args), progress=_stderr)
+    repositioner = make_repositioner_for(args)
+    forecast = make_forecast_for(args, scenario)
+    result = run_embedded(
+        scenario,
+        fleet_size=args.fleet,
+        repositioner=repositioner,
+        forecast=forecast,
+        assignment_config=AssignmentConfig(method=args.assignment),
+        start_s=start_s,
+        end_s=end_s,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    write_outputs(result, args.out)
+    if args.json:
+        print(json.dumps(result.kpis, sort_keys=True, indent=2))  # noqa: T201
+    else:
+        print(format_kpi_table(result.kpis))  # noqa: T201
+        sys.stderr.write(f"outputs in {args.out}\n")
+    return 0
