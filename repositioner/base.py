@@ -1,0 +1,75 @@
+"""The repositioning interface: a fleet snapshot and a forecast in, repositioning orders out."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from services.domain import Request, ServiceParams, VehiclePlan
+from services.ids import NodeId, RequestId, VehicleId
+from services.network import RoadNetwork
+from services.zones import Zoning
+
+
+@dataclass(frozen=True, slots=True)
+class RepositionOrder:
+    vehicle_id: VehicleId
+    target_node: NodeId
+
+
+@dataclass(frozen=True, slots=True)
+class FleetSnapshot:
+    """What a repositioning algorithm sees at time `now_s`."""
+
+    now_s: float
+    vehicles: Sequence[VehiclePlan]
+    """Every vehicle, sorted by id, with planning position and current schedule."""
+    idle: tuple[VehicleId, ...]
+    """Vehicles with no schedule and no repositioning leg, sorted: the ones that may be sent."""
+    repositioning_until: Mapping[VehicleId, tuple[NodeId, float]]
+    """Vehicles still on a repositioning leg: target node and arrival time there."""
+    requests: Mapping[RequestId, Request]
+    """Every request referenced by a schedule or on board."""
+    rejected_since_last: Sequence[Request]
+    """Requests rejected since the previous repositioning call, sorted by id (React)."""
+    recent_requests: Sequence[Request]
+    """Requests that arrived in [now_s - repositioning interval, now_s), sorted by id (myopic)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Context:
+    """The static world a repositioning algorithm plans in."""
+
+    network: RoadNetwork
+    zoning: Zoning
+    params: ServiceParams
+
+
+class Forecast(Protocol):
+    def rates(
+        self,
+        now_s: float,
+        *,
+        horizon_s: float,
+        bin_s: float,
+        recent_requests: Sequence[Request],
+    ) -> np.ndarray:
+        """Expected requests per (bin, origin zone, destination zone): shape (T, Z, Z), T =
+        ceil(horizon_s / bin_s); bin k covers [now_s + k*bin_s, now_s + (k+1)*bin_s).
+        `recent_requests` are the requests seen in the last repositioning interval (myopic)."""
+        ...
+
+
+class Repositioner(Protocol):
+    def __call__(
+        self,
+        snapshot: FleetSnapshot,
+        forecast: Forecast,
+        context: Context,
+        rng: np.random.Generator,
+    ) -> list[RepositionOrder]:
+        """Orders for idle vehicles (at most one each, sorted by vehicle id)."""
+        ...
