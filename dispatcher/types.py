@@ -51,7 +51,7 @@ class BatchStats:
     shareable_pairs: int = 0
     """Request pairs found shareable (grade-2 condition) among those tested."""
     bundle_cap_hits: int = 0
-    """Vehicles whose enumeration was stopped by `max_bundles_per_vehicle`."""
+    """Vehicles whose enumeration reached `max_bundles_per_vehicle`."""
 
 
 @dataclass(frozen=True, slots=True)
