@@ -79,10 +79,14 @@ def add_simulate_parser(sub: Any) -> None:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from dispatcher.types import AssignmentConfig
     from services.scenario_build import build_scenario
+    from simulator_client.choices import (
+        make_forecast_for,
+        make_repositioner_for,
+        repositioning_params,
+    )
     from simulator_client.cli import _stderr, scenario_config
     from simulator_client.embedded import run_embedded
     from simulator_client.kpis import format_kpi_table, write_outputs
-    from simulator_client.setup import make_forecast_for, make_repositioner_for
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
@@ -104,6 +108,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         end_s=end_s,
         seed=args.seed,
         progress=not args.no_progress,
+        repositioning_name=args.repositioning,
+        repositioning_params=repositioning_params(args),
+        forecast_name=args.forecast if forecast is not None else None,
     )
     write_outputs(result, args.out)
     if args.json:
