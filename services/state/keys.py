@@ -1,0 +1,92 @@
+"""Every Redis key name of the fleet store, under one prefix per run.
+
+Several runs share a server by taking different prefixes (`Keys.for_run("exp-7")` gives
+`ridepool:exp-7`). One run's prefix must not be another's followed by ':' (`ridepool:a` and
+`ridepool:a:b`), or deleting `ridepool:a:*` would take the other run's keys too; `for_run`
+refuses a ':' in the run name for that reason. Layout (`{p}` is the prefix):
+
+    {p}:request:{id}            hash   json (the RequestRecord), status, client_request_id
+    {p}:requests:{status}       zset   request ids in that status, score = id (id order)
+    {p}:request_counter         string INCR counter behind next_request_id()
+    {p}:client:{client_id}      string request id stored under that client request id
+    {p}:vehicle:{id}            string json (the VehicleRecord, with its revision)
+    {p}:vehicles                zset   vehicle ids, score = id (id order)
+    {p}:batch:{n}               string present once batch n is committed
+    {p}:clock                   string simulation clock, float repr
+    {p}:ack:{process}           string last tick the process acknowledged
+    {p}:orders                  stream orders per tick: entry id "{tick}-1", fields tick, orders
+    {p}:orders:cursor           string the dispatcher's position in {p}:orders
+    {p}:health:{process}        string heartbeat, SET with PX (expires by itself)
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+_PREFIX = re.compile(r"[A-Za-z0-9_.:{}-]+")
+DEFAULT_PREFIX = "ridepool:default"
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    prefix: str = DEFAULT_PREFIX
+
+    def __post_init__(self) -> None:
+        # no glob characters, so f"{prefix}:*" matches this run's keys and nothing else
+        if not _PREFIX.fullmatch(self.prefix) or self.prefix.endswith(":"):
+            raise ValueError(
+                f"prefix={self.prefix!r}: use A-Z a-z 0-9 _ . : {{ }} - and no trailing ':'"
+            )
+
+    @staticmethod
+    def for_run(run: str) -> Keys:
+        if ":" in run:
+            raise ValueError(f"run={run!r}: a run name may not contain ':'")
+        return Keys(f"ridepool:{run}")
+
+    @property
+    def pattern(self) -> str:
+        """SCAN pattern of every key of this prefix (to inspect or delete a run)."""
+        return f"{self.prefix}:*"
+
+    def request(self, request_id: int) -> str:
+        return f"{self.prefix}:request:{int(request_id)}"
+
+    def requests_in(self, status: str) -> str:
+        return f"{self.prefix}:requests:{status}"
+
+    @property
+    def request_counter(self) -> str:
+        return f"{self.prefix}:request_counter"
+
+    def client(self, client_request_id: str) -> str:
+        return f"{self.prefix}:client:{client_request_id}"
+
+    def vehicle(self, vehicle_id: int) -> str:
+        return f"{self.prefix}:vehicle:{int(vehicle_id)}"
+
+    @property
+    def vehicles(self) -> str:
+        return f"{self.prefix}:vehicles"
+
+    def batch(self, batch_no: int) -> str:
+        return f"{self.prefix}:batch:{int(batch_no)}"
+
+    @property
+    def clock(self) -> str:
+        return f"{self.prefix}:clock"
+
+    def ack(self, process: str) -> str:
+        return f"{self.prefix}:ack:{process}"
+
+    @property
+    def orders(self) -> str:
+        return f"{self.prefix}:orders"
+
+    @property
+    def orders_cursor(self) -> str:
+        return f"{self.prefix}:orders:cursor"
+
+    def health(self, process: str) -> str:
+        return f"{self.prefix}:health:{process}"

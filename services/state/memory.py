@@ -1,0 +1,214 @@
+"""`MemoryFleetStore`: the fleet store of one process (embedded runs, tests), in dicts.
+
+Each method holds a lock for its whole read-check-write, so a write is all or nothing for
+threads too; every check runs before the first change. Heartbeats use `monotonic` (wall-clock
+seconds, injectable for tests); nothing else reads a clock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+
+from services.ids import RequestId, VehicleId
+from services.state import rules
+from services.state.protocol import DuplicateRequest, UnknownRequest, UnknownVehicle
+from services.state.records import (
+    OrderBatch,
+    OrderLike,
+    RequestRecord,
+    RequestStatus,
+    StatusUpdate,
+    VehicleRecord,
+    orders_from_json,
+    orders_to_json,
+)
+
+
+class MemoryFleetStore:
+    """A `FleetStore` in this process's memory."""
+
+    def __init__(self, *, monotonic: Callable[[], float] = time.monotonic) -> None:
+        self._monotonic = monotonic
+        self._lock = threading.RLock()
+        self._requests: dict[RequestId, RequestRecord] = {}
+        self._by_client: dict[str, RequestId] = {}
+        self._request_counter = 0
+        self._vehicles: dict[VehicleId, VehicleRecord] = {}
+        self._batches: set[int] = set()
+        self._clock: float | None = None
+        self._acks: dict[str, int] = {}
+        self._orders: list[OrderBatch] = []
+        self._cursor = rules.START_CURSOR
+        self._health: dict[str, float] = {}
+
+    # -- requests --------------------------------------------------------------------------------
+
+    def next_request_id(self) -> RequestId:
+        with self._lock:
+            self._request_counter += 1
+            return RequestId(self._request_counter - 1)
+
+    def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
+        rules.check_new_request(record)
+        record = _normalized_request(record)
+        with self._lock:
+            existing = self._by_client.get(record.client_request_id)
+            if existing is not None:
+                return self._requests[existing], False
+            if record.id in self._requests:
+                raise DuplicateRequest(record.id, record.client_request_id)
+            self._requests[record.id] = record
+            self._by_client[record.client_request_id] = record.id
+            return record, True
+
+    def get_request(self, request_id: RequestId) -> RequestRecord:
+        with self._lock:
+            record = self._requests.get(request_id)
+        if record is None:
+            raise UnknownRequest(request_id)
+        return record
+
+    def set_request_status(self, update: StatusUpdate) -> RequestRecord:
+        with self._lock:
+            record = self.get_request(update.request_id)
+            new = rules.apply_update(record, update, vehicle_known=self._vehicles.__contains__)
+            if new is None:
+                return record
+            new = _normalized_request(new)
+            self._requests[new.id] = new
+            return new
+
+    def requests(self, status: RequestStatus) -> list[RequestRecord]:
+        status = RequestStatus(status)
+        with self._lock:
+            return [r for _, r in sorted(self._requests.items()) if r.status is status]
+
+    # -- vehicles --------------------------------------------------------------------------------
+
+    def upsert_vehicle(self, record: VehicleRecord) -> VehicleRecord:
+        with self._lock:
+            new = rules.next_revision(
+                self._vehicles.get(record.id), _normalized_vehicle(record), create=True
+            )
+            self._vehicles[new.id] = new
+            return new
+
+    def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
+        with self._lock:
+            record = self._vehicles.get(vehicle_id)
+        if record is None:
+            raise UnknownVehicle(vehicle_id)
+        return record
+
+    def vehicles(self) -> list[VehicleRecord]:
+        with self._lock:
+            return [v for _, v in sorted(self._vehicles.items())]
+
+    # -- one batch's results ---------------------------------------------------------------------
+
+    def commit_batch(
+        self,
+        batch_no: int,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        requests: Sequence[StatusUpdate] = (),
+    ) -> bool:
+        rules.check_count("batch_no", batch_no)
+        with self._lock:
+            if batch_no in self._batches:
+                return False
+            vehicle_ids, request_ids = rules.batch_keys(vehicles, requests)
+            plan = rules.plan_batch(
+                {vid: self._vehicles.get(vid) for vid in vehicle_ids},
+                {rid: self._requests.get(rid) for rid in request_ids},
+                vehicles,
+                requests,
+            )
+            new_vehicles = [_normalized_vehicle(v) for v in plan.vehicles]
+            new_requests = [_normalized_request(r) for _, r in plan.requests]
+            # every check passed: from here on nothing raises
+            for v in new_vehicles:
+                self._vehicles[v.id] = v
+            for r in new_requests:
+                self._requests[r.id] = r
+            self._batches.add(batch_no)
+            return True
+
+    # -- clock and lockstep ----------------------------------------------------------------------
+
+    def get_clock(self) -> float | None:
+        return self._clock
+
+    def set_clock(self, now_s: float) -> None:
+        with self._lock:
+            new = rules.next_clock(self._clock, now_s)
+            if new is not None:
+                self._clock = new
+
+    def ack_tick(self, process: str, tick: int) -> None:
+        rules.check_process(process)
+        with self._lock:
+            new = rules.next_ack(process, self._acks.get(process), tick)
+            if new is not None:
+                self._acks[process] = new
+
+    def acked_tick(self, process: str) -> int | None:
+        return self._acks.get(rules.check_process(process))
+
+    # -- repositioning orders --------------------------------------------------------------------
+
+    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+        stream_id = rules.orders_stream_id(tick)
+        # through the codec, so the orders read back are what the Redis store would give
+        stored = orders_from_json(orders_to_json(orders))
+        with self._lock:
+            last = self._orders[-1].tick if self._orders else None
+            if any(b.tick == tick for b in self._orders):
+                return False
+            rules.check_push_tick(tick, last)
+            self._orders.append(OrderBatch(stream_id, tick, stored))
+            return True
+
+    def read_orders(self, after_id: str | None = None) -> list[OrderBatch]:
+        with self._lock:
+            after = rules.parse_stream_id(self._cursor if after_id is None else after_id)
+            return [b for b in self._orders if rules.parse_stream_id(b.stream_id) > after]
+
+    def ack_orders(self, stream_id: str) -> None:
+        position = rules.parse_stream_id(stream_id)
+        with self._lock:
+            if not any(b.stream_id == stream_id for b in self._orders):
+                raise ValueError(f"ack_orders: stream_id={stream_id!r} is not in the orders stream")
+            if position > rules.parse_stream_id(self._cursor):
+                self._cursor = stream_id
+
+    def orders_cursor(self) -> str:
+        return self._cursor
+
+    # -- health ----------------------------------------------------------------------------------
+
+    def heartbeat(self, process: str, *, ttl_s: float) -> None:
+        rules.check_process(process)
+        ttl = rules.check_ttl(ttl_s)
+        with self._lock:
+            self._health[process] = self._monotonic() + ttl
+
+    def alive(self, process: str) -> bool:
+        rules.check_process(process)
+        with self._lock:
+            expires = self._health.get(process)
+            return expires is not None and self._monotonic() < expires
+
+
+# Stored records go through the JSON codec, as in Redis: the same refusals (non-finite numbers)
+# and the same values read back (Python ints and floats, not numpy scalars).
+
+
+def _normalized_request(record: RequestRecord) -> RequestRecord:
+    return RequestRecord.from_json(record.to_json())
+
+
+def _normalized_vehicle(record: VehicleRecord) -> VehicleRecord:
+    return VehicleRecord.from_json(record.to_json())

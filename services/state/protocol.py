@@ -1,0 +1,244 @@
+"""The `FleetStore` protocol: the fleet state the dispatcher, repositioner and replay client share.
+
+Two implementations keep the same contract (`tests/test_store_contract.py`):
+`services.state.memory.MemoryFleetStore` (one process, dicts) and
+`services.state.redis_store.RedisFleetStore` (several processes, one Redis server).
+
+Rules every implementation keeps:
+- Every write is all or nothing; a reader never sees half of one.
+- Iteration is in id order (requests, vehicles) or append order (orders), never set order.
+- Retries are safe: `add_request` is idempotent on the client request id, `commit_batch` on the
+  batch number, `push_orders` on the tick; `set_clock`, `ack_tick` and `ack_orders` accept the
+  value they already hold; a status update the request has already made is a no-op.
+- Vehicles are written by compare-and-set: a `VehicleRecord` carries the `revision` it was read
+  at (0 for a new vehicle) and the store refuses it (`StaleWrite`) if the vehicle was written
+  since, so a batch planned on an old fleet state cannot overwrite a pick-up reported meanwhile.
+  The store sets `revision` (stored revision + 1) on every write.
+
+Exceptions (messages name the field and the value):
+
+    StoreError
+     +-- UnknownRequest      (also a KeyError)    no request with that id
+     +-- UnknownVehicle      (also a KeyError)    no vehicle with that id
+     +-- DuplicateRequest    (also a ValueError)  request id already stored (other client id)
+     +-- IllegalTransition   (also a ValueError)  e.g. picked_up -> cancelled
+     +-- StaleWrite          (also a ValueError)  vehicle revision is not the stored one
+     +-- ClockError          (also a ValueError)  clock or tick moved backwards, or not finite
+     +-- WriteConflict                            Redis: watched keys kept changing; gave up
+     +-- BackendError                             Redis failed (connection, timeout, server)
+
+Malformed arguments (a negative tick, an empty process name, a bad stream id) raise a plain
+`ValueError`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Protocol
+
+from services.ids import RequestId, VehicleId
+from services.state.records import (
+    OrderBatch,
+    OrderLike,
+    RequestRecord,
+    RequestStatus,
+    StatusUpdate,
+    VehicleRecord,
+)
+
+
+class StoreError(Exception):
+    """Base of every error a fleet store raises on purpose."""
+
+
+class _KeyStoreError(StoreError, KeyError):
+    def __str__(self) -> str:  # KeyError would print the message in quotes
+        return str(self.args[0]) if self.args else ""
+
+
+class UnknownRequest(_KeyStoreError):
+    def __init__(self, request_id: int, context: str = "") -> None:
+        self.request_id = request_id
+        super().__init__(f"{context}unknown request_id={request_id}")
+
+
+class UnknownVehicle(_KeyStoreError):
+    def __init__(self, vehicle_id: int, context: str = "") -> None:
+        self.vehicle_id = vehicle_id
+        super().__init__(f"{context}unknown vehicle_id={vehicle_id}")
+
+
+class DuplicateRequest(StoreError, ValueError):
+    def __init__(self, request_id: int, client_request_id: str) -> None:
+        self.request_id = request_id
+        super().__init__(
+            f"request_id={request_id} is already stored (add_request with "
+            f"client_request_id={client_request_id!r}); take ids from next_request_id()"
+        )
+
+
+class IllegalTransition(StoreError, ValueError):
+    def __init__(
+        self,
+        request_id: int,
+        from_status: RequestStatus,
+        to_status: RequestStatus,
+        reason: str = "",
+    ) -> None:
+        self.request_id = request_id
+        self.from_status = from_status
+        self.to_status = to_status
+        why = f": {reason}" if reason else ""
+        super().__init__(
+            f"request {request_id}: illegal transition {from_status.value} -> "
+            f"{to_status.value}{why}"
+        )
+
+
+class StaleWrite(StoreError, ValueError):
+    def __init__(self, vehicle_id: int, revision: int, stored_revision: int) -> None:
+        self.vehicle_id = vehicle_id
+        self.revision = revision
+        self.stored_revision = stored_revision
+        super().__init__(
+            f"vehicle {vehicle_id}: revision={revision} is stale, the store holds revision "
+            f"{stored_revision} (re-read the vehicle and retry)"
+        )
+
+
+class ClockError(StoreError, ValueError):
+    pass
+
+
+class WriteConflict(StoreError):
+    pass
+
+
+class BackendError(StoreError):
+    """The storage behind the store failed; the underlying error is the `__cause__`."""
+
+
+class FleetStore(Protocol):
+    """Shared fleet state. Times are simulation seconds; ids are ints."""
+
+    # -- requests --------------------------------------------------------------------------------
+
+    def next_request_id(self) -> RequestId:
+        """A fresh request id: 0, 1, 2, ... never handed out twice (ids may have gaps)."""
+        ...
+
+    def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
+        """Store a new pending request; `(stored record, True)`.
+
+        If a request with `record.client_request_id` exists, nothing is written and the stored
+        one (in its current status) comes back with False. Raises `DuplicateRequest` if
+        `record.id` is stored under another client id, `ValueError` if the record is not pending.
+        """
+        ...
+
+    def get_request(self, request_id: RequestId) -> RequestRecord:
+        """The record, or `UnknownRequest`."""
+        ...
+
+    def set_request_status(self, update: StatusUpdate) -> RequestRecord:
+        """Apply one status change; returns the stored record.
+
+        `IllegalTransition` names the request and both statuses (e.g. cancel after pick-up);
+        `UnknownRequest`, and `UnknownVehicle` for an assignment to a vehicle not stored.
+        """
+        ...
+
+    def requests(self, status: RequestStatus) -> list[RequestRecord]:
+        """Every request in `status`, in id order."""
+        ...
+
+    # -- vehicles --------------------------------------------------------------------------------
+
+    def upsert_vehicle(self, record: VehicleRecord) -> VehicleRecord:
+        """Create (revision 0) or update (the revision read) a vehicle; the stored record.
+
+        `StaleWrite` if the revision is not the stored one (a vehicle that exists cannot be
+        created again); `UnknownVehicle` for a revision > 0 of a vehicle not stored.
+        """
+        ...
+
+    def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
+        """The record, or `UnknownVehicle`."""
+        ...
+
+    def vehicles(self) -> list[VehicleRecord]:
+        """Every vehicle, in id order (one consistent snapshot)."""
+        ...
+
+    # -- one batch's results ---------------------------------------------------------------------
+
+    def commit_batch(
+        self,
+        batch_no: int,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        requests: Sequence[StatusUpdate] = (),
+    ) -> bool:
+        """Write a batch's vehicle updates and status changes all together, or nothing.
+
+        False (and nothing written) if `batch_no` was committed before, whatever this call holds.
+        Otherwise every check runs before anything is written: each vehicle must exist and carry
+        its stored revision (`UnknownVehicle`, `StaleWrite`), each request must exist and make a
+        legal change (`UnknownRequest`, `IllegalTransition`); updates of one request apply in
+        order. A vehicle may appear once.
+        """
+        ...
+
+    # -- clock and lockstep ----------------------------------------------------------------------
+
+    def get_clock(self) -> float | None:
+        """The shared simulation clock (seconds), None before the first `set_clock`."""
+        ...
+
+    def set_clock(self, now_s: float) -> None:
+        """Advance the clock; the same value again is a no-op, an earlier one `ClockError`."""
+        ...
+
+    def ack_tick(self, process: str, tick: int) -> None:
+        """`process` finished `tick`; acks never go back (`ClockError`), a repeat is a no-op."""
+        ...
+
+    def acked_tick(self, process: str) -> int | None:
+        """The last tick `process` acknowledged, None if none."""
+        ...
+
+    # -- repositioning orders (repositioner -> dispatcher) ---------------------------------------
+
+    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+        """Append a tick's orders (possibly none) to the orders stream; False if already there.
+
+        Stream ids are `f"{tick}-1"`: ordered by tick and free of server clocks, so two runs
+        give the same ids. A tick below the last one pushed raises `ClockError`.
+        """
+        ...
+
+    def read_orders(self, after_id: str | None = None) -> list[OrderBatch]:
+        """Order batches after `after_id` (default: the persisted consumer position), in order."""
+        ...
+
+    def ack_orders(self, stream_id: str) -> None:
+        """Persist the consumer position: batches up to `stream_id` are applied.
+
+        A restarted consumer resumes after it. The position never moves back (an older id is a
+        no-op); an id not in the stream raises `ValueError`.
+        """
+        ...
+
+    def orders_cursor(self) -> str:
+        """The persisted consumer position ("0-0" before the first `ack_orders`)."""
+        ...
+
+    # -- health ----------------------------------------------------------------------------------
+
+    def heartbeat(self, process: str, *, ttl_s: float) -> None:
+        """`process` is alive for the next `ttl_s` seconds of wall-clock time."""
+        ...
+
+    def alive(self, process: str) -> bool:
+        """Did `process` send a heartbeat that has not expired yet?"""
+        ...

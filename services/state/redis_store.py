@@ -1,0 +1,398 @@
+"""`RedisFleetStore`: the fleet store shared by the dispatcher, repositioner and replay client.
+
+The only module that imports redis. It takes the client it is given and never creates one, so
+the caller owns the connection (and closes it). Key names live in `services.state.keys`.
+
+Atomicity: every read-check-write is optimistic, `WATCH` + `MULTI`/`EXEC` through
+`pipeline(transaction=True)`, not a Lua script. The checks (legal status changes, vehicle
+revisions, clock monotonicity) are the Python functions of `services.state.rules` that the memory
+store runs too, so there is one rule book, not a second one in Lua. A write is queued only after
+every check passed, so a refused write sends nothing. A `WatchError` means another client wrote
+a key this write read: an ordinary "someone else won" result, after which the write reads again
+and re-checks (e.g. a batch re-committed by another dispatcher then returns False), up to
+`max_attempts` times before `WriteConflict`.
+
+`commit_batch` reads its records in one round trip through a second, plain pipeline after
+`WATCH`: any change after the `WATCH` still aborts the `EXEC`, so reads and writes stay one
+consistent step. (The client's connection pool must allow two connections; the default does.)
+
+Responses may be bytes or str (either `decode_responses` setting works). Redis errors are
+re-raised as `BackendError`.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, Concatenate, ParamSpec, TypeVar
+
+import redis
+from redis.client import Pipeline
+from redis.exceptions import RedisError, WatchError
+
+from services.ids import RequestId, VehicleId
+from services.state import rules
+from services.state.keys import DEFAULT_PREFIX, Keys
+from services.state.protocol import (
+    BackendError,
+    DuplicateRequest,
+    StoreError,
+    UnknownRequest,
+    UnknownVehicle,
+    WriteConflict,
+)
+from services.state.records import (
+    OrderBatch,
+    OrderLike,
+    RequestRecord,
+    RequestStatus,
+    StatusUpdate,
+    VehicleRecord,
+    orders_from_json,
+    orders_to_json,
+)
+
+T = TypeVar("T")
+P = ParamSpec("P")
+Writer = Callable[[Pipeline], object]
+"""Queues the writes of one transaction (after MULTI); what it returns is ignored."""
+
+
+def _backend(
+    method: Callable[Concatenate[RedisFleetStore, P], T],
+) -> Callable[Concatenate[RedisFleetStore, P], T]:
+    @functools.wraps(method)
+    def wrapper(self: RedisFleetStore, *args: P.args, **kwargs: P.kwargs) -> T:
+        try:
+            return method(self, *args, **kwargs)
+        except RedisError as exc:
+            raise BackendError(f"{method.__name__}: Redis failed: {exc}") from exc
+
+    return wrapper
+
+
+class RedisFleetStore:
+    """A `FleetStore` in Redis, under `prefix` (see `services.state.keys` for the layout)."""
+
+    def __init__(
+        self, client: redis.Redis, *, prefix: str = DEFAULT_PREFIX, max_attempts: int = 16
+    ) -> None:
+        if max_attempts < 1:
+            raise ValueError(f"max_attempts={max_attempts!r}: must be >= 1")
+        self._r = client
+        self.keys = Keys(prefix)
+        self._max_attempts = max_attempts
+
+    def _atomic(
+        self, what: str, watch: Sequence[str], body: Callable[[Pipeline], tuple[T, Writer | None]]
+    ) -> T:
+        """WATCH `watch`, let `body` read (and raise), then EXEC its writer if it returned one."""
+        for _ in range(self._max_attempts):
+            with self._r.pipeline(transaction=True) as pipe:
+                try:
+                    pipe.watch(*watch)
+                    result, write = body(pipe)
+                    if write is not None:
+                        pipe.multi()
+                        write(pipe)
+                        pipe.execute()
+                    return result
+                except WatchError:
+                    continue  # someone else wrote a key we read: read again, check again
+        raise WriteConflict(
+            f"{what}: gave up after {self._max_attempts} attempts; "
+            f"other clients kept writing the keys it reads ({', '.join(watch[:4])})"
+        )
+
+    # -- requests --------------------------------------------------------------------------------
+
+    @_backend
+    def next_request_id(self) -> RequestId:
+        return RequestId(int(self._r.incr(self.keys.request_counter)) - 1)
+
+    @_backend
+    def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
+        rules.check_new_request(record)
+        keys, cid = self.keys, record.client_request_id
+        client_key = keys.client(cid)
+        text = record.to_json()
+
+        def body(pipe: Pipeline) -> tuple[tuple[RequestRecord, bool], Writer | None]:
+            existing = pipe.get(client_key)
+            if existing is not None:
+                stored = pipe.hget(keys.request(_int(existing)), "json")
+                if stored is None:
+                    raise StoreError(f"client_request_id={cid!r}: request {_text(existing)} lost")
+                return (RequestRecord.from_json(stored), False), None
+            if pipe.exists(keys.request(record.id)):
+                raise DuplicateRequest(record.id, cid)
+
+            def write(p: Pipeline) -> None:
+                self._queue_request(p, record, text, None)
+                p.set(client_key, int(record.id))
+
+            return (RequestRecord.from_json(text), True), write
+
+        return self._atomic("add_request", [client_key, keys.request(record.id)], body)
+
+    @_backend
+    def get_request(self, request_id: RequestId) -> RequestRecord:
+        text = self._r.hget(self.keys.request(request_id), "json")
+        if text is None:
+            raise UnknownRequest(request_id)
+        return RequestRecord.from_json(text)
+
+    @_backend
+    def set_request_status(self, update: StatusUpdate) -> RequestRecord:
+        keys = self.keys
+        request_key = keys.request(update.request_id)
+        watch = [request_key]
+        if update.vehicle_id is not None:
+            watch.append(keys.vehicle(update.vehicle_id))
+
+        def body(pipe: Pipeline) -> tuple[RequestRecord, Writer | None]:
+            text = pipe.hget(request_key, "json")
+            if text is None:
+                raise UnknownRequest(update.request_id)
+            record = RequestRecord.from_json(text)
+            new = rules.apply_update(
+                record, update, vehicle_known=lambda vid: bool(pipe.exists(keys.vehicle(vid)))
+            )
+            if new is None:
+                return record, None
+            new_text = new.to_json()
+
+            def write(p: Pipeline) -> None:
+                self._queue_request(p, new, new_text, record.status)
+
+            return RequestRecord.from_json(new_text), write
+
+        return self._atomic("set_request_status", watch, body)
+
+    @_backend
+    def requests(self, status: RequestStatus) -> list[RequestRecord]:
+        status = RequestStatus(status)
+        ids = self._r.zrange(self.keys.requests_in(status.value), 0, -1)
+        if not ids:
+            return []
+        with self._r.pipeline(transaction=True) as p:  # MULTI: one snapshot of the records
+            for rid in ids:
+                p.hget(self.keys.request(_int(rid)), "json")
+            texts = p.execute()
+        records = [RequestRecord.from_json(t) for t in texts if t is not None]
+        # a record that changed status between ZRANGE and EXEC is no longer in `status`
+        return [r for r in records if r.status is status]
+
+    def _queue_request(
+        self, p: Pipeline, record: RequestRecord, text: str, old: RequestStatus | None
+    ) -> None:
+        keys, rid = self.keys, int(record.id)
+        fields: dict[Any, Any] = {
+            "json": text,
+            "status": record.status.value,
+            "client_request_id": record.client_request_id,
+        }
+        p.hset(keys.request(rid), mapping=fields)
+        if old is not None and old is not record.status:
+            p.zrem(keys.requests_in(old.value), rid)
+        p.zadd(keys.requests_in(record.status.value), {str(rid): rid})
+
+    # -- vehicles --------------------------------------------------------------------------------
+
+    @_backend
+    def upsert_vehicle(self, record: VehicleRecord) -> VehicleRecord:
+        keys = self.keys
+        vehicle_key = keys.vehicle(record.id)
+
+        def body(pipe: Pipeline) -> tuple[VehicleRecord, Writer | None]:
+            stored = _vehicle_or_none(pipe.get(vehicle_key))
+            text = rules.next_revision(stored, record, create=True).to_json()
+
+            def write(p: Pipeline) -> None:
+                p.set(vehicle_key, text)
+                p.zadd(keys.vehicles, {str(int(record.id)): int(record.id)})
+
+            return VehicleRecord.from_json(text), write
+
+        return self._atomic("upsert_vehicle", [vehicle_key], body)
+
+    @_backend
+    def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
+        stored = _vehicle_or_none(self._r.get(self.keys.vehicle(vehicle_id)))
+        if stored is None:
+            raise UnknownVehicle(vehicle_id)
+        return stored
+
+    @_backend
+    def vehicles(self) -> list[VehicleRecord]:
+        ids = self._r.zrange(self.keys.vehicles, 0, -1)
+        if not ids:
+            return []
+        texts = self._r.mget([self.keys.vehicle(_int(v)) for v in ids])  # MGET is one snapshot
+        return [VehicleRecord.from_json(t) for t in texts if t is not None]
+
+    # -- one batch's results ---------------------------------------------------------------------
+
+    @_backend
+    def commit_batch(
+        self,
+        batch_no: int,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        requests: Sequence[StatusUpdate] = (),
+    ) -> bool:
+        rules.check_count("batch_no", batch_no)
+        keys = self.keys
+        vehicle_ids, request_ids = rules.batch_keys(vehicles, requests)
+        batch_key = keys.batch(batch_no)
+        vehicle_keys = [keys.vehicle(v) for v in vehicle_ids]
+        request_keys = [keys.request(r) for r in request_ids]
+
+        def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
+            # read after WATCH (one round trip on another connection): a change after the
+            # WATCH still aborts our EXEC
+            with self._r.pipeline(transaction=False) as reads:
+                reads.exists(batch_key)
+                for key in request_keys:
+                    reads.hget(key, "json")
+                if vehicle_keys:
+                    reads.mget(vehicle_keys)
+                done, *results = reads.execute()
+            if done:
+                return False, None
+            vehicle_texts = results.pop() if vehicle_keys else []
+            plan = rules.plan_batch(
+                dict(zip(vehicle_ids, map(_vehicle_or_none, vehicle_texts), strict=True)),
+                dict(zip(request_ids, map(_request_or_none, results), strict=True)),
+                vehicles,
+                requests,
+            )
+            vehicle_writes = [(keys.vehicle(v.id), v.to_json()) for v in plan.vehicles]
+            request_writes = [(r, r.to_json(), old) for old, r in plan.requests]
+
+            def write(p: Pipeline) -> None:
+                for key, text in vehicle_writes:
+                    p.set(key, text)
+                for record, text, old in request_writes:
+                    self._queue_request(p, record, text, old)
+                p.set(batch_key, "1")
+
+            return True, write
+
+        return self._atomic("commit_batch", [batch_key, *vehicle_keys, *request_keys], body)
+
+    # -- clock and lockstep ----------------------------------------------------------------------
+
+    @_backend
+    def get_clock(self) -> float | None:
+        value = self._r.get(self.keys.clock)
+        return None if value is None else float(value)
+
+    @_backend
+    def set_clock(self, now_s: float) -> None:
+        key = self.keys.clock
+
+        def body(pipe: Pipeline) -> tuple[None, Writer | None]:
+            value = pipe.get(key)
+            new = rules.next_clock(None if value is None else float(value), now_s)
+            if new is None:
+                return None, None
+            return None, lambda p: p.set(key, repr(new))
+
+        self._atomic("set_clock", [key], body)
+
+    @_backend
+    def ack_tick(self, process: str, tick: int) -> None:
+        key = self.keys.ack(rules.check_process(process))
+
+        def body(pipe: Pipeline) -> tuple[None, Writer | None]:
+            value = pipe.get(key)
+            new = rules.next_ack(process, None if value is None else int(value), tick)
+            if new is None:
+                return None, None
+            return None, lambda p: p.set(key, new)
+
+        self._atomic("ack_tick", [key], body)
+
+    @_backend
+    def acked_tick(self, process: str) -> int | None:
+        value = self._r.get(self.keys.ack(rules.check_process(process)))
+        return None if value is None else int(value)
+
+    # -- repositioning orders --------------------------------------------------------------------
+
+    @_backend
+    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+        stream_id = rules.orders_stream_id(tick)
+        text = orders_to_json(orders)
+        stream = self.keys.orders
+
+        def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
+            if pipe.xrange(stream, stream_id, stream_id):
+                return False, None
+            last = pipe.xrevrange(stream, count=1)
+            last_tick = rules.parse_stream_id(_text(last[0][0]))[0] if last else None
+            rules.check_push_tick(tick, last_tick)
+            return True, lambda p: p.xadd(stream, {"tick": tick, "orders": text}, id=stream_id)
+
+        return self._atomic("push_orders", [stream], body)
+
+    @_backend
+    def read_orders(self, after_id: str | None = None) -> list[OrderBatch]:
+        after = self.orders_cursor() if after_id is None else after_id
+        rules.parse_stream_id(after)
+        entries: Any = self._r.xrange(self.keys.orders, min=f"({after}", max="+")
+        batches = []
+        for entry_id, raw in entries:
+            fields = {_text(k): v for k, v in raw.items()}
+            batches.append(
+                OrderBatch(_text(entry_id), int(fields["tick"]), orders_from_json(fields["orders"]))
+            )
+        return batches
+
+    @_backend
+    def ack_orders(self, stream_id: str) -> None:
+        position = rules.parse_stream_id(stream_id)
+        keys = self.keys
+
+        def body(pipe: Pipeline) -> tuple[None, Writer | None]:
+            if not pipe.xrange(keys.orders, stream_id, stream_id):
+                raise ValueError(f"ack_orders: stream_id={stream_id!r} is not in the orders stream")
+            current = pipe.get(keys.orders_cursor)
+            if current is not None and position <= rules.parse_stream_id(_text(current)):
+                return None, None
+            return None, lambda p: p.set(keys.orders_cursor, stream_id)
+
+        self._atomic("ack_orders", [keys.orders_cursor], body)
+
+    @_backend
+    def orders_cursor(self) -> str:
+        value = self._r.get(self.keys.orders_cursor)
+        return rules.START_CURSOR if value is None else _text(value)
+
+    # -- health ----------------------------------------------------------------------------------
+
+    @_backend
+    def heartbeat(self, process: str, *, ttl_s: float) -> None:
+        ttl_ms = max(1, round(rules.check_ttl(ttl_s) * 1000.0))
+        self._r.set(self.keys.health(rules.check_process(process)), "1", px=ttl_ms)
+
+    @_backend
+    def alive(self, process: str) -> bool:
+        return bool(self._r.exists(self.keys.health(rules.check_process(process))))
+
+
+def _text(value: Any) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def _int(value: Any) -> int:
+    return int(_text(value))
+
+
+def _vehicle_or_none(text: Any) -> VehicleRecord | None:
+    return None if text is None else VehicleRecord.from_json(text)
+
+
+def _request_or_none(text: Any) -> RequestRecord | None:
+    return None if text is None else RequestRecord.from_json(text)

@@ -1,0 +1,209 @@
+"""The checks both stores make, as pure functions: one rule book, two storages.
+
+A store reads what a write touches, asks these functions what to write (they raise if the write
+is refused), then writes it all at once.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+
+from services.ids import RequestId, VehicleId
+from services.state.protocol import (
+    ClockError,
+    IllegalTransition,
+    StaleWrite,
+    UnknownRequest,
+    UnknownVehicle,
+)
+from services.state.records import (
+    LEGAL_TRANSITIONS,
+    RequestRecord,
+    RequestStatus,
+    StatusUpdate,
+    VehicleRecord,
+)
+
+_PROCESS = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+_STREAM_ID = re.compile(r"(\d+)-(\d+)")
+MAX_CLIENT_ID_CHARS = 256
+START_CURSOR = "0-0"
+
+
+def check_process(process: str) -> str:
+    if not isinstance(process, str) or not _PROCESS.fullmatch(process):
+        raise ValueError(f"process={process!r}: use 1-64 of A-Z a-z 0-9 _ . -")
+    return process
+
+
+def check_count(name: str, value: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name}={value!r}: must be an int >= 0")
+    return value
+
+
+def check_ttl(ttl_s: float) -> float:
+    if not (math.isfinite(ttl_s) and ttl_s >= 0.001):
+        raise ValueError(f"ttl_s={ttl_s!r}: must be a finite number of seconds >= 0.001")
+    return float(ttl_s)
+
+
+def check_new_request(record: RequestRecord) -> None:
+    cid = record.client_request_id
+    if not isinstance(cid, str) or not 0 < len(cid) <= MAX_CLIENT_ID_CHARS:
+        raise ValueError(f"client_request_id={cid!r}: must be 1-{MAX_CLIENT_ID_CHARS} characters")
+    if record.status is not RequestStatus.PENDING:
+        raise ValueError(
+            f"add_request: request {record.id} has status={record.status.value!r}, "
+            "a new request must be 'pending'"
+        )
+    check_count("request_id", int(record.id))
+
+
+def next_clock(current: float | None, now_s: float) -> float | None:
+    """The clock value to write, or None if `now_s` is the current value."""
+    now = float(now_s)
+    if not math.isfinite(now):
+        raise ClockError(f"set_clock: now_s={now_s!r} is not finite")
+    if current is not None and now < current:
+        raise ClockError(f"set_clock: now_s={now!r} is before the clock {current!r}")
+    return None if current == now else now
+
+
+def next_ack(process: str, current: int | None, tick: int) -> int | None:
+    """The tick to write, or None if `tick` is already acknowledged."""
+    check_count("tick", tick)
+    if current is not None and tick < current:
+        raise ClockError(f"ack_tick: process {process!r} tick={tick} is below its ack {current}")
+    return None if current == tick else tick
+
+
+def orders_stream_id(tick: int) -> str:
+    return f"{check_count('tick', tick)}-1"
+
+
+def parse_stream_id(stream_id: str) -> tuple[int, int]:
+    m = _STREAM_ID.fullmatch(stream_id) if isinstance(stream_id, str) else None
+    if m is None:
+        raise ValueError(f"stream_id={stream_id!r}: expected '<int>-<int>' such as '15-1'")
+    return int(m.group(1)), int(m.group(2))
+
+
+def check_push_tick(tick: int, last_tick: int | None) -> None:
+    if last_tick is not None and tick < last_tick:
+        raise ClockError(f"push_orders: tick={tick} is below the last tick pushed, {last_tick}")
+
+
+def apply_update(
+    record: RequestRecord,
+    update: StatusUpdate,
+    *,
+    vehicle_known: Callable[[VehicleId], bool],
+) -> RequestRecord | None:
+    """`record` after `update`, or None if the record has made that change already."""
+    to = RequestStatus(update.status)
+    at_s = float(update.at_s)
+    if not math.isfinite(at_s):
+        raise ValueError(f"request {record.id}: at_s={update.at_s!r} is not finite")
+    vehicle_id: VehicleId | None
+    eta: float | None
+    if to is RequestStatus.ASSIGNED:
+        if update.vehicle_id is None:
+            raise ValueError(f"request {record.id}: status 'assigned' needs a vehicle_id")
+        vehicle_id = VehicleId(int(update.vehicle_id))
+        eta = None if update.pickup_eta_s is None else float(update.pickup_eta_s)
+    else:
+        if update.pickup_eta_s is not None:
+            raise ValueError(
+                f"request {record.id}: pickup_eta_s={update.pickup_eta_s!r} is only for 'assigned'"
+            )
+        if update.vehicle_id is not None and update.vehicle_id != record.vehicle_id:
+            raise IllegalTransition(
+                record.id,
+                record.status,
+                to,
+                f"vehicle_id={update.vehicle_id}, the request is with vehicle {record.vehicle_id}",
+            )
+        vehicle_id, eta = record.vehicle_id, record.pickup_eta_s
+    if to is record.status and vehicle_id == record.vehicle_id and eta == record.pickup_eta_s:
+        return None  # a retried update: the first one stands
+    if to not in LEGAL_TRANSITIONS[record.status]:
+        raise IllegalTransition(record.id, record.status, to)
+    if vehicle_id is not None and to is RequestStatus.ASSIGNED and not vehicle_known(vehicle_id):
+        raise UnknownVehicle(vehicle_id, f"request {record.id} assigned to ")
+    return replace(
+        record,
+        status=to,
+        vehicle_id=vehicle_id,
+        pickup_eta_s=eta,
+        history=(*record.history, (to, at_s)),
+    )
+
+
+def next_revision(
+    stored: VehicleRecord | None, record: VehicleRecord, *, create: bool, context: str = ""
+) -> VehicleRecord:
+    """`record` as it is to be written (revision + 1), or `StaleWrite` / `UnknownVehicle`."""
+    if stored is None:
+        if not create or record.revision != 0:
+            raise UnknownVehicle(record.id, context)
+        return replace(record, revision=1)
+    if record.revision != stored.revision:
+        raise StaleWrite(record.id, record.revision, stored.revision)
+    return replace(record, revision=stored.revision + 1)
+
+
+@dataclass(frozen=True, slots=True)
+class BatchPlan:
+    vehicles: tuple[VehicleRecord, ...]
+    """Vehicle records to write (revisions set), in id order."""
+    requests: tuple[tuple[RequestStatus, RequestRecord], ...]
+    """(stored status, record to write) of every request that changes, in id order."""
+
+
+def batch_keys(
+    vehicles: Sequence[VehicleRecord], requests: Sequence[StatusUpdate]
+) -> tuple[list[VehicleId], list[RequestId]]:
+    """Sorted ids of the vehicles a batch writes or assigns to, and of the requests it changes."""
+    vehicle_ids = {v.id for v in vehicles}
+    vehicle_ids |= {u.vehicle_id for u in requests if u.vehicle_id is not None}
+    return sorted(vehicle_ids), sorted({u.request_id for u in requests})
+
+
+def plan_batch(
+    stored_vehicles: Mapping[VehicleId, VehicleRecord | None],
+    stored_requests: Mapping[RequestId, RequestRecord | None],
+    vehicles: Sequence[VehicleRecord],
+    requests: Sequence[StatusUpdate],
+) -> BatchPlan:
+    """What a batch writes, given the stored records of every id in `batch_keys`."""
+    seen: set[VehicleId] = set()
+    for v in vehicles:
+        if v.id in seen:
+            raise ValueError(f"commit_batch: vehicle_id={v.id} appears twice")
+        seen.add(v.id)
+    new_vehicles = tuple(
+        next_revision(stored_vehicles.get(v.id), v, create=False, context="commit_batch: ")
+        for v in sorted(vehicles, key=lambda v: v.id)
+    )
+
+    def known(vid: VehicleId) -> bool:
+        return stored_vehicles.get(vid) is not None
+
+    current: dict[RequestId, RequestRecord] = {}
+    for u in requests:
+        record = current.get(u.request_id) or stored_requests.get(u.request_id)
+        if record is None:
+            raise UnknownRequest(u.request_id, "commit_batch: ")
+        new = apply_update(record, u, vehicle_known=known)
+        if new is not None:
+            current[u.request_id] = new
+    changed = []
+    for rid in sorted(current):
+        stored = stored_requests[rid]
+        assert stored is not None
+        changed.append((stored.status, current[rid]))
+    return BatchPlan(new_vehicles, tuple(changed))

@@ -1,0 +1,400 @@
+"""The FleetStore contract, run against the memory store and a Redis store on a real server."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+from conftest import StoreCase
+from fleet_records import (
+    AWKWARD_S,
+    S,
+    add,
+    assign,
+    new_record,
+    request,
+    to,
+    vehicle,
+    with_schedule,
+)
+
+from repositioner.base import RepositionOrder
+from services.domain import Stop, StopKind, VehiclePlan
+from services.ids import NodeId, RequestId, VehicleId
+from services.state.protocol import (
+    ClockError,
+    DuplicateRequest,
+    FleetStore,
+    IllegalTransition,
+    StaleWrite,
+    UnknownRequest,
+    UnknownVehicle,
+)
+from services.state.records import (
+    OrderBatch,
+    OrderRecord,
+    RequestRecord,
+    StatusUpdate,
+    VehicleRecord,
+)
+
+# -- requests ------------------------------------------------------------------------------------
+
+
+def test_add_request_is_idempotent_on_client_request_id(store: FleetStore) -> None:
+    first = add(store, "trip-17")
+    again, created = store.add_request(new_record(store.next_request_id(), "trip-17", 999.0))
+    assert (again, created) == (first, False)
+    assert store.requests(S.PENDING) == [first]
+    with pytest.raises(UnknownRequest, match="unknown request_id=1"):
+        store.get_request(RequestId(1))
+    # the first answer stands even after the request moved on
+    store.upsert_vehicle(vehicle(0))
+    assigned = store.set_request_status(assign(0, 0))
+    assert store.add_request(new_record(store.next_request_id(), "trip-17")) == (assigned, False)
+
+
+def test_add_request_refuses_a_stored_id_and_non_pending(store: FleetStore) -> None:
+    add(store, "a")
+    with pytest.raises(DuplicateRequest, match="request_id=0 is already stored"):
+        store.add_request(new_record(0, "b"))
+    with pytest.raises(ValueError, match="status='assigned', a new request must be 'pending'"):
+        store.add_request(replace(new_record(5, "c"), status=S.ASSIGNED))
+    with pytest.raises(ValueError, match="client_request_id=''"):
+        store.add_request(new_record(6, ""))
+    assert [r.client_request_id for r in store.requests(S.PENDING)] == ["a"]
+
+
+def test_request_ids_are_monotone_across_a_restart(case: StoreCase) -> None:
+    ids = [case.store.next_request_id() for _ in range(3)]
+    ids += [case.reopen().next_request_id() for _ in range(2)]
+    assert ids == [0, 1, 2, 3, 4]
+
+
+def test_lifecycle_history_and_status_index(store: FleetStore) -> None:
+    store.upsert_vehicle(vehicle(0))
+    r0, r1, r2 = (add(store, f"c{i}", time_s=100.0 + i) for i in range(3))
+    assert [r.id for r in store.requests(S.PENDING)] == [0, 1, 2]
+    a = store.set_request_status(assign(1, 0, at_s=120.0, eta_s=AWKWARD_S))
+    assert (a.status, a.vehicle_id, a.pickup_eta_s) == (S.ASSIGNED, 0, AWKWARD_S)
+    store.set_request_status(to(2, S.REJECTED, 120.0))
+    store.set_request_status(to(1, S.PICKED_UP, 180.5))
+    done = store.set_request_status(to(1, S.DELIVERED, 400.25))
+    assert done.history == (
+        (S.PENDING, 101.0),
+        (S.ASSIGNED, 120.0),
+        (S.PICKED_UP, 180.5),
+        (S.DELIVERED, 400.25),
+    )
+    assert (done.entered_s(S.PICKED_UP), done.vehicle_id) == (180.5, 0)
+    assert store.get_request(RequestId(1)) == done
+    assert [r.id for r in store.requests(S.PENDING)] == [0]
+    assert [r.id for r in store.requests(S.DELIVERED)] == [1]
+    assert [r.id for r in store.requests(S.REJECTED)] == [2]
+    assert store.requests(S.ASSIGNED) == []
+
+
+@pytest.mark.parametrize(
+    ("path", "bad", "message"),
+    [
+        (
+            [assign(0, 0), to(0, S.PICKED_UP, 150.0)],
+            to(0, S.CANCELLED, 160.0),
+            "request 0: illegal transition picked_up -> cancelled",
+        ),
+        (
+            [to(0, S.REJECTED, 120.0)],
+            assign(0, 0),
+            "request 0: illegal transition rejected -> assigned",
+        ),
+        ([], to(0, S.PICKED_UP, 150.0), "request 0: illegal transition pending -> picked_up"),
+        (
+            [assign(0, 0), to(0, S.PICKED_UP, 150.0), to(0, S.DELIVERED, 300.0)],
+            to(0, S.CANCELLED, 310.0),
+            "request 0: illegal transition delivered -> cancelled",
+        ),
+        (
+            [assign(0, 0)],
+            StatusUpdate(RequestId(0), S.PICKED_UP, 150.0, VehicleId(1)),
+            "assigned -> picked_up: vehicle_id=1, the request is with vehicle 0",
+        ),
+    ],
+)
+def test_illegal_transitions_are_refused_by_name(
+    store: FleetStore, path: list[StatusUpdate], bad: StatusUpdate, message: str
+) -> None:
+    store.upsert_vehicle(vehicle(0))
+    store.upsert_vehicle(vehicle(1))
+    add(store, "c0")
+    for update in path:
+        store.set_request_status(update)
+    before = store.get_request(RequestId(0))
+    with pytest.raises(IllegalTransition, match=message) as err:
+        store.set_request_status(bad)
+    assert (err.value.request_id, err.value.to_status) == (0, bad.status)
+    assert store.get_request(RequestId(0)) == before
+
+
+def test_a_repeated_update_is_a_no_op_and_reassignment_is_allowed(store: FleetStore) -> None:
+    store.upsert_vehicle(vehicle(0))
+    store.upsert_vehicle(vehicle(1))
+    add(store, "c0")
+    first = store.set_request_status(assign(0, 0, at_s=120.0))
+    assert store.set_request_status(assign(0, 0, at_s=180.0)) == first
+    moved = store.set_request_status(assign(0, 1, at_s=180.0, eta_s=240.0))
+    assert (moved.vehicle_id, moved.pickup_eta_s, moved.history[-1]) == (
+        1,
+        240.0,
+        (S.ASSIGNED, 180.0),
+    )
+
+
+def test_unknown_ids(store: FleetStore) -> None:
+    add(store, "c0")
+    with pytest.raises(UnknownVehicle, match="request 0 assigned to unknown vehicle_id=7"):
+        store.set_request_status(assign(0, 7))
+    with pytest.raises(UnknownRequest, match="unknown request_id=9"):
+        store.set_request_status(to(9, S.CANCELLED, 1.0))
+    with pytest.raises(UnknownVehicle, match="unknown vehicle_id=3"):
+        store.get_vehicle(VehicleId(3))
+    with pytest.raises(KeyError):  # both are KeyErrors too
+        store.get_request(RequestId(9))
+    assert store.get_request(RequestId(0)).status is S.PENDING
+
+
+# -- vehicles ------------------------------------------------------------------------------------
+
+
+def test_vehicles_by_revision_in_id_order(store: FleetStore) -> None:
+    for vid in (2, 0, 1):
+        assert store.upsert_vehicle(vehicle(vid)).revision == 1
+    assert [v.id for v in store.vehicles()] == [0, 1, 2]
+    with pytest.raises(
+        StaleWrite, match="vehicle 1: revision=0 is stale, the store holds revision 1"
+    ):
+        store.upsert_vehicle(vehicle(1, node=5))
+    moved = store.upsert_vehicle(
+        replace(store.get_vehicle(VehicleId(1)), repositioning=(NodeId(7), 99.5))
+    )
+    assert (moved.revision, moved.repositioning, moved.is_idle) == (2, (7, 99.5), False)
+    with pytest.raises(UnknownVehicle, match="unknown vehicle_id=9"):
+        store.upsert_vehicle(replace(vehicle(9), revision=4))
+    assert store.get_vehicle(VehicleId(1)) == moved
+
+
+# -- batches -------------------------------------------------------------------------------------
+
+
+def _fleet(store: FleetStore) -> tuple[VehicleRecord, VehicleRecord]:
+    v0, v1 = store.upsert_vehicle(vehicle(0)), store.upsert_vehicle(vehicle(1, node=3))
+    for cid in ("c0", "c1", "c2"):
+        add(store, cid)
+    return v0, v1
+
+
+def _state(store: FleetStore) -> tuple[object, ...]:
+    return (store.vehicles(), *(store.requests(s) for s in S))
+
+
+def test_commit_batch_writes_everything(store: FleetStore) -> None:
+    v0, v1 = _fleet(store)
+    planned = with_schedule(v0, 0)
+    updates = [assign(0, 0), to(1, S.REJECTED, 120.0), assign(2, 1), assign(2, 0, eta_s=300.0)]
+    assert store.commit_batch(0, vehicles=[planned], requests=updates) is True
+    assert store.get_vehicle(VehicleId(0)) == replace(planned, revision=2)
+    assert store.get_vehicle(VehicleId(1)) == v1
+    assert [(r.id, r.vehicle_id) for r in store.requests(S.ASSIGNED)] == [(0, 0), (2, 0)]
+    assert [r.id for r in store.requests(S.REJECTED)] == [1]
+    assert store.get_request(RequestId(2)).history[1:] == ((S.ASSIGNED, 120.0),) * 2
+
+
+def test_commit_batch_is_idempotent_per_batch_number(store: FleetStore) -> None:
+    v0, _ = _fleet(store)
+    assert store.commit_batch(3, vehicles=[with_schedule(v0, 0)], requests=[assign(0, 0)])
+    after = _state(store)
+    # a retry, even a stale or different one, changes nothing
+    assert store.commit_batch(3, vehicles=[with_schedule(v0, 1)], requests=[assign(1, 0)]) is False
+    assert store.commit_batch(3) is False
+    assert _state(store) == after
+    assert store.commit_batch(4) is True
+
+
+@pytest.mark.parametrize(
+    ("requests", "error", "message"),
+    [
+        (
+            [assign(0, 0), assign(1, 99)],
+            UnknownVehicle,
+            "request 1 assigned to unknown vehicle_id=99",
+        ),
+        (
+            [assign(0, 0), to(7, S.REJECTED, 1.0)],
+            UnknownRequest,
+            "commit_batch: unknown request_id=7",
+        ),
+        (
+            [assign(0, 0), to(1, S.DELIVERED, 1.0)],
+            IllegalTransition,
+            "request 1: illegal transition pending -> delivered",
+        ),
+    ],
+)
+def test_a_refused_batch_writes_nothing(
+    store: FleetStore, requests: list[StatusUpdate], error: type[Exception], message: str
+) -> None:
+    v0, _ = _fleet(store)
+    before = _state(store)
+    with pytest.raises(error, match=message):
+        store.commit_batch(0, vehicles=[with_schedule(v0, 0)], requests=requests)
+    assert _state(store) == before
+    assert store.commit_batch(0, vehicles=[with_schedule(v0, 0)], requests=[assign(0, 0)])
+
+
+def test_a_batch_with_an_unknown_or_stale_vehicle_writes_nothing(store: FleetStore) -> None:
+    v0, v1 = _fleet(store)
+    before = _state(store)
+    with pytest.raises(UnknownVehicle, match="commit_batch: unknown vehicle_id=5"):
+        store.commit_batch(0, vehicles=[with_schedule(v0, 0), vehicle(5)], requests=[assign(0, 0)])
+    assert _state(store) == before
+    # a pick-up reported while the batch was planned: the batch's copy of vehicle 1 is stale
+    reported = store.upsert_vehicle(replace(v1, plan=replace(v1.plan, node=NodeId(4))))
+    with pytest.raises(StaleWrite, match="vehicle 1: revision=1 is stale"):
+        store.commit_batch(0, vehicles=[with_schedule(v0, 0), with_schedule(v1, 1)])
+    assert store.get_vehicle(VehicleId(1)) == reported
+    assert store.get_vehicle(VehicleId(0)) == v0
+    with pytest.raises(ValueError, match="vehicle_id=0 appears twice"):
+        store.commit_batch(0, vehicles=[v0, v0])
+
+
+# -- clock and lockstep --------------------------------------------------------------------------
+
+
+def test_clock_is_monotone(case: StoreCase) -> None:
+    store = case.store
+    assert store.get_clock() is None
+    store.set_clock(AWKWARD_S)
+    store.set_clock(60.0)
+    store.set_clock(60.0)  # a retried step
+    with pytest.raises(ClockError, match=r"now_s=59\.5 is before the clock 60\.0"):
+        store.set_clock(59.5)
+    with pytest.raises(ClockError, match="now_s=inf is not finite"):
+        store.set_clock(float("inf"))
+    assert case.reopen().get_clock() == 60.0
+    case.reopen().set_clock(18000.0 + AWKWARD_S)
+    assert store.get_clock() == 18000.0 + AWKWARD_S
+
+
+def test_tick_acks(case: StoreCase) -> None:
+    store = case.store
+    assert store.acked_tick("repositioner") is None
+    store.ack_tick("repositioner", 0)
+    store.ack_tick("repositioner", 1)
+    store.ack_tick("repositioner", 1)
+    store.ack_tick("dispatcher", 15)
+    with pytest.raises(ClockError, match="process 'repositioner' tick=0 is below its ack 1"):
+        store.ack_tick("repositioner", 0)
+    with pytest.raises(ValueError, match="tick=-1"):
+        store.ack_tick("dispatcher", -1)
+    with pytest.raises(ValueError, match="process='two words'"):
+        store.ack_tick("two words", 1)
+    restarted = case.reopen()
+    assert (restarted.acked_tick("repositioner"), restarted.acked_tick("dispatcher")) == (1, 15)
+
+
+# -- repositioning orders ------------------------------------------------------------------------
+
+
+def test_orders_stream_resumes_after_a_restart(case: StoreCase) -> None:
+    store = case.store
+    orders = [RepositionOrder(VehicleId(0), NodeId(7)), RepositionOrder(VehicleId(3), NodeId(2))]
+    assert store.push_orders(0, orders) is True
+    assert store.push_orders(1, []) is True
+    assert store.push_orders(0, []) is False  # a repositioner that restarted mid-tick
+    first, second = store.read_orders()
+    assert first == OrderBatch(
+        "0-1", 0, (OrderRecord(VehicleId(0), NodeId(7)), OrderRecord(VehicleId(3), NodeId(2)))
+    )
+    assert second == OrderBatch("1-1", 1, ())
+    store.ack_orders(first.stream_id)
+
+    restarted = case.reopen()  # a dispatcher that crashed after applying tick 0
+    assert restarted.orders_cursor() == "0-1"
+    assert restarted.read_orders() == [second]
+    restarted.ack_orders("1-1")
+    restarted.ack_orders("0-1")  # an old ack does not move the position back
+    assert restarted.read_orders() == []
+    assert restarted.read_orders(after_id="0-0") == [first, second]
+    assert restarted.push_orders(2, orders[:1]) is True
+    assert [b.tick for b in case.reopen().read_orders()] == [2]
+
+
+def test_orders_stream_refuses_old_ticks_and_unknown_ids(store: FleetStore) -> None:
+    store.push_orders(5, [])
+    with pytest.raises(ClockError, match="tick=3 is below the last tick pushed, 5"):
+        store.push_orders(3, [])
+    with pytest.raises(ValueError, match="stream_id='4-1' is not in the orders stream"):
+        store.ack_orders("4-1")
+    with pytest.raises(ValueError, match="stream_id='latest'"):
+        store.read_orders("latest")
+    assert store.orders_cursor() == "0-0"
+    assert [b.tick for b in store.read_orders()] == [5]
+
+
+# -- health --------------------------------------------------------------------------------------
+
+
+def test_heartbeat_expires(case: StoreCase) -> None:
+    store = case.store
+    assert not store.alive("repositioner")
+    assert case.heartbeat_ttl_ms("repositioner") is None
+    store.heartbeat("repositioner", ttl_s=1.0)
+    assert store.alive("repositioner")
+    left_ms = case.heartbeat_ttl_ms("repositioner")
+    assert left_ms is not None and 0 < left_ms <= 1000
+    case.expire_heartbeat("repositioner")
+    assert not store.alive("repositioner")
+    assert not store.alive("dispatcher")
+    store.heartbeat("repositioner", ttl_s=1.0)
+    assert case.reopen().alive("repositioner")
+    with pytest.raises(ValueError, match="ttl_s=0"):
+        store.heartbeat("repositioner", ttl_s=0)
+
+
+# -- exact round trip ----------------------------------------------------------------------------
+
+
+def test_records_round_trip_exactly_through_the_store(case: StoreCase) -> None:
+    store = case.store
+    odd = [AWKWARD_S, 1 / 3, 2**-1074, 1e308, 86399.99999999999, 5e-324 * 3]
+    v = VehicleRecord(
+        VehiclePlan(
+            VehicleId(4),
+            NodeId(11),
+            odd[4],
+            capacity_seats=4,
+            onboard=(RequestId(2), RequestId(10)),
+            ride_deadline_s={RequestId(10): odd[1], RequestId(2): odd[0]},
+            schedule=(Stop(NodeId(3), RequestId(2), StopKind.DROPOFF),),
+        ),
+        repositioning=(NodeId(8), odd[3]),
+    )
+    stored_v = store.upsert_vehicle(v)
+    r = RequestRecord.new(
+        replace(request(0), time_s=odd[2], direct_distance_m=odd[5]),
+        client_request_id="trip/ü:1",
+        at_s=odd[0],
+    )
+    stored_r, _ = store.add_request(r)
+    again = case.reopen()
+    assert again.get_vehicle(VehicleId(4)) == stored_v == replace(v, revision=1)
+    assert again.get_request(RequestId(0)) == stored_r == r
+    got = again.get_vehicle(VehicleId(4)).plan
+    assert [x.hex() for x in got.ride_deadline_s.values()] == [odd[0].hex(), odd[1].hex()]
+    assert list(got.ride_deadline_s) == [2, 10]  # dict order is id order after a round trip
+    assert again.get_request(RequestId(0)).request.time_s.hex() == odd[2].hex()
+
+
+def test_stored_numbers_must_be_finite(store: FleetStore) -> None:
+    with pytest.raises(ValueError, match="time_s=nan: a stored time or distance must be finite"):
+        store.upsert_vehicle(vehicle(0, time_s=float("nan")))
+    assert store.vehicles() == []
