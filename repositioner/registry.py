@@ -14,13 +14,8 @@ def make_repositioner(name: str, **params: Any) -> Repositioner:
     """The repositioner called `name` with keyword options `params`.
 
     ValueError for an unknown name (listing the valid ones) or an unknown option of "none",
-    "react", "qt" or "hor" (listing theirs)."""
+    "react", "qt", "hor" or "sampling" (listing theirs)."""
     key = name.strip().lower()
-    if key == "sampling":
-        # imported here: the sampling engine is heavier and lives in its own modules
-        from repositioner.sampling import SamplingRepositioner
-
-        return SamplingRepositioner(**params)  # type: ignore[no-any-return]
     from repositioner import simple
 
     classes: dict[str, type] = {
@@ -29,6 +24,11 @@ def make_repositioner(name: str, **params: Any) -> Repositioner:
         "qt": simple.QT,
         "hor": simple.Hor,
     }
+    if key == "sampling":
+        # imported here: the sampling engine is heavier and lives in its own modules
+        from repositioner.sampling import SamplingRepositioner
+
+        classes["sampling"] = SamplingRepositioner
     if key not in classes:
         raise ValueError(
             f"unknown repositioner {name!r}; valid names: {', '.join(REPOSITIONER_NAMES)}"

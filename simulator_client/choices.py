@@ -17,18 +17,18 @@ OTHER_TAXI_DAY = "taxi_trips_2022-05-17.csv"
 
 
 def repositioning_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The algorithm's parameters as recorded in kpis.json (not the worker count: the results
+    do not depend on it, so two runs that differ only in it have identical KPIs)."""
     if args.repositioning == "sampling":
-        return {
-            "horizon_s": args.horizon_s,
-            "samples": args.samples,
-            "gamma": args.gamma,
-            "workers": args.workers,
-        }
+        return {"horizon_s": args.horizon_s, "samples": args.samples, "gamma": args.gamma}
     return {}
 
 
 def make_repositioner_for(args: argparse.Namespace) -> Repositioner:
-    return make_repositioner(args.repositioning, **repositioning_params(args))
+    params = repositioning_params(args)
+    if args.repositioning == "sampling":
+        params["workers"] = args.workers
+    return make_repositioner(args.repositioning, **params)
 
 
 def history_trips_path(args: argparse.Namespace) -> Path:

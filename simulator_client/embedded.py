@@ -24,9 +24,9 @@ from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
 from repositioner.base import Context
 from services.domain import Request
 from services.ids import RequestId, VehicleId
+from services.rng import derive_rng
 from simulator_client.events import Assigned, Event, Reassigned, Rejected, RequestReceived
 from simulator_client.kpis import RunResult, compute_kpis, fleet_state_table, zone_table
-from services.rng import derive_rng
 from simulator_client.timefmt import format_hhmm
 from simulator_client.world import World
 
@@ -303,6 +303,8 @@ def _meta(
         forecast_name = "none" if forecast is None else _name_of(forecast)
     if repositioning_params is None and is_dataclass(repositioner):
         repositioning_params = asdict(repositioner)  # type: ignore[arg-type]
+        # an execution detail, not a parameter: results do not depend on the worker count
+        repositioning_params.pop("workers", None)
     return {
         "scenario": scenario.name,
         "fleet": fleet_size,
