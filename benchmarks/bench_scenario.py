@@ -31,7 +31,10 @@ def timed_build(scenario: str, cache: str) -> tuple[float, str]:
     env = dict(os.environ, RIDEPOOL_CACHE_DIR=cache)
     t0 = time.perf_counter()
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, scenario], env=env, check=True, capture_output=True,
+        [sys.executable, "-c", CHILD, scenario],
+        env=env,
+        check=True,
+        capture_output=True,
         text=True,
     ).stdout.split()
     wall = time.perf_counter() - t0
@@ -85,16 +88,20 @@ def main() -> None:
         cold_s, what = timed_build(args.scenario, cache)
         warm = [timed_build(args.scenario, cache)[0] for _ in range(3)]
     ins = insertion_timings(args.scenario, args.insertions, args.seed)
-    print(json.dumps({
-        "scenario": args.scenario,
-        "built": what,
-        "cold_build_s": round(cold_s, 2),
-        "warm_load_s_median": round(float(np.median(warm)), 2),
-        "insertion_4_stops_us_median": round(float(np.median(ins)) * 1e6, 1),
-        "insertion_4_stops_us_p95": round(float(np.percentile(ins, 95)) * 1e6, 1),
-        "insertions": len(ins),
-        "target": {"cold_build_s": 60, "warm_load_s": 2, "insertion_us_median": 50},
-    }))
+    print(
+        json.dumps(
+            {
+                "scenario": args.scenario,
+                "built": what,
+                "cold_build_s": round(cold_s, 2),
+                "warm_load_s_median": round(float(np.median(warm)), 2),
+                "insertion_4_stops_us_median": round(float(np.median(ins)) * 1e6, 1),
+                "insertion_4_stops_us_p95": round(float(np.percentile(ins, 95)) * 1e6, 1),
+                "insertions": len(ins),
+                "target": {"cold_build_s": 60, "warm_load_s": 2, "insertion_us_median": 50},
+            }
+        )
+    )
 
 
 if __name__ == "__main__":
