@@ -19,9 +19,9 @@ from repositioner.base import FleetSnapshot, RepositionOrder
 from services.domain import Request, Schedule, ServiceParams, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
 from services.network import RoadNetwork
+from services.rng import derive_rng
 from services.schedules import Timing
 from simulator_client.events import Event, VehicleState
-from services.rng import derive_rng
 from simulator_client.vehicle import Motion, SimVehicle
 
 
