@@ -266,6 +266,49 @@ def test_a_batch_with_an_unknown_or_stale_vehicle_writes_nothing(store: FleetSto
         store.commit_batch(0, vehicles=[v0, v0])
 
 
+def test_find_request_by_client_request_id(case: StoreCase) -> None:
+    store = case.store
+    assert store.find_request("trip-1") is None
+    first = add(store, "trip-1")
+    assert store.find_request("trip-1") == first
+    store.upsert_vehicle(vehicle(0))
+    moved = store.set_request_status(assign(0, 0))
+    assert case.reopen().find_request("trip-1") == moved
+    assert store.find_request("trip-2") is None
+
+
+def test_commit_updates_writes_everything_or_nothing(store: FleetStore) -> None:
+    v0, v1 = _fleet(store)
+    store.commit_updates()  # nothing to write is fine
+    store.set_request_status(assign(0, 0))
+    before = _state(store)
+    # one refused change (a pick-up by the wrong vehicle) refuses the vehicle write too
+    with pytest.raises(IllegalTransition, match="vehicle_id=1, the request is with vehicle 0"):
+        store.commit_updates(
+            vehicles=[with_schedule(v0, 0)],
+            requests=[StatusUpdate(RequestId(0), S.PICKED_UP, 150.0, VehicleId(1))],
+        )
+    with pytest.raises(UnknownRequest, match="commit_updates: unknown request_id=9"):
+        store.commit_updates(vehicles=[with_schedule(v0, 0)], requests=[to(9, S.CANCELLED, 1.0)])
+    with pytest.raises(UnknownVehicle, match="commit_updates: unknown vehicle_id=5"):
+        store.commit_updates(vehicles=[vehicle(5)])
+    with pytest.raises(ValueError, match="commit_updates: vehicle_id=0 appears twice"):
+        store.commit_updates(vehicles=[v0, v0])
+    assert _state(store) == before
+    store.commit_updates(
+        vehicles=[with_schedule(v0, 0), replace(v1, repositioning=(NodeId(2), 99.0))],
+        requests=[to(0, S.PICKED_UP, 150.0), to(1, S.CANCELLED, 151.0)],
+    )
+    assert store.get_vehicle(VehicleId(0)) == replace(with_schedule(v0, 0), revision=2)
+    assert store.get_vehicle(VehicleId(1)).repositioning == (2, 99.0)
+    assert [r.id for r in store.requests(S.PICKED_UP)] == [0]
+    assert [r.id for r in store.requests(S.CANCELLED)] == [1]
+    # no batch number: the same (now stale) write is refused by the revision, not ignored
+    with pytest.raises(StaleWrite, match="vehicle 0: revision=1 is stale"):
+        store.commit_updates(vehicles=[with_schedule(v0, 0)])
+    assert store.commit_batch(0) is True  # commit_updates did not take a batch number
+
+
 # -- clock and lockstep --------------------------------------------------------------------------
 
 

@@ -85,6 +85,11 @@ class MemoryFleetStore:
         with self._lock:
             return [r for _, r in sorted(self._requests.items()) if r.status is status]
 
+    def find_request(self, client_request_id: str) -> RequestRecord | None:
+        with self._lock:
+            rid = self._by_client.get(client_request_id)
+            return None if rid is None else self._requests[rid]
+
     # -- vehicles --------------------------------------------------------------------------------
 
     def upsert_vehicle(self, record: VehicleRecord) -> VehicleRecord:
@@ -119,22 +124,37 @@ class MemoryFleetStore:
         with self._lock:
             if batch_no in self._batches:
                 return False
-            vehicle_ids, request_ids = rules.batch_keys(vehicles, requests)
-            plan = rules.plan_batch(
-                {vid: self._vehicles.get(vid) for vid in vehicle_ids},
-                {rid: self._requests.get(rid) for rid in request_ids},
-                vehicles,
-                requests,
-            )
-            new_vehicles = [_normalized_vehicle(v) for v in plan.vehicles]
-            new_requests = [_normalized_request(r) for _, r in plan.requests]
-            # every check passed: from here on nothing raises
-            for v in new_vehicles:
-                self._vehicles[v.id] = v
-            for r in new_requests:
-                self._requests[r.id] = r
+            self._commit(vehicles, requests, "commit_batch: ")
             self._batches.add(batch_no)
             return True
+
+    def commit_updates(
+        self,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        requests: Sequence[StatusUpdate] = (),
+    ) -> None:
+        with self._lock:
+            self._commit(vehicles, requests, "commit_updates: ")
+
+    def _commit(
+        self, vehicles: Sequence[VehicleRecord], requests: Sequence[StatusUpdate], context: str
+    ) -> None:
+        vehicle_ids, request_ids = rules.batch_keys(vehicles, requests)
+        plan = rules.plan_batch(
+            {vid: self._vehicles.get(vid) for vid in vehicle_ids},
+            {rid: self._requests.get(rid) for rid in request_ids},
+            vehicles,
+            requests,
+            context=context,
+        )
+        new_vehicles = [_normalized_vehicle(v) for v in plan.vehicles]
+        new_requests = [_normalized_request(r) for _, r in plan.requests]
+        # every check passed: from here on nothing raises
+        for v in new_vehicles:
+            self._vehicles[v.id] = v
+        for r in new_requests:
+            self._requests[r.id] = r
 
     # -- clock and lockstep ----------------------------------------------------------------------
 

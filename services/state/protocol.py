@@ -152,6 +152,10 @@ class FleetStore(Protocol):
         """Every request in `status`, in id order."""
         ...
 
+    def find_request(self, client_request_id: str) -> RequestRecord | None:
+        """The request stored under `client_request_id`, None if there is none."""
+        ...
+
     # -- vehicles --------------------------------------------------------------------------------
 
     def upsert_vehicle(self, record: VehicleRecord) -> VehicleRecord:
@@ -186,6 +190,20 @@ class FleetStore(Protocol):
         its stored revision (`UnknownVehicle`, `StaleWrite`), each request must exist and make a
         legal change (`UnknownRequest`, `IllegalTransition`); updates of one request apply in
         order. A vehicle may appear once.
+        """
+        ...
+
+    def commit_updates(
+        self,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        requests: Sequence[StatusUpdate] = (),
+    ) -> None:
+        """Write vehicle updates and status changes all together, or nothing.
+
+        The checks of `commit_batch` without a batch number: for the writes outside a batch
+        (vehicle events, a cancellation, repositioning orders), which the revisions and the
+        status rules already make safe to retry.
         """
         ...
 

@@ -183,6 +183,16 @@ class RedisFleetStore:
         # a record that changed status between ZRANGE and EXEC is no longer in `status`
         return [r for r in records if r.status is status]
 
+    @_backend
+    def find_request(self, client_request_id: str) -> RequestRecord | None:
+        rid = self._r.get(self.keys.client(client_request_id))
+        if rid is None:
+            return None
+        text = self._r.hget(self.keys.request(_int(rid)), "json")
+        if text is None:
+            raise StoreError(f"client_request_id={client_request_id!r}: request {_text(rid)} lost")
+        return RequestRecord.from_json(text)
+
     def _queue_request(
         self, p: Pipeline, record: RequestRecord, text: str, old: RequestStatus | None
     ) -> None:
@@ -242,23 +252,44 @@ class RedisFleetStore:
         requests: Sequence[StatusUpdate] = (),
     ) -> bool:
         rules.check_count("batch_no", batch_no)
+        return self._commit(self.keys.batch(batch_no), vehicles, requests, "commit_batch")
+
+    @_backend
+    def commit_updates(
+        self,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        requests: Sequence[StatusUpdate] = (),
+    ) -> None:
+        if vehicles or requests:  # WATCH needs a key
+            self._commit(None, vehicles, requests, "commit_updates")
+
+    def _commit(
+        self,
+        batch_key: str | None,
+        vehicles: Sequence[VehicleRecord],
+        requests: Sequence[StatusUpdate],
+        what: str,
+    ) -> bool:
+        """One atomic write of vehicles and status changes; with `batch_key`, once only."""
         keys = self.keys
         vehicle_ids, request_ids = rules.batch_keys(vehicles, requests)
-        batch_key = keys.batch(batch_no)
         vehicle_keys = [keys.vehicle(v) for v in vehicle_ids]
         request_keys = [keys.request(r) for r in request_ids]
+        batch_watch = [] if batch_key is None else [batch_key]
 
         def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
             # read after WATCH (one round trip on another connection): a change after the
             # WATCH still aborts our EXEC
             with self._r.pipeline(transaction=False) as reads:
-                reads.exists(batch_key)
+                for key in batch_watch:
+                    reads.exists(key)
                 for key in request_keys:
                     reads.hget(key, "json")
                 if vehicle_keys:
                     reads.mget(vehicle_keys)
-                done, *results = reads.execute()
-            if done:
+                results = reads.execute()
+            if batch_watch and results.pop(0):
                 return False, None
             vehicle_texts = results.pop() if vehicle_keys else []
             plan = rules.plan_batch(
@@ -266,6 +297,7 @@ class RedisFleetStore:
                 dict(zip(request_ids, map(_request_or_none, results), strict=True)),
                 vehicles,
                 requests,
+                context=f"{what}: ",
             )
             vehicle_writes = [(keys.vehicle(v.id), v.to_json()) for v in plan.vehicles]
             request_writes = [(r, r.to_json(), old) for old, r in plan.requests]
@@ -275,11 +307,12 @@ class RedisFleetStore:
                     p.set(key, text)
                 for record, text, old in request_writes:
                     self._queue_request(p, record, text, old)
-                p.set(batch_key, "1")
+                for key in batch_watch:
+                    p.set(key, "1")
 
             return True, write
 
-        return self._atomic("commit_batch", [batch_key, *vehicle_keys, *request_keys], body)
+        return self._atomic(what, [*batch_watch, *vehicle_keys, *request_keys], body)
 
     # -- clock and lockstep ----------------------------------------------------------------------
 

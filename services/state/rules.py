@@ -178,15 +178,20 @@ def plan_batch(
     stored_requests: Mapping[RequestId, RequestRecord | None],
     vehicles: Sequence[VehicleRecord],
     requests: Sequence[StatusUpdate],
+    *,
+    context: str = "commit_batch: ",
 ) -> BatchPlan:
-    """What a batch writes, given the stored records of every id in `batch_keys`."""
+    """What a batch writes, given the stored records of every id in `batch_keys`.
+
+    `context` starts the messages (the store method that writes: commit_batch, commit_updates).
+    """
     seen: set[VehicleId] = set()
     for v in vehicles:
         if v.id in seen:
-            raise ValueError(f"commit_batch: vehicle_id={v.id} appears twice")
+            raise ValueError(f"{context}vehicle_id={v.id} appears twice")
         seen.add(v.id)
     new_vehicles = tuple(
-        next_revision(stored_vehicles.get(v.id), v, create=False, context="commit_batch: ")
+        next_revision(stored_vehicles.get(v.id), v, create=False, context=context)
         for v in sorted(vehicles, key=lambda v: v.id)
     )
 
@@ -197,7 +202,7 @@ def plan_batch(
     for u in requests:
         record = current.get(u.request_id) or stored_requests.get(u.request_id)
         if record is None:
-            raise UnknownRequest(u.request_id, "commit_batch: ")
+            raise UnknownRequest(u.request_id, context)
         new = apply_update(record, u, vehicle_known=known)
         if new is not None:
             current[u.request_id] = new

@@ -1,0 +1,93 @@
+"""`ridepool dispatcher`: the dispatcher's REST API under uvicorn, on a Redis fleet store.
+
+Options given on the command line win; the others come from `RIDEPOOL_DISPATCHER_*` (see
+`DispatcherSettings`), then the defaults. The scenario options are `ridepool simulate`'s.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+_SCENARIO_DESTS = ("scenario", "demand", "seed")
+"""Scenario options with a parser default; reset to None so the environment can give them."""
+
+
+def add_dispatcher_parser(sub: Any) -> None:
+    from simulator_client.cli import add_scenario_options
+
+    p = sub.add_parser(
+        "dispatcher",
+        help="run the dispatcher's REST API (batches every 60 s of the clock)",
+        description="Serve the dispatcher's REST API (docs/SERVICES.md) with uvicorn, keeping "
+        "the fleet state in Redis under ridepool:<run>. In replay mode (default) the client "
+        "drives the clock with POST /clock; in live mode batches follow the wall clock.",
+    )
+    add_scenario_options(p)
+    p.set_defaults(**dict.fromkeys(_SCENARIO_DESTS))
+    g = p.add_argument_group("dispatcher")
+    g.add_argument("--host", default="127.0.0.1", help="bind address (127.0.0.1)")
+    g.add_argument("--port", type=int, default=8000, help="port (8000)")
+    g.add_argument("--redis-url", default=None, help="Redis server (redis://127.0.0.1:6379/0)")
+    g.add_argument("--run", default=None, help="run name: keys under ridepool:<run> (default)")
+    g.add_argument("--start", default=None, help="slice start, e.g. 7h (default 0h)")
+    g.add_argument("--end", default=None, help="slice end, e.g. 9h (24h; fleetpy-example 2h)")
+    g.add_argument("--clock", choices=("replay", "live"), default=None, help="replay (default)")
+    g.add_argument("--assignment", choices=("v2rb", "insertion"), default=None, help="v2rb")
+    g.add_argument(
+        "--no-repositioning",
+        dest="repositioning",
+        action="store_const",
+        const=False,
+        default=None,
+        help="do not wait for a repositioner at the 900 s ticks",
+    )
+    g.add_argument("--repositioning-interval-s", type=float, default=None, help="900")
+    g.add_argument(
+        "--ack-timeout-s",
+        type=float,
+        default=None,
+        help="how long POST /clock waits for the repositioner at a tick (120 s)",
+    )
+    g.add_argument("--log-level", default="info", help="uvicorn log level (info)")
+    p.set_defaults(func=cmd_dispatcher)
+
+
+def settings_from_args(args: argparse.Namespace) -> Any:
+    """`DispatcherSettings` of the options given (None: not given), over the environment."""
+    from dispatcher.api.settings import DispatcherSettings
+    from simulator_client.timefmt import parse_time_s
+
+    given: dict[str, Any] = {
+        "redis_url": args.redis_url,
+        "run": args.run,
+        "scenario": args.scenario,
+        "trips": args.trips,
+        "graphml": args.graphml,
+        "demand": args.demand,
+        "date": args.date,
+        "subsample": args.subsample,
+        "time_factor": args.time_factor,
+        "seed": args.seed,
+        "start_s": None if args.start is None else parse_time_s(args.start),
+        "end_s": None if args.end is None else parse_time_s(args.end),
+        "clock": args.clock,
+        "assignment": args.assignment,
+        "repositioning": args.repositioning,
+        "repositioning_interval_s": args.repositioning_interval_s,
+        "ack_timeout_s": args.ack_timeout_s,
+    }
+    settings = DispatcherSettings(**{k: v for k, v in given.items() if v is not None})
+    if settings.slice_end_s <= settings.start_s:
+        raise ValueError(f"--end {args.end} must be after --start {args.start}")
+    return settings
+
+
+def cmd_dispatcher(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from dispatcher.api.app import create_app
+
+    settings = settings_from_args(args)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+    return 0

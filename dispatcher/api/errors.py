@@ -1,0 +1,112 @@
+"""Every refused call answers JSON `{"detail": "<field>=<value>: <why>"}` with one status.
+
+FastAPI's own 422 (a body or path that does not parse) is rewritten to the same shape, naming
+each field and the value given, with the single errors under "errors". The service's and the
+store's exceptions map to statuses here; anything else is a bug and stays a 500.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from dispatcher.service import AckTimeout, BadInput, Conflict, NotFound
+from services.state.protocol import (
+    BackendError,
+    ClockError,
+    DuplicateRequest,
+    IllegalTransition,
+    StaleWrite,
+    UnknownRequest,
+    UnknownVehicle,
+    WriteConflict,
+)
+
+log = logging.getLogger(__name__)
+
+
+class NotReady(Exception):
+    """The app has no dispatcher yet (its lifespan has not finished loading)."""
+
+
+STATUS: tuple[tuple[type[Exception], int], ...] = (
+    (BadInput, 422),
+    (ClockError, 422),
+    (NotFound, 404),
+    (UnknownRequest, 404),
+    (UnknownVehicle, 404),
+    (Conflict, 409),
+    (IllegalTransition, 409),
+    (StaleWrite, 409),
+    (DuplicateRequest, 409),
+    (AckTimeout, 504),
+    (WriteConflict, 503),
+    (BackendError, 503),
+    (NotReady, 503),
+)
+_TAGS = {"position", "picked_up", "dropped_off", "repositioning_ended"}
+"""Discriminator values pydantic puts in an error's location (dropped from field names)."""
+MAX_VALUE_CHARS = 80
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
+    for exc_type, status in STATUS:
+        app.add_exception_handler(exc_type, _handler(status))
+
+
+def _handler(status: int) -> Any:
+    async def handle(request: Request, exc: Exception) -> JSONResponse:
+        if status >= 500:
+            log.warning("%s %s: %s", request.method, request.url.path, exc)
+        return JSONResponse({"detail": str(exc)}, status_code=status)
+
+    return handle
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    errors = [describe(e) for e in exc.errors()]
+    detail = "; ".join(e["message"] for e in errors)
+    return JSONResponse({"detail": detail, "errors": errors}, status_code=422)
+
+
+def describe(error: Any) -> dict[str, Any]:
+    """One pydantic error as {field, value (if one was given), message}."""
+    loc = list(error.get("loc", ()))
+    field = field_name(loc[1:]) or (str(loc[0]) if loc else "body")
+    kind = error.get("type", "")
+    if kind == "missing":
+        return {"field": field, "message": f"{field}: required, not given"}
+    if kind == "json_invalid":
+        why = (error.get("ctx") or {}).get("error", "invalid JSON")
+        return {"field": "body", "message": f"body: not valid JSON ({why})"}
+    value = _show(error.get("input"))
+    return {"field": field, "value": value, "message": f"{field}={value}: {error.get('msg')}"}
+
+
+def field_name(path: list[Any]) -> str:
+    """("vehicles", 0, "events", 1, "picked_up", "time_s") -> "vehicles[0].events[1].time_s"."""
+    out = ""
+    previous_int = False
+    for part in path:
+        if isinstance(part, int):
+            out += f"[{part}]"
+            previous_int = True
+            continue
+        if not (previous_int and part in _TAGS):
+            out += f".{part}" if out else str(part)
+        previous_int = False
+    return out
+
+
+def _show(value: Any) -> str:
+    try:
+        text = json.dumps(value, allow_nan=True)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= MAX_VALUE_CHARS else text[: MAX_VALUE_CHARS - 3] + "..."

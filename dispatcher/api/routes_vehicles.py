@@ -1,0 +1,63 @@
+"""`/vehicles`: register a vehicle, read the fleet, report what the world did."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, status
+
+from dispatcher.api.deps import CoreDep, WireDep
+from dispatcher.api.models import (
+    FleetEvents,
+    FleetEventsApplied,
+    VehicleCreate,
+    VehicleEvents,
+    VehiclePublic,
+)
+from services.ids import VehicleId
+
+router = APIRouter(prefix="/vehicles", tags=["vehicles"])
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def create_vehicle(body: VehicleCreate, core: CoreDep, wire: WireDep) -> VehiclePublic:
+    """A new idle vehicle; an id already registered: 409."""
+    record = core.register_vehicle(
+        VehicleId(body.vehicle_id),
+        wire.node_in("node", body.node),
+        time_s=body.time_s,
+        capacity_seats=body.capacity_seats,
+    )
+    return wire.vehicle(record)
+
+
+@router.get("")
+def list_vehicles(core: CoreDep, wire: WireDep) -> list[VehiclePublic]:
+    return [wire.vehicle(v) for v in core.vehicles()]
+
+
+@router.post("/events")
+def report_fleet_events(body: FleetEvents, core: CoreDep, wire: WireDep) -> FleetEventsApplied:
+    """Every vehicle's events since the last report, in one call and one atomic write."""
+    reports = [
+        (VehicleId(v.vehicle_id), wire.events(v.events, f"vehicles[{i}]."))
+        for i, v in enumerate(body.vehicles)
+    ]
+    core.apply_events(reports)
+    return FleetEventsApplied(
+        vehicles=len(reports), events=sum(len(events) for _, events in reports)
+    )
+
+
+@router.get("/{vehicle_id}")
+def read_vehicle(vehicle_id: int, core: CoreDep, wire: WireDep) -> VehiclePublic:
+    return wire.vehicle(core.get_vehicle(VehicleId(vehicle_id)))
+
+
+@router.post("/{vehicle_id}/events")
+def report_vehicle_events(
+    vehicle_id: int, body: VehicleEvents, core: CoreDep, wire: WireDep
+) -> VehiclePublic:
+    """One vehicle's events, in order; the answer is its state after them."""
+    vid = VehicleId(vehicle_id)
+    core.get_vehicle(vid)  # an unknown vehicle in the path is a 404
+    (record,) = core.apply_events([(vid, wire.events(body.events, ""))], labels=[""])
+    return wire.vehicle(record)

@@ -1,0 +1,79 @@
+"""`DispatcherSettings`: every option of the dispatcher service, from the environment
+(`RIDEPOOL_DISPATCHER_*`) or given by `ridepool dispatcher`'s command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from dispatcher.types import AssignmentConfig
+from services.scenario_build import FLEETPY_DEMANDS, ScenarioConfig
+from services.state.keys import Keys
+
+DEFAULT_END_S = {"chicago": 86400.0, "fleetpy-example": 7200.0}
+"""The slice end when none is given: `ridepool simulate`'s defaults."""
+
+
+class DispatcherSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="RIDEPOOL_DISPATCHER_", extra="forbid")
+
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    run: str = "default"
+    """The run's name: its Redis keys are under `ridepool:{run}` (shared with the worker)."""
+    scenario: Literal["chicago", "fleetpy-example"] = "chicago"
+    trips: Path | None = None
+    graphml: Path | None = None
+    demand: str = "example_400"
+    date: str | None = None
+    subsample: float | None = None
+    time_factor: float | None = None
+    seed: int = 0
+    start_s: float = Field(default=0.0, allow_inf_nan=False)
+    end_s: float | None = Field(default=None, allow_inf_nan=False)
+    """The slice end (last request time, exclusive); default 24 h, fleetpy-example 2 h."""
+    clock: Literal["replay", "live"] = "replay"
+    assignment: Literal["v2rb", "insertion"] = "v2rb"
+    repositioning: bool = True
+    """Wait for the repositioner at every tick; False runs without repositioning."""
+    repositioning_interval_s: float = Field(default=900.0, gt=0, allow_inf_nan=False)
+    ack_timeout_s: float = Field(default=120.0, gt=0, allow_inf_nan=False)
+    """How long `POST /clock` waits for the repositioner's acknowledgement of a tick."""
+
+    @field_validator("run")
+    @classmethod
+    def _run_name(cls, run: str) -> str:
+        Keys.for_run(run)  # raises for a name that cannot be a key prefix
+        return run
+
+    @field_validator("demand")
+    @classmethod
+    def _demand(cls, demand: str) -> str:
+        if demand not in FLEETPY_DEMANDS:
+            raise ValueError(f"demand={demand!r}: choose one of {list(FLEETPY_DEMANDS)}")
+        return demand
+
+    @property
+    def key_prefix(self) -> str:
+        return Keys.for_run(self.run).prefix
+
+    @property
+    def slice_end_s(self) -> float:
+        return DEFAULT_END_S[self.scenario] if self.end_s is None else self.end_s
+
+    def scenario_config(self) -> ScenarioConfig:
+        return ScenarioConfig(
+            name=self.scenario,
+            trips=self.trips,
+            graphml=self.graphml,
+            demand=self.demand,
+            date=self.date,
+            subsample=self.subsample,
+            seed=self.seed,
+            time_factor=self.time_factor,
+        )
+
+    def assignment_config(self) -> AssignmentConfig:
+        return AssignmentConfig(method=self.assignment)

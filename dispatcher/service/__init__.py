@@ -1,0 +1,39 @@
+"""The dispatcher service over a `FleetStore`: no FastAPI and no Redis here (see `core`).
+
+core            DispatcherCore: requests, vehicles, events, the clock (the public API)
+lockstep        the batch grid, one batch, one repositioning tick (wait, orders, ack)
+batch_writes    a BatchResult -> the store writes and the decisions answered (pure)
+vehicle_events  the world's reports -> the VehiclePlan kept per vehicle (pure)
+errors          the exceptions, each with its HTTP status
+"""
+
+from dispatcher.service.batch_writes import BatchDecisions
+from dispatcher.service.core import Cancelled, ClockState, DispatcherCore
+from dispatcher.service.errors import AckTimeout, BadInput, Conflict, DispatcherError, NotFound
+from dispatcher.service.lockstep import ClockAnswer, WaitForAck
+from dispatcher.service.vehicle_events import (
+    DropoffReport,
+    PickupReport,
+    PositionReport,
+    RepositioningEndReport,
+    VehicleEvent,
+)
+
+__all__ = [
+    "AckTimeout",
+    "BadInput",
+    "BatchDecisions",
+    "Cancelled",
+    "ClockAnswer",
+    "ClockState",
+    "Conflict",
+    "DispatcherCore",
+    "DispatcherError",
+    "DropoffReport",
+    "NotFound",
+    "PickupReport",
+    "PositionReport",
+    "RepositioningEndReport",
+    "VehicleEvent",
+    "WaitForAck",
+]

@@ -1,0 +1,380 @@
+"""`DispatcherCore`: the dispatcher service over a `FleetStore`, without web or Redis code.
+
+Glue: it validates, calls the algorithms, writes through the store's atomic commits and answers
+with domain records (dense node ids; `dispatcher.api` converts to and from the wire). The batch
+clock and the repositioning ticks are `dispatcher.service.lockstep`; the vehicle reports are
+`dispatcher.service.vehicle_events`. Every method is safe to call from several threads: the
+writes that read first (events, cancellations, batches) take one lock; `add_request` needs none
+(the store's `add_request` is atomic and idempotent on the client request id).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+from dispatcher.service.counters import Counters
+from dispatcher.service.errors import BadInput, Conflict, NotFound
+from dispatcher.service.lockstep import (
+    STALE_RETRIES,
+    AssignFn,
+    ClockAnswer,
+    ClockMode,
+    Lockstep,
+    WaitForAck,
+)
+from dispatcher.service.vehicle_events import VehicleEvent, apply_events, referenced_requests
+from dispatcher.types import AssignmentConfig
+from services.domain import Request, VehiclePlan
+from services.ids import NodeId, RequestId, VehicleId
+from services.state import rules
+from services.state.protocol import FleetStore, StaleWrite, UnknownRequest, UnknownVehicle
+from services.state.records import RequestRecord, RequestStatus, StatusUpdate, VehicleRecord
+
+if TYPE_CHECKING:
+    from services.scenario import Scenario
+
+
+@dataclass(frozen=True, slots=True)
+class ClockState:
+    now_s: float
+    mode: ClockMode
+    batch_no: int | None
+    """The last batch committed (k of start_s + k * 60 s), None before the first."""
+    last_batch_s: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class Cancelled:
+    request: RequestRecord
+    vehicle: VehicleRecord | None
+    """The vehicle whose schedule lost the request's stops (None if it had none)."""
+
+
+class DispatcherCore:
+    """The dispatcher of one run (scenario slice [start_s, end_s), one store)."""
+
+    def __init__(
+        self,
+        store: FleetStore,
+        scenario: Scenario,
+        *,
+        assignment_config: AssignmentConfig,
+        start_s: float,
+        end_s: float,
+        clock_mode: ClockMode = "replay",
+        repositioning: bool = True,
+        repositioning_interval_s: float = 900.0,
+        ack_timeout_s: float = 120.0,
+        wait_for_ack: WaitForAck | None = None,
+        assign: AssignFn | None = None,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """`repositioning=False`: no ticks (nobody to wait for). `wait_for_ack(tick, timeout_s)`
+        defaults to polling `store.acked_tick("repositioner")`; `assign` to `assign_batch`;
+        `monotonic` is the live mode's wall clock."""
+        if not (math.isfinite(start_s) and math.isfinite(end_s) and end_s > start_s):
+            raise ValueError(f"end_s={end_s!r} must be after start_s={start_s!r}")
+        if clock_mode not in ("replay", "live"):
+            raise ValueError(f"clock_mode={clock_mode!r}: choose 'replay' or 'live'")
+        if assign is None:
+            from dispatcher.batch import assign_batch  # imported here: it pulls in the solver
+
+            assign = assign_batch
+        self.store, self.scenario, self.params = store, scenario, scenario.params
+        self.network = scenario.network
+        self.start_s, self.end_s = float(start_s), float(end_s)
+        self.clock_mode: ClockMode = clock_mode
+        self.counters = Counters()
+        self.lockstep = Lockstep(
+            store,
+            scenario,
+            assignment_config=assignment_config,
+            assign=assign,
+            start_s=self.start_s,
+            end_s=self.end_s,
+            repositioning=repositioning,
+            repositioning_interval_s=repositioning_interval_s,
+            ack_timeout_s=ack_timeout_s,
+            wait_for_ack=wait_for_ack,
+            counters=self.counters,
+        )
+        self._lock = threading.RLock()
+        self._monotonic = monotonic
+        self._live_origin = monotonic()
+        clock = self.lockstep.clock_s
+        self._live_base = self.start_s if clock is None else clock
+
+    # -- clock -----------------------------------------------------------------------------------
+
+    def now_s(self) -> float:
+        """Replay: the last `advance_clock` time (start_s before). Live: start_s + wall time."""
+        if self.clock_mode == "live":
+            return self._live_base + (self._monotonic() - self._live_origin)
+        clock = self.lockstep.clock_s
+        return self.start_s if clock is None else clock
+
+    def clock(self) -> ClockState:
+        k = self.lockstep.last_batch
+        last_s = None if k is None else self.lockstep.batch_time(k)
+        return ClockState(self.now_s(), self.clock_mode, k, last_s)
+
+    def advance_clock(self, now_s: float) -> ClockAnswer:
+        """Replay mode: run every batch (and tick) due up to `now_s`: the `POST /clock` answer.
+
+        A repeat of the last call gets its answer again. `AckTimeout` if the repositioner does
+        not acknowledge a tick in time: the next call waits again and answers for both calls.
+        """
+        if self.clock_mode == "live":
+            raise Conflict("now_s: the dispatcher runs in live mode; its clock is the wall clock")
+        now = _finite("now_s", now_s)
+        with self._lock:
+            return self.lockstep.advance(now)
+
+    def run_live(self) -> ClockAnswer:
+        """Live mode: the batches due by the wall clock, then any orders the worker pushed."""
+        with self._lock:
+            return self.lockstep.run_live(self.now_s())
+
+    def seconds_to_next_batch(self) -> float | None:
+        """Live mode: wall seconds until the next batch is due, None after the last one."""
+        last = self.lockstep.last_batch
+        k = 0 if last is None else last + 1
+        if k > self.lockstep.last_k:
+            return None
+        return max(0.0, self.lockstep.batch_time(k) - self.now_s())
+
+    # -- requests --------------------------------------------------------------------------------
+
+    def add_request(
+        self,
+        *,
+        origin: NodeId,
+        destination: NodeId,
+        time_s: float | None = None,
+        client_request_id: str | None = None,
+    ) -> tuple[RequestRecord, bool]:
+        """A new pending request, `(record, True)`; for a known client id, the stored one and
+        False (`Conflict` if the repeat names another origin, destination or time)."""
+        cid = client_request_id
+        if cid is not None and not 0 < len(cid) <= rules.MAX_CLIENT_ID_CHARS:
+            raise BadInput(
+                f"client_request_id={cid!r}: must be 1-{rules.MAX_CLIENT_ID_CHARS} characters"
+            )
+        try:
+            request = self._new_request(origin, destination, time_s)
+        except BadInput:
+            # a repeat whose time has passed meanwhile still gets its request
+            existing = None if cid is None else self.store.find_request(cid)
+            if existing is None:
+                raise
+            _check_same(existing, origin=origin, destination=destination, time_s=time_s)
+            return existing, False
+        # the store's add_request is the idempotency check (a repeat uses up an id: a gap)
+        record = RequestRecord.new(request, client_request_id=cid or f"auto:{request.id}")
+        stored, created = self.store.add_request(record)
+        if created:
+            self.counters.request_entered(RequestStatus.PENDING)
+        else:
+            _check_same(stored, origin=origin, destination=destination, time_s=time_s)
+        return stored, created
+
+    def _new_request(self, origin: NodeId, destination: NodeId, time_s: float | None) -> Request:
+        """A request with a fresh id, or `BadInput` naming the field refused."""
+        o, d = self._node("origin", origin), self._node("destination", destination)
+        if o == d:
+            raise BadInput(f"destination={self._ext(d)}: the same node as the origin")
+        n = self.network.node_count
+        direct_s = self.network.tt_flat[o * n + d]
+        if not math.isfinite(direct_s):
+            raise BadInput(f"destination={self._ext(d)}: not reachable from origin {self._ext(o)}")
+        t = self.now_s() if time_s is None else _finite("time_s", time_s)
+        if not self.start_s <= t < self.end_s:
+            raise BadInput(
+                f"time_s={t!r}: outside the scenario slice [{self.start_s!r}, {self.end_s!r})"
+            )
+        clock = self.lockstep.clock_s
+        if clock is not None and t < clock:
+            raise BadInput(f"time_s={t!r}: before the clock {clock!r} (its batch has run)")
+        return Request.create(
+            self.store.next_request_id(),
+            t,
+            o,
+            d,
+            direct_time_s=direct_s,
+            direct_distance_m=self.network.dist_flat[o * n + d],
+            params=self.params,
+        )
+
+    def get_request(self, request_id: RequestId) -> RequestRecord:
+        try:
+            return self.store.get_request(request_id)
+        except UnknownRequest:
+            raise NotFound(f"request_id={request_id}: unknown request") from None
+
+    def cancel_request(self, request_id: RequestId) -> Cancelled:
+        """Cancel before pick-up; the request's stops leave its vehicle's schedule atomically."""
+        with self._lock:
+            for _ in range(STALE_RETRIES):
+                record = self.get_request(request_id)
+                if record.status is RequestStatus.CANCELLED:
+                    return Cancelled(record, None)  # a retried cancel
+                if record.status not in (RequestStatus.PENDING, RequestStatus.ASSIGNED):
+                    raise Conflict(
+                        f"request_id={request_id}: status={record.status.value!r}; a request "
+                        "can be cancelled only before its pick-up"
+                    )
+                vehicle = None
+                if record.status is RequestStatus.ASSIGNED and record.vehicle_id is not None:
+                    v = self.store.get_vehicle(record.vehicle_id)
+                    kept = tuple(s for s in v.plan.schedule if s.request_id != request_id)
+                    vehicle = replace(v, plan=replace(v.plan, schedule=kept))
+                update = StatusUpdate(request_id, RequestStatus.CANCELLED, self.now_s())
+                vehicles = [] if vehicle is None else [vehicle]
+                try:
+                    self.store.commit_updates(vehicles=vehicles, requests=[update])
+                except StaleWrite:
+                    continue
+                self.counters.request_entered(RequestStatus.CANCELLED)
+                stored = None if vehicle is None else self.store.get_vehicle(vehicle.id)
+                return Cancelled(self.store.get_request(request_id), stored)
+            raise Conflict(f"request_id={request_id}: its vehicle kept changing; cancel again")
+
+    # -- vehicles --------------------------------------------------------------------------------
+
+    def register_vehicle(
+        self,
+        vehicle_id: VehicleId,
+        node: NodeId,
+        *,
+        time_s: float | None = None,
+        capacity_seats: int | None = None,
+    ) -> VehicleRecord:
+        """A new idle vehicle at `node` (time: the clock; seats: the scenario's capacity)."""
+        if vehicle_id < 0:
+            raise BadInput(f"vehicle_id={vehicle_id}: must be >= 0")
+        seats = self.params.capacity_seats if capacity_seats is None else capacity_seats
+        if seats < 1:
+            raise BadInput(f"capacity_seats={seats}: must be >= 1")
+        t = self.now_s() if time_s is None else _finite("time_s", time_s)
+        plan = VehiclePlan(VehicleId(vehicle_id), self._node("node", node), t, seats)
+        try:
+            return self.store.upsert_vehicle(VehicleRecord(plan))
+        except StaleWrite:
+            raise Conflict(f"vehicle_id={vehicle_id}: already registered") from None
+
+    def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
+        try:
+            return self.store.get_vehicle(vehicle_id)
+        except UnknownVehicle:
+            raise NotFound(f"vehicle_id={vehicle_id}: unknown vehicle") from None
+
+    def vehicles(self) -> list[VehicleRecord]:
+        return self.store.vehicles()
+
+    def apply_events(
+        self,
+        reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]],
+        *,
+        labels: Sequence[str] | None = None,
+    ) -> list[VehicleRecord]:
+        """Apply each vehicle's reports in order; every vehicle in one atomic write, or none.
+
+        `labels` prefix the field names in messages (default "vehicles[i]."). Returns the stored
+        record of each vehicle named, in the order given.
+        """
+        if labels is None:
+            labels = [f"vehicles[{i}]." for i in range(len(reports))]
+        names = list(labels)
+        seen: set[VehicleId] = set()
+        for name, (vid, events) in zip(names, reports, strict=True):
+            if vid in seen:
+                raise BadInput(f"{name}vehicle_id={vid}: named twice in one call")
+            seen.add(vid)
+            for j, e in enumerate(events):
+                node = getattr(e, "node", None)
+                if node is not None:
+                    self._node(f"{name}events[{j}].node", node)
+        with self._lock:
+            for _ in range(STALE_RETRIES):
+                stored = self._vehicles_named([vid for vid, _ in reports])
+                requests = self._requests_named(reports, names)
+                writes: dict[VehicleId, VehicleRecord] = {}
+                updates: list[StatusUpdate] = []
+                for name, (vid, events) in zip(names, reports, strict=True):
+                    if vid not in stored:
+                        raise BadInput(f"{name}vehicle_id={vid}: unknown vehicle")
+                    new, ups = apply_events(stored[vid], events, requests, where=name)
+                    if new != stored[vid]:
+                        writes[vid] = new
+                    updates += ups
+                try:
+                    self.store.commit_updates(vehicles=list(writes.values()), requests=updates)
+                except StaleWrite:
+                    continue
+                for u in updates:
+                    self.counters.request_entered(u.status)
+                # as stored: the store set each written record's revision to the one read + 1
+                fresh = {
+                    vid: replace(w, revision=stored[vid].revision + 1) for vid, w in writes.items()
+                }
+                return [fresh.get(vid, stored[vid]) for vid, _ in reports]
+            raise Conflict("vehicles: they kept changing while the events were applied; retry")
+
+    def _vehicles_named(self, ids: Sequence[VehicleId]) -> dict[VehicleId, VehicleRecord]:
+        if len(ids) == 1:
+            try:
+                return {ids[0]: self.store.get_vehicle(ids[0])}
+            except UnknownVehicle:
+                return {}
+        return {v.id: v for v in self.store.vehicles()}
+
+    def _requests_named(
+        self, reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]], names: Sequence[str]
+    ) -> dict[RequestId, RequestRecord]:
+        out: dict[RequestId, RequestRecord] = {}
+        for name, (_, events) in zip(names, reports, strict=True):
+            for rid in referenced_requests(events):
+                if rid in out:
+                    continue
+                try:
+                    out[rid] = self.store.get_request(rid)
+                except UnknownRequest:
+                    j = next(i for i, e in enumerate(events) if getattr(e, "request_id", -1) == rid)
+                    raise BadInput(f"{name}events[{j}].request_id={rid}: unknown request") from None
+        return out
+
+    def _node(self, name: str, node: int) -> NodeId:
+        if not 0 <= int(node) < self.network.node_count:
+            raise BadInput(f"{name}={node}: not a node index of network {self.network.name!r}")
+        return NodeId(int(node))
+
+    def _ext(self, node: int) -> int:
+        """The node's external id: what messages show (the caller knows nodes by it)."""
+        return int(self.network.external_ids[node])
+
+
+def _finite(name: str, value: float) -> float:
+    x = float(value)
+    if not math.isfinite(x):
+        raise BadInput(f"{name}={value!r}: must be a finite number of seconds")
+    return x
+
+
+def _check_same(
+    record: RequestRecord, *, origin: int, destination: int, time_s: float | None
+) -> None:
+    """A repeated client request id must repeat its request, not name another one."""
+    r = record.request
+    given = {"origin": origin, "destination": destination, "time_s": time_s}
+    stored = {"origin": r.origin, "destination": r.destination, "time_s": r.time_s}
+    for name, value in given.items():
+        if value is not None and value != stored[name]:
+            raise Conflict(
+                f"{name}: client_request_id={record.client_request_id!r} was posted before "
+                f"(request {r.id}) with another {name}; a repeat must repeat the request"
+            )

@@ -1,0 +1,334 @@
+"""The batch clock: batches on the embedded loop's grid, and the repositioning ticks between them.
+
+Batches run at start_s + k * 60 s for k = 0 .. ceil((end_s - start_s) / 60) (the last collects
+the requests up to end_s); tick j is at batch k = 15 j while its time is before end_s. Per batch:
+
+  batch k   vehicles, pending requests (time <= t) and the requests the vehicles hold, from the
+            store -> `assign_batch` -> `commit_batch(k)` (schedules and status changes, atomic)
+            -> `set_clock(t)` and `ack_tick("dispatcher", k)`: the worker's signal
+  tick j    wait for `ack_tick("repositioner", j)` (`wait_for_ack`, with a timeout) -> the
+            orders of tick j from the stream -> vehicles still idle start repositioning
+            (atomic) -> `ack_orders`: the tick is done, for a restarted dispatcher too
+
+A restarted dispatcher resumes from the store: every batch at or before the stored clock is
+committed, and a tick is done once the orders cursor reached it. A tick whose ack timed out
+raises `AckTimeout` after its batch committed; the accumulated answer is kept, so the next
+`advance` waits again and answers with that batch's decisions too.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Literal
+
+from dispatcher.service.batch_writes import BatchDecisions, batch_writes
+from dispatcher.service.counters import Counters
+from dispatcher.service.errors import AckTimeout, BadInput, Conflict
+from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
+from services.domain import Request, Schedule
+from services.ids import NodeId, RequestId, VehicleId
+from services.schedules import Timing
+from services.state import rules
+from services.state.protocol import FleetStore, StaleWrite
+from services.state.records import OrderRecord, RequestRecord, RequestStatus, VehicleRecord
+
+if TYPE_CHECKING:
+    from services.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+PROCESS = "dispatcher"
+"""Our name in `ack_tick`: `ack_tick("dispatcher", k)` says batch k is committed."""
+REPOSITIONER = "repositioner"
+STALE_RETRIES = 3
+"""Plans made again when a vehicle changed between our read and our write (another writer)."""
+ACK_POLL_S = 0.002
+ClockMode = Literal["replay", "live"]
+AssignFn = Callable[..., BatchResult]
+"""`assign(inp, *, timing, params, config) -> BatchResult`, as `dispatcher.batch.assign_batch`."""
+WaitForAck = Callable[[int, float], bool]
+"""`(tick, timeout_s) -> acknowledged?`: blocks until the repositioner acked `tick` or time ran."""
+
+
+@dataclass(frozen=True, slots=True)
+class ClockAnswer:
+    """The answer of `POST /clock`: what changed, so the client applies it without more calls."""
+
+    now_s: float
+    batches: tuple[BatchDecisions, ...]
+    schedules: dict[VehicleId, Schedule]
+    """The new schedule of every vehicle whose schedule changed (the last batch's, if several)."""
+    orders: tuple[OrderRecord, ...]
+    """Repositioning orders applied (vehicles still idle, target not their node), in order."""
+
+
+@dataclass(slots=True)
+class _Answer:
+    batches: list[BatchDecisions] = field(default_factory=list)
+    schedules: dict[VehicleId, Schedule] = field(default_factory=dict)
+    orders: list[OrderRecord] = field(default_factory=list)
+
+    def finish(self, now_s: float) -> ClockAnswer:
+        schedules = dict(sorted(self.schedules.items()))
+        return ClockAnswer(now_s, tuple(self.batches), schedules, tuple(self.orders))
+
+
+class Lockstep:
+    """Runs the batches and ticks of one run; the caller serialises the calls (one lock)."""
+
+    def __init__(
+        self,
+        store: FleetStore,
+        scenario: Scenario,
+        *,
+        assignment_config: AssignmentConfig,
+        assign: AssignFn,
+        start_s: float,
+        end_s: float,
+        repositioning: bool,
+        repositioning_interval_s: float,
+        ack_timeout_s: float,
+        wait_for_ack: WaitForAck | None,
+        counters: Counters,
+    ) -> None:
+        params = scenario.params
+        batch_s = params.batch_interval_s
+        ratio = repositioning_interval_s / batch_s
+        if repositioning_interval_s <= 0 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"repositioning_interval_s={repositioning_interval_s!r}: must be a positive "
+                f"multiple of the batch interval ({batch_s} s)"
+            )
+        if not ack_timeout_s > 0:
+            raise ValueError(f"ack_timeout_s={ack_timeout_s!r}: must be positive")
+        self.store, self.params, self.network = store, params, scenario.network
+        self.config, self.assign, self.counters = assignment_config, assign, counters
+        self.start_s, self.end_s, self.batch_s = start_s, end_s, batch_s
+        self.repositioning, self.per_tick = repositioning, round(ratio)
+        self.ack_timeout_s = float(ack_timeout_s)
+        self.wait_for_ack = wait_for_ack or self._poll_ack
+        self.last_k = math.ceil((end_s - start_s) / batch_s)
+        self.timing = Timing(
+            tt_flat=self.network.tt_flat,
+            node_count=self.network.node_count,
+            boarding_s=params.boarding_s,
+        )
+        self.clock_s = store.get_clock()
+        """The stored clock (None before the first batch): every batch at or before it ran."""
+        self.last_batch = None if self.clock_s is None else self.batch_at(self.clock_s)
+        self._pending: _Answer | None = None
+        self._last_answer: ClockAnswer | None = None
+        self._ticks_done: set[int] = set()
+
+    # -- the grid --------------------------------------------------------------------------------
+
+    def batch_time(self, k: int) -> float:
+        return self.start_s + k * self.batch_s  # the embedded loop's arithmetic, bit for bit
+
+    def is_tick(self, k: int) -> bool:
+        return self.repositioning and k % self.per_tick == 0 and self.batch_time(k) < self.end_s
+
+    def batch_at(self, t: float) -> int | None:
+        """The last batch at or before `t`, None if `t` is before the first."""
+        if t < self.start_s:
+            return None
+        k = min(self.last_k, int((t - self.start_s) // self.batch_s))
+        while k < self.last_k and self.batch_time(k + 1) <= t:
+            k += 1
+        while k >= 0 and self.batch_time(k) > t:
+            k -= 1
+        return k if k >= 0 else None
+
+    def due(self, now_s: float) -> range:
+        upto = self.batch_at(now_s)
+        first = 0 if self.last_batch is None else self.last_batch + 1
+        return range(first, -1 if upto is None else upto + 1)
+
+    # -- replay and live steps -------------------------------------------------------------------
+
+    def advance(self, now_s: float) -> ClockAnswer:
+        current = self.start_s if self.clock_s is None else self.clock_s
+        if now_s < current:
+            raise BadInput(f"now_s={now_s!r}: before the clock {current!r} (it only goes on)")
+        due = self.due(now_s)
+        if not due and self._pending is None and not self._tick_unfinished():
+            last = self._last_answer
+            if last is not None and last.now_s == now_s:
+                return last  # a retried step gets the first answer again
+            self.set_clock(now_s)
+            self._last_answer = ClockAnswer(now_s, (), {}, ())
+            return self._last_answer
+        acc = self._pending = self._pending or _Answer()
+        self._finish_last_batch(acc)
+        for k in due:
+            self._run_batch(k, acc)
+            if self.is_tick(k):
+                self._run_tick(k, acc)
+        self.set_clock(now_s)
+        self._pending = None
+        self._last_answer = acc.finish(now_s)
+        return self._last_answer
+
+    def run_live(self, now_s: float) -> ClockAnswer:
+        """The batches due by `now_s`, then whatever orders the worker pushed (no waiting)."""
+        acc = _Answer()
+        for k in self.due(now_s):
+            self._run_batch(k, acc)
+        for batch in self.store.read_orders():
+            acc.orders.extend(self._apply_orders(batch.orders))
+            self.store.ack_orders(batch.stream_id)
+        return acc.finish(now_s)
+
+    def set_clock(self, t: float) -> None:
+        if self.clock_s is None or t > self.clock_s:
+            self.store.set_clock(t)
+            self.clock_s = t
+
+    # -- one batch -------------------------------------------------------------------------------
+
+    def _run_batch(self, k: int, acc: _Answer) -> None:
+        t = self.batch_time(k)
+        for _ in range(STALE_RETRIES):
+            records = self.store.vehicles()
+            pending = self.store.requests(RequestStatus.PENDING)
+            new = [r.request for r in pending if r.request.time_s <= t]
+            held = self._held_requests(records)
+            table: dict[RequestId, Request] = {rid: r.request for rid, r in held.items()}
+            table.update((r.id, r) for r in new)
+            plans = [r.plan for r in records]
+            inp = BatchInput(now_s=t, vehicles=plans, new_requests=new, requests=table)
+            t0 = time.perf_counter()
+            result = self.assign(inp, timing=self.timing, params=self.params, config=self.config)
+            duration_s = time.perf_counter() - t0
+            writes = batch_writes(k, t, records, new, held, table, result, self.timing)
+            try:
+                committed = self.store.commit_batch(
+                    k, vehicles=writes.vehicles, requests=writes.updates
+                )
+            except StaleWrite as exc:
+                log.info("batch %d: %s; planning it again", k, exc)
+                continue
+            break
+        else:
+            raise Conflict(f"batch {k} at {t} s: vehicles kept changing while it was planned")
+        if committed:
+            d = writes.decisions
+            acc.batches.append(replace(d, duration_s=duration_s))
+            acc.schedules.update(writes.schedules)
+            self.counters.batch_done(duration_s, assigned=len(d.assigned), rejected=len(d.rejected))
+        else:
+            log.warning("batch %d was committed before (a restart?): not in this answer", k)
+        self.last_batch = k
+        self._signal(k)
+
+    def _held_requests(self, records: Sequence[VehicleRecord]) -> dict[RequestId, RequestRecord]:
+        """Every request a vehicle holds (on board or in its schedule), by id."""
+        ids: set[RequestId] = set()
+        for r in records:
+            ids.update(r.plan.onboard)
+            ids.update(s.request_id for s in r.plan.schedule)
+        if not ids:
+            return {}
+        live = {r.id: r for s in _HELD for r in self.store.requests(s)}
+        return {
+            rid: live[rid] if rid in live else self.store.get_request(rid) for rid in sorted(ids)
+        }
+
+    def _signal(self, k: int) -> None:
+        """Batch k is committed: the clock at its time and our ack (both idempotent)."""
+        self.set_clock(self.batch_time(k))
+        acked = self.store.acked_tick(PROCESS)
+        if acked is None or acked < k:
+            self.store.ack_tick(PROCESS, k)
+
+    # -- ticks -----------------------------------------------------------------------------------
+
+    def _finish_last_batch(self, acc: _Answer) -> None:
+        """After a timed-out tick or a restart: signal the last batch again, finish its tick."""
+        k = self.last_batch
+        if k is not None:
+            self._signal(k)
+            if self.is_tick(k):
+                self._run_tick(k, acc)
+
+    def _tick_done(self, tick: int) -> bool:
+        if tick in self._ticks_done:
+            return True
+        return rules.parse_stream_id(self.store.orders_cursor()) >= (tick, 1)
+
+    def _tick_unfinished(self) -> bool:
+        k = self.last_batch
+        return k is not None and self.is_tick(k) and not self._tick_done(k // self.per_tick)
+
+    def _run_tick(self, k: int, acc: _Answer) -> None:
+        tick, t = k // self.per_tick, self.batch_time(k)
+        if self._tick_done(tick):
+            return
+        t0 = time.perf_counter()
+        if not self.wait_for_ack(tick, self.ack_timeout_s):
+            alive = self.store.alive(REPOSITIONER)
+            raise AckTimeout(
+                f"tick {tick} at {t} s: the repositioner did not acknowledge it within "
+                f"{self.ack_timeout_s} s ("
+                + ("its heartbeat is fresh" if alive else "no heartbeat: is it running?")
+                + f"); the batch at {t} s is committed, POST /clock again to wait again",
+                tick=tick,
+            )
+        waited_s = time.perf_counter() - t0
+        batches = [b for b in self.store.read_orders() if b.tick <= tick]
+        orders = next((b.orders for b in batches if b.tick == tick), ())
+        applied = self._apply_orders(orders)
+        if batches:
+            self.store.ack_orders(batches[-1].stream_id)
+        self._ticks_done.add(tick)
+        acc.orders.extend(applied)
+        acc.batches = [
+            replace(b, repositioning_s=waited_s) if b.batch_no == k else b for b in acc.batches
+        ]
+        self.counters.orders_applied(len(applied))
+
+    def _poll_ack(self, tick: int, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            acked = self.store.acked_tick(REPOSITIONER)
+            if acked is not None and acked >= tick:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(ACK_POLL_S)
+
+    def _apply_orders(self, orders: Sequence[OrderRecord]) -> list[OrderRecord]:
+        """Send the vehicles still idle, as `World.start_repositioning`; the orders applied."""
+        if not orders:
+            return []
+        n = self.network.node_count
+        for _ in range(STALE_RETRIES):
+            records = {r.id: r for r in self.store.vehicles()}
+            writes: dict[VehicleId, VehicleRecord] = {}
+            applied: list[OrderRecord] = []
+            for order in sorted(orders, key=lambda o: o.vehicle_id):
+                rec = writes.get(order.vehicle_id) or records.get(order.vehicle_id)
+                target = int(order.target_node)
+                if rec is None or not 0 <= target < n:
+                    log.warning("order %s names an unknown vehicle or node: skipped", order)
+                    continue
+                plan = rec.plan
+                if not rec.is_idle or target == plan.node:
+                    continue  # as the world: idle vehicles only, and never to where they are
+                arrival_s = plan.time_s + self.timing.tt(plan.node, target)
+                writes[rec.id] = replace(rec, repositioning=(NodeId(target), arrival_s))
+                applied.append(OrderRecord(rec.id, NodeId(target)))
+            try:
+                self.store.commit_updates(vehicles=list(writes.values()))
+            except StaleWrite as exc:
+                log.info("repositioning orders: %s; applying them again", exc)
+                continue
+            return applied
+        raise Conflict("repositioning orders: vehicles kept changing while they were applied")
+
+
+_HELD = (RequestStatus.ASSIGNED, RequestStatus.PICKED_UP)
