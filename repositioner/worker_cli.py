@@ -1,0 +1,184 @@
+"""`ridepool repositioner`: the repositioner worker process, on a Redis fleet store.
+
+Command-line glue (it borrows the scenario and repositioning options of `ridepool simulate` from
+`simulator_client`, so every command spells them alike); the worker itself is
+`repositioner.worker.RepositionerWorker`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import threading
+from types import FrameType
+from typing import Any
+
+DEFAULT_REDIS_URL = "redis://localhost:6379/0"
+REDIS_URL_ENV = "RIDEPOOL_REDIS_URL"
+RUN_ENV = "RIDEPOOL_RUN"
+
+
+def add_store_options(p: argparse.ArgumentParser) -> None:
+    """--redis-url and --run, shared by the service commands."""
+    g = p.add_argument_group("fleet store")
+    g.add_argument(
+        "--redis-url",
+        default=os.environ.get(REDIS_URL_ENV, DEFAULT_REDIS_URL),
+        help=f"Redis server (default ${REDIS_URL_ENV} or {DEFAULT_REDIS_URL})",
+    )
+    g.add_argument(
+        "--run",
+        default=os.environ.get(RUN_ENV, "default"),
+        help=f"run name: keys live under ridepool:<run> (default ${RUN_ENV} or 'default')",
+    )
+
+
+def add_slice_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("run")
+    g.add_argument("--start", default=None, help="slice start, e.g. 7h (default 0h)")
+    g.add_argument(
+        "--end", default=None, help="last request time, e.g. 9h (default 24h; fleetpy-example 2h)"
+    )
+
+
+def slice_s(args: argparse.Namespace) -> tuple[float, float]:
+    """(start_s, end_s) of --start / --end with simulate's defaults."""
+    from simulator_client.timefmt import parse_time_s
+
+    start_s = parse_time_s(args.start) if args.start else 0.0
+    default_end = 7200.0 if args.scenario == "fleetpy-example" else 86400.0
+    end_s = parse_time_s(args.end) if args.end else default_end
+    if end_s <= start_s:
+        raise ValueError(f"--end {args.end} must be after --start {args.start}")
+    return start_s, end_s
+
+
+def add_repositioning_options(p: argparse.ArgumentParser) -> None:
+    """The repositioning options of `ridepool simulate`, with the same names and defaults."""
+    from simulator_client.cli_simulate import FORECASTS, REPOSITIONING
+
+    r = p.add_argument_group("repositioning")
+    r.add_argument("--repositioning", choices=REPOSITIONING, default="none")
+    r.add_argument("--forecast", choices=FORECASTS, default="perfect")
+    r.add_argument("--history-trips", default=None, help="historical forecast: another day")
+    r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
+    r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
+    r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
+    r.add_argument("--workers", type=int, default=1, help="sampling: processes for the samples")
+
+
+def add_repositioner_parser(sub: Any) -> None:
+    from simulator_client.cli import add_scenario_options
+
+    p = sub.add_parser(
+        "repositioner",
+        help="run the repositioner worker on a Redis fleet store (replay lockstep)",
+        description="Run the repositioning algorithm at every 900 s tick of the shared clock: "
+        "snapshot from Redis, orders to the orders stream, tick acknowledged. Stops on "
+        "Ctrl-C / SIGTERM; a restarted worker resumes at the first tick it had not acknowledged.",
+    )
+    add_scenario_options(p)
+    add_slice_options(p)
+    add_store_options(p)
+    add_repositioning_options(p)
+    w = p.add_argument_group("worker")
+    w.add_argument("--poll-s", type=float, default=0.005, help="store polling period (0.005 s)")
+    w.add_argument(
+        "--heartbeat-ttl-s", type=float, default=10.0, help="heartbeat key lifetime (10 s)"
+    )
+    w.add_argument(
+        "--exit-when-done", action="store_true", help="exit once every tick of the run is done"
+    )
+    w.add_argument(
+        "--check-health",
+        action="store_true",
+        help="only check: exit 0 if a worker's heartbeat for --run is fresh, else 1 "
+        "(a container health check)",
+    )
+    p.set_defaults(func=cmd_repositioner)
+
+
+def check_health(redis_url: str, run: str) -> bool:
+    """Is the heartbeat of the worker of `run` fresh?"""
+    import redis
+
+    from repositioner.worker import PROCESS
+    from services.state.keys import Keys
+    from services.state.protocol import BackendError
+    from services.state.redis_store import RedisFleetStore
+
+    client = redis.Redis.from_url(redis_url, socket_connect_timeout=1.0, socket_timeout=1.0)
+    try:
+        return RedisFleetStore(client, prefix=Keys.for_run(run).prefix).alive(PROCESS)
+    except BackendError:  # Redis down: nobody's heartbeat is fresh
+        return False
+    finally:
+        client.close()
+
+
+def cmd_repositioner(args: argparse.Namespace) -> int:
+    import redis
+
+    from repositioner.worker import RepositionerWorker, TickReport
+    from services.scenario_build import build_scenario
+    from services.state.keys import Keys
+    from services.state.redis_store import RedisFleetStore
+    from simulator_client.choices import make_forecast_for, make_repositioner_for
+    from simulator_client.cli import _stderr, scenario_config
+    from simulator_client.timefmt import format_hhmm
+
+    if args.check_health:
+        return 0 if check_health(args.redis_url, args.run) else 1
+    start_s, end_s = slice_s(args)
+    if not args.poll_s > 0:
+        raise ValueError(f"--poll-s {args.poll_s} must be positive")
+    keys = Keys.for_run(args.run)
+    scenario = build_scenario(scenario_config(args), progress=_stderr)
+    algorithm = make_repositioner_for(args)
+    forecast = make_forecast_for(args, scenario)
+
+    def report(r: TickReport) -> None:
+        _stderr(
+            f"repositioner: tick {r.tick} ({format_hhmm(r.now_s)}): {len(r.orders)} orders for "
+            f"{r.idle} idle vehicles in {r.step_s:.3f} s (snapshot {r.snapshot_s:.3f} s)"
+        )
+
+    client = redis.Redis.from_url(args.redis_url, socket_connect_timeout=5.0)
+    try:
+        client.ping()
+    except redis.RedisError as exc:
+        client.close()
+        _stderr(f"ridepool: error: --redis-url {args.redis_url}: Redis does not answer ({exc})")
+        return 1
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        store = RedisFleetStore(client, prefix=keys.prefix)
+        worker = RepositionerWorker(
+            store,
+            scenario,
+            algorithm=algorithm,
+            forecast=forecast,
+            seed=args.seed,
+            start_s=start_s,
+            end_s=end_s,
+            heartbeat_ttl_s=args.heartbeat_ttl_s,
+            on_tick=report,
+        )
+        _stderr(
+            f"repositioner: {args.repositioning} on {args.redis_url} run {args.run!r} "
+            f"({keys.prefix}), ticks {format_hhmm(start_s)}-{format_hhmm(end_s)}, "
+            f"next tick {worker.next_tick()}"
+        )
+        worker.run_forever(args.poll_s, stop=stop, exit_when_done=args.exit_when_done)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        client.close()
+    _stderr("repositioner: stopped")
+    return 0

@@ -1,0 +1,397 @@
+"""The replay client: a scenario slice played through the dispatcher's REST API, in lockstep.
+
+It does what the embedded loop (`simulator_client.embedded`) does, in the same order and with the
+same world, except that assignment and repositioning happen in the services. Per batch time
+t = start + 60 k (docs/SERVICES.md):
+  1. `world.advance(t)`; report the vehicles' events since the last report (pick-ups, drop-offs,
+     repositioning ends) and every vehicle's planning position, in one bulk call;
+  2. post the requests with time in (t - 60, t] (and before the slice end), in scenario order;
+  3. `POST /clock {now_s: t}`;
+  4. apply the answer: `world.apply_schedules`, then (at a tick) `world.start_repositioning`.
+After the last batch the world drains locally, as embedded (no clock steps), and what it did is
+reported in one last bulk call; the event log, KPIs and tables come from the same `finish_run`.
+
+Ids: the world and the event log keep the scenario's request ids and dense node ids, so the log is
+the embedded one; the wire carries the dispatcher's request ids (allocated in posting order, so
+the mapping preserves order) and the network's external node ids.
+
+Step timings: `assignment_step_s` is the dispatcher's own batch time when its answer gives one
+(`duration_s` of a batch), else the client's round trip of `POST /clock`; at a tick the round trip
+also holds the wait for the worker, whose part is `repositioning_step_s` when the answer gives it
+(`repositioning_s`), else the tick's round trip minus the batch time.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import math
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+from dispatcher.types import AssignmentConfig
+from services.domain import Request, Schedule, Stop, StopKind
+from services.ids import NodeId, RequestId, VehicleId
+from simulator_client.embedded import DEFAULT_MAX_DRAIN_S, _meta, finish_run
+from simulator_client.events import (
+    Assigned,
+    DroppedOff,
+    Event,
+    PickedUp,
+    Reassigned,
+    Rejected,
+    RepositioningEnded,
+    RequestReceived,
+)
+from simulator_client.kpis import RunResult
+from simulator_client.replay_http import DispatcherClient, DispatcherFailed, ReplayError
+from simulator_client.timefmt import format_hhmm
+from simulator_client.world import World
+
+if TYPE_CHECKING:
+    from services.scenario import Scenario
+
+
+def run_replay(
+    scenario: Scenario,
+    api: DispatcherClient,
+    *,
+    fleet_size: int,
+    start_s: float,
+    end_s: float,
+    seed: int,
+    repositioning_interval_s: float = 900.0,
+    progress: bool = True,
+    assignment_config: AssignmentConfig | None = None,
+    repositioning_name: str = "none",
+    repositioning_params: Mapping[str, Any] | None = None,
+    forecast_name: str | None = None,
+    max_drain_s: float = DEFAULT_MAX_DRAIN_S,
+    overlap: bool = True,
+) -> RunResult:
+    """Play [start_s, end_s) of `scenario` through the dispatcher behind `api`.
+
+    `overlap` sends a batch's vehicle reports while its requests are posted (see
+    `_Replay._report_and_post`); False sends them one after the other, as SERVICES.md lists them.
+
+    The dispatcher (and its repositioner worker) must run the same scenario, slice and seed; the
+    labels (`assignment_config`, `repositioning_*`, `forecast_name`) only go into the KPIs' meta,
+    as `ridepool simulate` writes them.
+    """
+    params = scenario.params
+    batch_s = params.batch_interval_s
+    if fleet_size < 1:
+        raise ValueError(f"fleet_size must be at least 1, not {fleet_size}")
+    if not end_s > start_s:
+        raise ValueError(f"end_s ({end_s}) must be after start_s ({start_s})")
+    per_tick = round(repositioning_interval_s / batch_s)
+    world = World(
+        scenario.network, fleet_size=fleet_size, params=params, start_s=start_s, seed=seed
+    )
+    pool = concurrent.futures.ThreadPoolExecutor(1, "replay-events") if overlap else None
+    run = _Replay(scenario, world, api, pool)
+    run.check_fresh(start_s)
+    run.register_fleet()
+    batches = math.ceil((end_s - start_s) / batch_s) + 1  # the last one collects up to end_s
+    bar = _progress_bar(batches, progress)
+    try:
+        for k in range(batches):
+            now_s = start_s + k * batch_s
+            tick = k % per_tick == 0 and now_s < end_s
+            run.batch(now_s, end_s, tick=tick)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(run.status(now_s), refresh=False)
+        now_s = start_s + (batches - 1) * batch_s
+        drained: list[Event] = []
+        while not world.is_done() and now_s < end_s + max_drain_s:
+            now_s += batch_s
+            drained.extend(world.advance(now_s))
+        run.events.extend(drained)
+        # one last report, so the store ends as the world did (every request delivered)
+        api.post_events(run._reports(run.unreported + drained))
+    finally:
+        if bar is not None:
+            bar.close()
+        if pool is not None:
+            pool.shutdown()
+    meta = _meta(  # the embedded run's meta, so the two kpis.json compare key by key
+        scenario,
+        fleet_size=fleet_size,
+        seed=seed,
+        start_s=start_s,
+        end_s=end_s,
+        params=params,
+        config=assignment_config or AssignmentConfig(),
+        repositioner=None,
+        repositioning_name=repositioning_name,
+        repositioning_params=repositioning_params or {},
+        forecast=None,
+        forecast_name=forecast_name,
+        repositioning_interval_s=repositioning_interval_s,
+    )
+    meta["unfinished_vehicles"] = world.busy_vehicles()
+    return finish_run(
+        run.events,
+        fleet_size=fleet_size,
+        capacity_seats=params.capacity_seats,
+        start_s=start_s,
+        final_s=now_s,
+        scenario=scenario,
+        assignment_step_s=run.assign_s,
+        repositioning_step_s=run.reposition_s,
+        meta=meta,
+    )
+
+
+class _Replay:
+    """The mutable state of one replay: the log, the id maps, the events not yet reported."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        world: World,
+        api: DispatcherClient,
+        pool: concurrent.futures.ThreadPoolExecutor | None = None,
+    ) -> None:
+        self.scenario, self.world, self.api, self.pool = scenario, world, api, pool
+        self.network = scenario.network
+        self.external = [int(x) for x in self.network.external_ids]
+        self.requests = sorted(
+            scenario.requests_between(world.start_s, math.inf), key=lambda r: (r.time_s, r.id)
+        )
+        self.next = 0
+        self.events: list[Event] = world.initial_events()
+        self.unreported: list[Event] = []
+        """World events of the last `apply_schedules` / `start_repositioning` (reported next)."""
+        self.service_id: dict[int, int] = {}
+        self.scenario_id: dict[int, RequestId] = {}
+        self.last_sid = -1
+        self.vehicle_of: dict[RequestId, VehicleId] = {}
+        self.assign_s: list[float] = []
+        self.reposition_s: list[float] = []
+        self.seen = self.assigned = 0
+
+    # -- set-up ----------------------------------------------------------------------------------
+
+    def check_fresh(self, start_s: float) -> None:
+        clock = self.api.get_clock()
+        mode, now_s = clock.get("mode"), clock.get("now_s")
+        if mode is not None and mode != "replay":
+            raise ReplayError(
+                f"the dispatcher at {self.api.base_url} runs in {mode!r} mode; the replay needs "
+                "a dispatcher in replay mode"
+            )
+        if clock.get("batch_no") is not None or (now_s is not None and now_s > start_s):
+            raise ReplayError(
+                f"the dispatcher at {self.api.base_url} has already run batches (clock "
+                f"{now_s}, batch_no {clock.get('batch_no')}): replay into a fresh run "
+                "(start the services with another --run)"
+            )
+
+    def register_fleet(self) -> None:
+        for plan in self.world.plans():
+            self.api.add_vehicle(
+                int(plan.id),
+                node=self.external[plan.node],
+                time_s=plan.time_s,
+                capacity_seats=plan.capacity_seats,
+            )
+
+    # -- one batch -------------------------------------------------------------------------------
+
+    def batch(self, now_s: float, end_s: float, *, tick: bool) -> None:
+        world_events = self.world.advance(now_s)
+        new: list[Request] = []
+        while self.next < len(self.requests) and self.requests[self.next].time_s <= now_s:
+            r = self.requests[self.next]
+            self.next += 1
+            if r.time_s < end_s:
+                new.append(r)
+        self.events.extend(sorted(world_events + [RequestReceived.of(r) for r in new], key=_t))
+        self._report_and_post(self._reports(self.unreported + world_events), new)  # steps 1, 2
+        new.sort(key=lambda r: r.id)
+        table = self.world.active_requests()
+        table.update((r.id, r) for r in new)
+        t0 = time.perf_counter()
+        answer = self.api.advance_clock(now_s)  # step 3
+        round_trip_s = time.perf_counter() - t0
+        assigned, batch_s, repo_s = self._decode_batches(answer, now_s)
+        schedules = self._schedules(answer["schedules"])
+        self.assign_s.append(round_trip_s if batch_s is None else batch_s)
+        self.events.extend(self._decisions(now_s, new, assigned, schedules))
+        self.unreported = self.world.apply_schedules(schedules, table)  # step 4
+        self.events.extend(self.unreported)
+        if tick:
+            if repo_s is None:
+                repo_s = max(0.0, round_trip_s - (batch_s or 0.0))
+            self.reposition_s.append(repo_s)
+            started = self.world.start_repositioning(self._orders(answer["orders"]))
+            self.events.extend(started)
+            self.unreported = self.unreported + started
+
+    def _report_and_post(self, reports: list[dict[str, Any]], new: Sequence[Request]) -> None:
+        """Step 1 (one bulk call) and step 2 (the new requests, in order).
+
+        They touch different records (vehicles and the requests they name; new requests), so
+        with `overlap` the bulk call runs on a second connection while the requests are posted;
+        both finish before the clock moves, so the store is the same as when run one by one.
+        """
+        if self.pool is None or not new:
+            self.api.post_events(reports)
+            for r in new:
+                self._post_request(r)
+            return
+        future = self.pool.submit(self.api.post_events, reports)
+        try:
+            for r in new:
+                self._post_request(r)
+        except BaseException:
+            concurrent.futures.wait([future])  # let it finish; our error is the one to report
+            raise
+        future.result()
+
+    def _post_request(self, r: Request) -> None:
+        answer = self.api.add_request(
+            client_request_id=str(int(r.id)),
+            origin=self.external[r.origin],
+            destination=self.external[r.destination],
+            time_s=r.time_s,
+        )
+        sid = int(answer["id"])
+        if sid <= self.last_sid:
+            raise DispatcherFailed(
+                f"the dispatcher gave request {r.id} the id {sid}, not above the ids before it "
+                f"({self.last_sid}): its ids must grow in posting order"
+            )
+        self.last_sid = sid
+        self.service_id[r.id] = sid
+        self.scenario_id[sid] = r.id
+
+    def _reports(self, events: Sequence[Event]) -> list[dict[str, Any]]:
+        """Per vehicle: its pick-ups, drop-offs and repositioning ends, then its position."""
+        per_vehicle: dict[int, list[dict[str, Any]]] = {}
+        for e in events:
+            if isinstance(e, PickedUp | DroppedOff | RepositioningEnded):
+                item = self._report(e)
+                if item is not None:
+                    per_vehicle.setdefault(int(e.vehicle_id), []).append(item)
+        out = []
+        for plan in self.world.plans():
+            items = per_vehicle.get(int(plan.id), [])
+            position = {"kind": "position", "node": self.external[plan.node], "time_s": plan.time_s}
+            out.append({"vehicle_id": int(plan.id), "events": [*items, position]})
+        return out
+
+    def _report(self, e: PickedUp | DroppedOff | RepositioningEnded) -> dict[str, Any] | None:
+        if isinstance(e, PickedUp):
+            return {
+                "kind": "picked_up",
+                "request_id": self.service_id[e.request_id],
+                "time_s": e.time_s,
+                "departure_s": e.depart_s,
+            }
+        if isinstance(e, DroppedOff):
+            return {
+                "kind": "dropped_off",
+                "request_id": self.service_id[e.request_id],
+                "time_s": e.time_s,
+            }
+        if not e.completed:  # a leg a schedule interrupted: the dispatcher knows, it sent it
+            return None
+        return {"kind": "repositioning_ended", "node": self.external[e.node], "time_s": e.time_s}
+
+    # -- the dispatcher's answer -----------------------------------------------------------------
+
+    def _decode_batches(
+        self, answer: Mapping[str, Any], now_s: float
+    ) -> tuple[dict[RequestId, VehicleId], float | None, float | None]:
+        batches = answer["batches"]
+        if not batches or float(batches[-1]["now_s"]) != now_s:
+            raise DispatcherFailed(
+                f"POST /clock {{now_s: {now_s}}} ran no batch at {now_s} s (batches: "
+                f"{[b.get('now_s') for b in batches]}): is the dispatcher on the same slice "
+                "(--start) as the replay?"
+            )
+        assigned: dict[RequestId, VehicleId] = {}
+        batch_s = repo_s = None
+        for b in batches:
+            for rid, vid in b["assigned"].items():
+                assigned[self._rid(rid)] = VehicleId(int(vid))
+            if b.get("duration_s") is not None:
+                batch_s = (batch_s or 0.0) + float(b["duration_s"])
+            if b.get("repositioning_s") is not None:
+                repo_s = (repo_s or 0.0) + float(b["repositioning_s"])
+        return assigned, batch_s, repo_s
+
+    def _schedules(self, raw: Mapping[str, Any]) -> dict[VehicleId, Schedule]:
+        node_of = self.network.node_of_external
+        out: dict[VehicleId, Schedule] = {}
+        for vid, stops in raw.items():
+            out[VehicleId(int(vid))] = tuple(
+                Stop(node_of(int(s["node"])), self._rid(s["request_id"]), StopKind(s["kind"]))
+                for s in stops
+            )
+        return out
+
+    def _orders(self, raw: Sequence[Mapping[str, Any]]) -> list[Any]:
+        from repositioner.base import RepositionOrder
+
+        node_of = self.network.node_of_external
+        return [
+            RepositionOrder(VehicleId(int(o["vehicle_id"])), NodeId(node_of(int(o["target_node"]))))
+            for o in raw
+        ]
+
+    def _rid(self, service_id: Any) -> RequestId:
+        try:
+            return self.scenario_id[int(service_id)]
+        except KeyError:
+            raise DispatcherFailed(
+                f"the dispatcher's answer names request {service_id}, which this replay "
+                "never posted"
+            ) from None
+
+    def _decisions(
+        self,
+        now_s: float,
+        new: list[Request],
+        assigned: Mapping[RequestId, VehicleId],
+        schedules: Mapping[VehicleId, Schedule],
+    ) -> list[Event]:
+        """Assigned / rejected for the new requests, reassigned for moved pick-ups (as embedded)."""
+        out: list[Event] = []
+        new_ids = {r.id for r in new}
+        for rid in sorted(assigned):
+            if rid in new_ids:
+                out.append(Assigned(now_s, rid, assigned[rid]))
+                self.vehicle_of[rid] = assigned[rid]
+        for r in new:
+            if r.id not in assigned:
+                out.append(Rejected(now_s, r.id))
+        for vid in sorted(schedules):
+            for stop in schedules[vid]:
+                prev = self.vehicle_of.get(stop.request_id)
+                if stop.is_pickup and prev is not None and prev != vid:
+                    out.append(Reassigned(now_s, stop.request_id, vid, prev))
+                    self.vehicle_of[stop.request_id] = vid
+        self.seen += len(new)
+        self.assigned += sum(1 for rid in assigned if rid in new_ids)
+        return out
+
+    def status(self, now_s: float) -> str:
+        share = f"{100.0 * self.assigned / self.seen:.1f}%" if self.seen else "-"
+        return f"{format_hhmm(now_s)} requests={self.seen} served={share}"
+
+
+def _t(event: Event) -> float:
+    return event.time_s
+
+
+def _progress_bar(total: int, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, file=sys.stderr, unit="batch", dynamic_ncols=True)

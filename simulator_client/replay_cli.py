@@ -1,0 +1,95 @@
+"""`ridepool replay`: a scenario slice played through a running dispatcher (see `replay.py`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+DISPATCHER_URL_ENV = "RIDEPOOL_DISPATCHER_URL"
+DEFAULT_DISPATCHER_URL = "http://127.0.0.1:8000"
+
+
+def add_replay_parser(sub: Any) -> None:
+    from repositioner.worker_cli import add_repositioning_options, add_slice_options
+    from simulator_client.cli import add_scenario_options
+
+    p = sub.add_parser(
+        "replay",
+        help="play a scenario slice through a running dispatcher (REST, lockstep clock)",
+        description="Register the fleet, stream the scenario's requests to the dispatcher's REST "
+        "API, play the world and drive the shared clock in lockstep; then write the outputs of "
+        "`ridepool simulate` (kpis.json, events.parquet, fleet_states.csv, zones.csv) to --out. "
+        "The dispatcher and repositioner must run the same scenario, --start/--end and --seed "
+        "(as `ridepool up` starts them). The assignment and repositioning options only label "
+        "kpis.json: give the ones the services run.",
+    )
+    p.add_argument(
+        "--dispatcher",
+        default=os.environ.get(DISPATCHER_URL_ENV, DEFAULT_DISPATCHER_URL),
+        help=f"dispatcher base URL (default ${DISPATCHER_URL_ENV} or {DEFAULT_DISPATCHER_URL})",
+    )
+    add_scenario_options(p)
+    add_slice_options(p)
+    g = p.add_argument_group("output")
+    g.add_argument("--fleet", type=int, required=True, help="number of vehicles")
+    g.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("--json", action="store_true", help="print kpis.json instead of the table")
+    g.add_argument(
+        "--sequential",
+        action="store_true",
+        help="send a batch's vehicle reports, then its requests (default: both at once, on two "
+        "connections; the result is the same)",
+    )
+    a = p.add_argument_group("labels")
+    a.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")
+    add_repositioning_options(p)
+    p.set_defaults(func=cmd_replay)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from dispatcher.types import AssignmentConfig
+    from repositioner.worker_cli import slice_s
+    from services.scenario_build import build_scenario
+    from simulator_client.choices import repositioning_params
+    from simulator_client.cli import _stderr, scenario_config
+    from simulator_client.kpis import format_kpi_table, write_outputs
+    from simulator_client.replay import run_replay
+    from simulator_client.replay_http import DispatcherClient, ReplayError
+
+    if args.fleet <= 0:
+        raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
+    start_s, end_s = slice_s(args)
+    uses_forecast = args.repositioning not in ("none", "react")
+    try:
+        with DispatcherClient(args.dispatcher) as api:
+            api.health()  # before the scenario build: fail fast
+            scenario = build_scenario(scenario_config(args), progress=_stderr)
+            result = run_replay(
+                scenario,
+                api,
+                fleet_size=args.fleet,
+                start_s=start_s,
+                end_s=end_s,
+                seed=args.seed,
+                progress=not args.no_progress,
+                assignment_config=AssignmentConfig(method=args.assignment),
+                repositioning_name=args.repositioning,
+                repositioning_params=repositioning_params(args),
+                forecast_name=args.forecast if uses_forecast else None,
+                overlap=not args.sequential,
+            )
+    except ReplayError as exc:
+        _stderr(f"ridepool: error: {exc}")
+        return 1
+    write_outputs(result, args.out)
+    if args.json:
+        print(json.dumps(result.kpis, sort_keys=True, indent=2))  # noqa: T201
+    else:
+        print(format_kpi_table(result.kpis))  # noqa: T201
+        sys.stderr.write(f"outputs in {args.out}\n")
+    return 0

@@ -1,0 +1,121 @@
+"""The replay client and the repositioner worker against the real dispatcher app, in-process.
+
+The app runs over ASGI (no server, no Redis: the memory store); the worker is the real
+`RepositionerWorker`, run by the dispatcher's `wait_for_ack` seam. On a tiny scenario whose
+external node ids differ from the dense ones, the replay must give the embedded run's events.
+"""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+from asgi_sync import SyncASGITransport
+from dispatch_harness import random_trips, tiny_scenario
+
+from dispatcher.api.app import create_app
+from dispatcher.api.settings import DispatcherSettings
+from dispatcher.types import AssignmentConfig
+from repositioner.simple import React
+from repositioner.worker import RepositionerWorker
+from services.state.memory import MemoryFleetStore
+from services.state.records import RequestStatus
+from simulator_client.embedded import run_embedded
+from simulator_client.kpis import deterministic_kpis
+from simulator_client.replay import run_replay
+from simulator_client.replay_http import (
+    DispatcherClient,
+    DispatcherRejected,
+    DispatcherUnreachable,
+    ReplayError,
+)
+
+END_S, INTERVAL_S, FLEET, SEED = 1800.0, 300.0, 3, 7
+META = {"repositioning", "repositioning_params", "forecast", "assignment_step_s"}
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return tiny_scenario(12, random_trips(30, 12, seed=11, until_s=END_S), zones=3)
+
+
+def services(sc, store: MemoryFleetStore) -> tuple[DispatcherClient, RepositionerWorker]:
+    worker = RepositionerWorker(
+        store, sc, algorithm=React(), forecast=None, seed=SEED, start_s=0.0, end_s=END_S,
+        interval_s=INTERVAL_S,
+    )  # fmt: skip
+
+    def wait_for_ack(tick: int, timeout_s: float) -> bool:
+        for _ in range(3):  # bounded: one due tick takes one call
+            worker.run_once()
+            acked = store.acked_tick("repositioner")
+            if acked is not None and acked >= tick:
+                return True
+        return False
+
+    settings = DispatcherSettings(
+        start_s=0.0, end_s=END_S, repositioning_interval_s=INTERVAL_S, run="replay-test"
+    )
+    app = create_app(settings, store=store, scenario=sc, wait_for_ack=wait_for_ack)
+    return DispatcherClient("http://dispatcher.test", transport=SyncASGITransport(app)), worker
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_replay_with_the_worker_equals_the_embedded_run(sc, overlap):
+    expected = run_embedded(
+        sc, fleet_size=FLEET, repositioner=React(), forecast=None,
+        assignment_config=AssignmentConfig(), start_s=0.0, end_s=END_S, seed=SEED,
+        repositioning_interval_s=INTERVAL_S, progress=False,
+    )  # fmt: skip
+    store = MemoryFleetStore()
+    api, worker = services(sc, store)
+    with api:
+        got = run_replay(
+            sc, api, fleet_size=FLEET, start_s=0.0, end_s=END_S, seed=SEED,
+            repositioning_interval_s=INTERVAL_S, progress=False, overlap=overlap,
+        )  # fmt: skip
+    assert got.events == expected.events
+    assert any(e.kind == "repositioning_started" for e in got.events)  # the worker did send
+    mine = {k: v for k, v in deterministic_kpis(got.kpis).items() if k not in META}
+    assert mine == {k: v for k, v in deterministic_kpis(expected.kpis).items() if k not in META}
+    assert store.acked_tick("repositioner") == worker.ticks - 1 == 5
+    assert got.kpis["repositioning_step_s"]["count"] == 6  # the dispatcher's wait per tick
+    # the last report leaves the store as the world ended: no request still on its way
+    assert len(store.requests(RequestStatus.DELIVERED)) == got.kpis["served"]
+    assert not store.requests(RequestStatus.ASSIGNED) and not store.requests(
+        RequestStatus.PICKED_UP
+    )
+    assert all(v.is_idle and not v.plan.onboard for v in store.vehicles())
+
+
+def test_a_second_replay_into_the_same_run_is_refused(sc):
+    store = MemoryFleetStore()
+    api, _ = services(sc, store)
+    with api:
+        run_replay(sc, api, fleet_size=FLEET, start_s=0.0, end_s=600.0, seed=SEED, progress=False)
+        with pytest.raises(ReplayError, match="has already run batches .* another --run"):
+            run_replay(sc, api, fleet_size=FLEET, start_s=0.0, end_s=600.0, seed=SEED)
+
+
+def test_an_unreachable_dispatcher_is_named_with_its_url():
+    def refuse(request: httpx.Request) -> httpx.Response:
+        raise httpx.ConnectError("Connection refused", request=request)
+
+    with DispatcherClient("http://10.0.0.1:8000", transport=httpx.MockTransport(refuse)) as api:
+        with pytest.raises(DispatcherUnreachable, match=r"GET http://10.0.0.1:8000/healthz: "
+                           r"cannot reach the dispatcher \(Connection refused\)"):  # fmt: skip
+            api.health()
+
+
+def test_a_4xx_answer_names_the_field_and_the_value():
+    detail = [{"loc": ["body", "time_s"], "msg": "before the clock", "input": 3.0}]
+
+    def reject(request: httpx.Request) -> httpx.Response:
+        return httpx.Response(422, json={"detail": detail})
+
+    with DispatcherClient("http://d", transport=httpx.MockTransport(reject)) as api:
+        with pytest.raises(DispatcherRejected) as info:
+            api.add_request(client_request_id="7", origin=1, destination=2, time_s=3.0)
+    assert str(info.value) == (
+        "POST http://d/requests answered 422: body.time_s: before the clock (input 3.0)"
+    )
+    assert info.value.status_code == 422 and info.value.detail == detail

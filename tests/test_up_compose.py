@@ -1,0 +1,74 @@
+"""docker-compose.yml runs the commands `ridepool up` runs, and they are valid `ridepool` commands.
+
+No Docker engine here: the compose file is read as YAML, its `${VAR:-default}` filled with the
+defaults, and every service's command parsed by the `ridepool` parser.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from simulator_client.cli import build_parser
+from simulator_client.up import redis_child, service_argv
+
+yaml = pytest.importorskip("yaml")
+
+COMPOSE = Path(__file__).resolve().parents[1] / "docker-compose.yml"
+_VAR = re.compile(r"\$\{[A-Z_]+:-([^}]*)\}")
+
+
+def compose() -> dict[str, Any]:
+    return yaml.safe_load(_VAR.sub(lambda m: m.group(1), COMPOSE.read_text()))
+
+
+def parsed(argv: list[str]) -> dict[str, Any]:
+    ns = vars(build_parser().parse_args(argv))
+    ns.pop("func")
+    return ns
+
+
+def up_args() -> Any:
+    return build_parser().parse_args([
+        "up", "--scenario", "chicago", "--seed", "0", "--start", "7h", "--end", "9h",
+        "--redis-url", "redis://redis:6379/0", "--run", "default", "--host", "0.0.0.0",
+        "--port", "8000", "--repositioning", "react", "--forecast", "perfect",
+    ])  # fmt: skip
+
+
+@pytest.mark.parametrize("service", ["dispatcher", "repositioner"])
+def test_compose_runs_the_command_ridepool_up_runs(service):
+    command = [str(word) for word in compose()["services"][service]["command"]]
+    assert parsed(command) == parsed(service_argv(up_args(), service))
+
+
+def test_compose_services_wait_on_health_and_replay_is_one_shot():
+    services = compose()["services"]
+    assert set(services) == {"redis", "dispatcher", "repositioner", "replay"}
+    for name in ("redis", "dispatcher", "repositioner"):
+        assert services[name]["healthcheck"]["test"]
+    assert services["dispatcher"]["depends_on"] == {"redis": {"condition": "service_healthy"}}
+    replay = services["replay"]
+    assert replay["profiles"] == ["replay"] and replay["restart"] == "no"
+    assert replay["depends_on"] == {
+        "dispatcher": {"condition": "service_healthy"},
+        "repositioner": {"condition": "service_healthy"},
+    }
+    replay_args = parsed([str(w) for w in replay["command"]])
+    worker_args = parsed([str(w) for w in services["repositioner"]["command"]])
+    for key in ("scenario", "seed", "start", "end", "repositioning", "forecast"):
+        assert replay_args[key] == worker_args[key], key
+    health = [str(w) for w in services["repositioner"]["healthcheck"]["test"][2:]]
+    assert parsed(health)["check_health"] is True
+
+
+def test_up_starts_redis_only_for_a_local_url(monkeypatch):
+    monkeypatch.setattr("shutil.which", lambda name: "/usr/bin/redis-server")
+    child = redis_child("redis://127.0.0.1:6400/0")
+    assert child is not None and child.argv[:3] == ["/usr/bin/redis-server", "--port", "6400"]
+    assert redis_child("redis://redis.example:6379/0") is None
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    assert redis_child("redis://localhost:6379/0") is None
