@@ -265,10 +265,15 @@ def test_read_fleetpy_zones_missing_rows_are_no_zone(tmp_path: Path) -> None:
     assert zoning.nodes_of_zone(0).tolist() == [2]  # node 3 is not an access node
 
 
+def test_read_fleetpy_zones_skips_nodes_the_network_dropped(tmp_path: Path) -> None:
+    zoning = read_fleetpy_zones(write_csv(tmp_path / "z.csv", ["0,0,1", "9,0,0", "1,0,0"]), line(3))
+    assert zoning.zone_count == 1
+    assert zoning.zone_of_node.tolist() == [0, 0, -1]
+
+
 @pytest.mark.parametrize(
     ("rows", "error", "match"),
     [
-        (["0,0,1", "9,0,0"], KeyError, "line 3: node 9 is not in network"),
         (["0,x,1"], ValueError, "line 2: zone_id 'x' is not an integer"),
         (["0,0,1", "1,0,yes"], ValueError, "line 3: is_centroid 'yes' is not 0 or 1"),
         (["0,0,1", "1,0,1"], ValueError, "line 3: zone_id 0 has a second centroid"),
