@@ -23,7 +23,6 @@ also holds the wait for the worker, whose part is `repositioning_step_s` when th
 
 from __future__ import annotations
 
-import concurrent.futures
 import math
 import sys
 import time
@@ -72,8 +71,10 @@ def run_replay(
 ) -> RunResult:
     """Play [start_s, end_s) of `scenario` through the dispatcher behind `api`.
 
-    `overlap` sends a batch's vehicle reports while its requests are posted (see
-    `_Replay._report_and_post`); False sends them one after the other, as SERVICES.md lists them.
+    `overlap` (the fast path) makes two calls a batch: the new requests in one `POST
+    /requests/bulk`, then `POST /clock` carrying the vehicles' reports. False makes the three
+    calls SERVICES.md lists, one after the other (`POST /vehicles/events` first). Both give the
+    same store: the reports and the new requests touch different records.
 
     The dispatcher (and its repositioner worker) must run the same scenario, slice and seed; the
     labels (`assignment_config`, `repositioning_*`, `forecast_name`) only go into the KPIs' meta,
@@ -89,8 +90,7 @@ def run_replay(
     world = World(
         scenario.network, fleet_size=fleet_size, params=params, start_s=start_s, seed=seed
     )
-    pool = concurrent.futures.ThreadPoolExecutor(1, "replay-events") if overlap else None
-    run = _Replay(scenario, world, api, pool)
+    run = _Replay(scenario, world, api, combined=overlap)
     run.check_fresh(start_s)
     run.register_fleet()
     batches = math.ceil((end_s - start_s) / batch_s) + 1  # the last one collects up to end_s
@@ -114,8 +114,6 @@ def run_replay(
     finally:
         if bar is not None:
             bar.close()
-        if pool is not None:
-            pool.shutdown()
     meta = _meta(  # the embedded run's meta, so the two kpis.json compare key by key
         scenario,
         fleet_size=fleet_size,
@@ -153,9 +151,10 @@ class _Replay:
         scenario: Scenario,
         world: World,
         api: DispatcherClient,
-        pool: concurrent.futures.ThreadPoolExecutor | None = None,
+        *,
+        combined: bool = True,
     ) -> None:
-        self.scenario, self.world, self.api, self.pool = scenario, world, api, pool
+        self.scenario, self.world, self.api, self.combined = scenario, world, api, combined
         self.network = scenario.network
         self.external = [int(x) for x in self.network.external_ids]
         self.requests = sorted(
@@ -210,12 +209,16 @@ class _Replay:
             if r.time_s < end_s:
                 new.append(r)
         self.events.extend(sorted(world_events + [RequestReceived.of(r) for r in new], key=_t))
-        self._report_and_post(self._reports(self.unreported + world_events), new)  # steps 1, 2
+        reports = self._reports(self.unreported + world_events)
+        if not self.combined:
+            self.api.post_events(reports)  # step 1
+        self._post_requests(new)  # step 2 (before or after step 1: other records)
         new.sort(key=lambda r: r.id)
         table = self.world.active_requests()
         table.update((r.id, r) for r in new)
         t0 = time.perf_counter()
-        answer = self.api.advance_clock(now_s)  # step 3
+        # step 3, carrying step 1's reports when combined
+        answer = self.api.advance_clock(now_s, vehicles=reports if self.combined else None)
         round_trip_s = time.perf_counter() - t0
         assigned, batch_s, repo_s = self._decode_batches(answer, now_s)
         schedules = self._schedules(answer["schedules"])
@@ -231,43 +234,31 @@ class _Replay:
             self.events.extend(started)
             self.unreported = self.unreported + started
 
-    def _report_and_post(self, reports: list[dict[str, Any]], new: Sequence[Request]) -> None:
-        """Step 1 (one bulk call) and step 2 (the new requests, in order).
-
-        They touch different records (vehicles and the requests they name; new requests), so
-        with `overlap` the bulk call runs on a second connection while the requests are posted;
-        both finish before the clock moves, so the store is the same as when run one by one.
-        """
-        if self.pool is None or not new:
-            self.api.post_events(reports)
-            for r in new:
-                self._post_request(r)
+    def _post_requests(self, new: Sequence[Request]) -> None:
+        """Step 2: the new requests, in scenario order, in one bulk call."""
+        if not new:
             return
-        future = self.pool.submit(self.api.post_events, reports)
-        try:
-            for r in new:
-                self._post_request(r)
-        except BaseException:
-            concurrent.futures.wait([future])  # let it finish; our error is the one to report
-            raise
-        future.result()
-
-    def _post_request(self, r: Request) -> None:
-        answer = self.api.add_request(
-            client_request_id=str(int(r.id)),
-            origin=self.external[r.origin],
-            destination=self.external[r.destination],
-            time_s=r.time_s,
+        answers = self.api.add_requests(
+            [
+                {
+                    "client_request_id": str(int(r.id)),
+                    "origin": self.external[r.origin],
+                    "destination": self.external[r.destination],
+                    "time_s": r.time_s,
+                }
+                for r in new
+            ]
         )
-        sid = int(answer["id"])
-        if sid <= self.last_sid:
-            raise DispatcherFailed(
-                f"the dispatcher gave request {r.id} the id {sid}, not above the ids before it "
-                f"({self.last_sid}): its ids must grow in posting order"
-            )
-        self.last_sid = sid
-        self.service_id[r.id] = sid
-        self.scenario_id[sid] = r.id
+        for r, answer in zip(new, answers, strict=True):
+            sid = int(answer["id"])
+            if sid <= self.last_sid:
+                raise DispatcherFailed(
+                    f"the dispatcher gave request {r.id} the id {sid}, not above the ids before "
+                    f"it ({self.last_sid}): its ids must grow in posting order"
+                )
+            self.last_sid = sid
+            self.service_id[r.id] = sid
+            self.scenario_id[sid] = r.id
 
     def _reports(self, events: Sequence[Event]) -> list[dict[str, Any]]:
         """Per vehicle: its pick-ups, drop-offs and repositioning ends, then its position."""

@@ -100,15 +100,43 @@ class DispatcherClient:
         }
         return self._call("POST", "/requests", json=body, expect=(200, 201))  # type: ignore[no-any-return]
 
+    def add_requests(self, items: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+        """`POST /requests/bulk`: each item as `add_request` takes it; the request of each.
+
+        Refused items raise `DispatcherRejected` (the first one's status and detail), after the
+        accepted ones were stored: posting the same items again is safe (client request ids).
+        """
+        answer = self._call("POST", "/requests/bulk", json={"requests": list(items)})
+        results = answer.get("results") if isinstance(answer, dict) else None
+        if not isinstance(results, list) or len(results) != len(items):
+            raise DispatcherFailed(
+                f"POST {self.base_url}/requests/bulk: expected {len(items)} results, got "
+                f"{answer!r:.200}"
+            )
+        for i, item in enumerate(results):
+            if item.get("status_code") not in (200, 201):
+                code = int(item.get("status_code") or 0)
+                raise DispatcherRejected(
+                    f"POST {self.base_url}/requests/bulk answered {code} for requests[{i}]: "
+                    f"{item.get('detail')}",
+                    status_code=code,
+                    detail=item.get("detail"),
+                )
+        return [item["request"] for item in results]
+
     def post_events(self, vehicles: Sequence[Mapping[str, Any]]) -> Any:
         """`POST /vehicles/events` with `{vehicles: [{vehicle_id, events}]}`: one call a batch."""
         return self._call("POST", "/vehicles/events", json={"vehicles": list(vehicles)})
 
-    def advance_clock(self, now_s: float) -> dict[str, Any]:
-        """`POST /clock`: run the batches due up to `now_s`; their decisions and new plans."""
-        answer = self._call(
-            "POST", "/clock", json={"now_s": float(now_s)}, timeout_s=CLOCK_TIMEOUT_S
-        )
+    def advance_clock(
+        self, now_s: float, *, vehicles: Sequence[Mapping[str, Any]] | None = None
+    ) -> dict[str, Any]:
+        """`POST /clock`: apply the `vehicles` reports (as `post_events` takes them), then run
+        the batches due up to `now_s`; their decisions and new plans."""
+        body: dict[str, Any] = {"now_s": float(now_s)}
+        if vehicles is not None:
+            body["vehicles"] = list(vehicles)
+        answer = self._call("POST", "/clock", json=body, timeout_s=CLOCK_TIMEOUT_S)
         for key in ("batches", "schedules", "orders"):
             if key not in answer:
                 raise DispatcherFailed(f"POST {self.base_url}/clock: answer lacks {key!r}")

@@ -102,6 +102,29 @@ def test_a_pickup_reported_during_the_commit_makes_it_stale(
     assert mine.commit_batch(0, vehicles=[with_schedule(fresh, 0)], requests=[assign(0, 0)])
 
 
+def test_a_fleet_write_during_a_commit_of_other_vehicles_is_seen_and_nothing_half_written(
+    mine: RedisFleetStore, other: RedisFleetStore, hooked: HookedRedis
+) -> None:
+    """One WATCHed key for the fleet: a writer of vehicle 1 aborts a commit of vehicles 0 and 1
+    that read before it; the retry finds vehicle 1 stale and writes nothing at all."""
+    v0 = _setup(mine)
+    v1 = mine.upsert_vehicle(vehicle(1))
+
+    def move_vehicle_1_elsewhere() -> None:
+        seen = other.get_vehicle(VehicleId(1))
+        other.upsert_vehicle(replace(seen, plan=replace(seen.plan, node=NodeId(5))))
+
+    hooked.hooks = [move_vehicle_1_elsewhere]
+    moved = [replace(v, plan=replace(v.plan, node=NodeId(3))) for v in (v0, v1)]
+    with pytest.raises(StaleWrite, match="vehicle 1: revision=1 is stale"):
+        mine.commit_updates(vehicles=moved, requests=[assign(0, 0)])
+    assert hooked.hooks == []
+    assert mine.get_vehicle(VehicleId(0)) == v0  # not half-written
+    assert mine.get_vehicle(VehicleId(1)).plan.node == 5  # the other write stands, whole
+    assert mine.get_request(RequestId(0)).status is S.PENDING
+    assert _text(mine._r.hget(mine.keys.vehicle_revisions, "0")) == "1"
+
+
 def test_a_cancel_during_the_commit_refuses_the_batch(
     mine: RedisFleetStore, other: RedisFleetStore, hooked: HookedRedis
 ) -> None:
@@ -131,10 +154,10 @@ def test_a_write_that_changes_nothing_is_retried_and_succeeds(
     mine: RedisFleetStore, redis_client: redis.Redis, hooked: HookedRedis
 ) -> None:
     v0 = _setup(mine)
-    key = mine.keys.vehicle(0)
-    same = redis_client.get(key)
+    key = mine.keys.vehicle_revisions  # the one key a vehicle write WATCHes
+    same = redis_client.hget(key, "0")
     assert same is not None
-    hooked.hooks = [lambda: redis_client.set(key, same)]  # touches a WATCHed key
+    hooked.hooks = [lambda: redis_client.hset(key, "0", same)]  # touches the WATCHed key
     assert mine.commit_batch(0, vehicles=[with_schedule(v0, 0)], requests=[assign(0, 0)])
     assert hooked.hooks == []
     assert mine.get_vehicle(VehicleId(0)).revision == 2
@@ -145,10 +168,10 @@ def test_endless_conflicts_give_up_having_written_nothing(
 ) -> None:
     mine = RedisFleetStore(hooked, prefix=prefix, max_attempts=3)
     v0 = _setup(mine)
-    key = mine.keys.vehicle(0)
-    same = redis_client.get(key)
+    key = mine.keys.vehicle_revisions
+    same = redis_client.hget(key, "0")
     assert same is not None
-    hooked.hooks = [lambda: redis_client.set(key, same)] * 3
+    hooked.hooks = [lambda: redis_client.hset(key, "0", same)] * 3
     with pytest.raises(WriteConflict, match="commit_batch: gave up after 3 attempts"):
         mine.commit_batch(0, vehicles=[with_schedule(v0, 0)], requests=[assign(0, 0)])
     assert mine.get_vehicle(VehicleId(0)) == v0
@@ -189,6 +212,7 @@ def test_key_layout(other: RedisFleetStore, redis_client: redis.Redis, prefix: s
         f"{p}:client:c0": "string",
         f"{p}:vehicle:0": "string",
         f"{p}:vehicles": "zset",
+        f"{p}:vehicle_revisions": "hash",
         f"{p}:batch:0": "string",
         f"{p}:clock": "string",
         f"{p}:ack:repositioner": "string",

@@ -31,6 +31,11 @@ class RequestCreate(_In):
     """Default: the clock. Must be in the scenario slice and not before the clock."""
 
 
+class RequestsBulk(_In):
+    requests: Annotated[list[RequestCreate], Field(max_length=10_000)]
+    """Created in the order given (their ids grow in that order)."""
+
+
 class StatusEntry(BaseModel):
     status: str
     time_s: float
@@ -56,6 +61,20 @@ class StopPublic(BaseModel):
     node: int
     request_id: int
     kind: Literal["pickup", "dropoff"]
+
+
+class RequestItemAnswer(BaseModel):
+    status_code: int
+    """What `POST /requests` would answer for the item alone: 201, 200 (a repeat), 409, 422."""
+    request: RequestPublic | None
+    """The request (201, 200); null if the item was refused."""
+    detail: str | None
+    """Why the item was refused (409, 422), naming the field and value; null otherwise."""
+
+
+class RequestsBulkAnswer(BaseModel):
+    results: list[RequestItemAnswer]
+    """One per item, in the order posted."""
 
 
 class RequestCancelled(RequestPublic):
@@ -156,6 +175,9 @@ class FleetEventsApplied(BaseModel):
 
 class ClockAdvance(_In):
     now_s: Seconds
+    vehicles: list[FleetVehicleEvents] | None = None
+    """The vehicles' reports of the step, as `POST /vehicles/events` takes them: applied (one
+    atomic write) before the batches run."""
 
 
 class ClockPublic(BaseModel):

@@ -7,6 +7,7 @@ from fastapi import APIRouter, Request, Response
 from dispatcher.api import metrics
 from dispatcher.api.deps import CoreDep, WireDep
 from dispatcher.api.models import ClockAdvance, ClockAnswerPublic, ClockPublic, Health
+from services.ids import VehicleId
 
 router = APIRouter(tags=["clock"])
 
@@ -18,9 +19,16 @@ def read_clock(core: CoreDep, wire: WireDep) -> ClockPublic:
 
 @router.post("/clock")
 def advance_clock(body: ClockAdvance, core: CoreDep, wire: WireDep) -> ClockAnswerPublic:
-    """Replay mode: run every batch due up to `now_s` (waiting for the repositioner at a tick);
-    their decisions, the new schedules and the repositioning orders applied."""
-    return wire.clock_answer(core.advance_clock(body.now_s))
+    """Replay mode: apply the `vehicles` reports (if any), then run every batch due up to
+    `now_s` (waiting for the repositioner at a tick); their decisions, the new schedules and the
+    repositioning orders applied."""
+    reports = None
+    if body.vehicles is not None:
+        reports = [
+            (VehicleId(v.vehicle_id), wire.events(v.events, f"vehicles[{i}]."))
+            for i, v in enumerate(body.vehicles)
+        ]
+    return wire.clock_answer(core.advance_clock(body.now_s, reports=reports))
 
 
 @router.get("/healthz")

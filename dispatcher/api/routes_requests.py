@@ -5,7 +5,15 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from dispatcher.api.deps import CoreDep, WireDep
-from dispatcher.api.models import RequestCancelled, RequestCreate, RequestPublic
+from dispatcher.api.models import (
+    RequestCancelled,
+    RequestCreate,
+    RequestItemAnswer,
+    RequestPublic,
+    RequestsBulk,
+    RequestsBulkAnswer,
+)
+from dispatcher.service import BadInput, Conflict
 from services.ids import RequestId
 
 router = APIRouter(prefix="/requests", tags=["requests"])
@@ -29,6 +37,29 @@ def create_request(
     if not created:
         response.status_code = status.HTTP_200_OK
     return wire.request(record)
+
+
+@router.post("/bulk")
+def create_requests(body: RequestsBulk, core: CoreDep, wire: WireDep) -> RequestsBulkAnswer:
+    """Many requests in one call, in order; each one answered as `POST /requests` would."""
+    results = []
+    for item in body.requests:
+        try:
+            record, created = core.add_request(
+                origin=wire.node_in("origin", item.origin),
+                destination=wire.node_in("destination", item.destination),
+                time_s=item.time_s,
+                client_request_id=item.client_request_id,
+            )
+        except (BadInput, Conflict) as exc:
+            code = 422 if isinstance(exc, BadInput) else 409
+            results.append(RequestItemAnswer(status_code=code, request=None, detail=str(exc)))
+            continue
+        code = 201 if created else 200
+        results.append(
+            RequestItemAnswer(status_code=code, request=wire.request(record), detail=None)
+        )
+    return RequestsBulkAnswer(results=results)
 
 
 @router.get("/{request_id}")

@@ -123,17 +123,28 @@ class DispatcherCore:
         last_s = None if k is None else self.lockstep.batch_time(k)
         return ClockState(self.now_s(), self.clock_mode, k, last_s)
 
-    def advance_clock(self, now_s: float) -> ClockAnswer:
+    def advance_clock(
+        self,
+        now_s: float,
+        *,
+        reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]] | None = None,
+    ) -> ClockAnswer:
         """Replay mode: run every batch (and tick) due up to `now_s`: the `POST /clock` answer.
 
-        A repeat of the last call gets its answer again. `AckTimeout` if the repositioner does
+        `reports` (as `apply_events` takes them) are applied first, in their own atomic write;
+        the batch then plans on the fleet that write left, with no second read of it (its
+        commit still checks every vehicle's revision). A repeat of the last call gets its answer
+        again (the reports are safe to repeat). `AckTimeout` if the repositioner does
         not acknowledge a tick in time: the next call waits again and answers for both calls.
         """
         if self.clock_mode == "live":
             raise Conflict("now_s: the dispatcher runs in live mode; its clock is the wall clock")
         now = _finite("now_s", now_s)
+        if reports is not None:
+            self._check_reports(reports, self._labels(reports))
         with self._lock:
-            return self.lockstep.advance(now)
+            fleet = None if reports is None else self._apply_events_locked(reports)[1]
+            return self.lockstep.advance(now, fleet=fleet)
 
     def run_live(self) -> ClockAnswer:
         """Live mode: the batches due by the wall clock, then any orders the worker pushed."""
@@ -287,9 +298,18 @@ class DispatcherCore:
         `labels` prefix the field names in messages (default "vehicles[i]."). Returns the stored
         record of each vehicle named, in the order given.
         """
-        if labels is None:
-            labels = [f"vehicles[{i}]." for i in range(len(reports))]
-        names = list(labels)
+        names = self._labels(reports) if labels is None else list(labels)
+        self._check_reports(reports, names)
+        with self._lock:
+            return self._apply_events_locked(reports, names)[0]
+
+    @staticmethod
+    def _labels(reports: Sequence[object]) -> list[str]:
+        return [f"vehicles[{i}]." for i in range(len(reports))]
+
+    def _check_reports(
+        self, reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]], names: Sequence[str]
+    ) -> None:
         seen: set[VehicleId] = set()
         for name, (vid, events) in zip(names, reports, strict=True):
             if vid in seen:
@@ -299,39 +319,51 @@ class DispatcherCore:
                 node = getattr(e, "node", None)
                 if node is not None:
                     self._node(f"{name}events[{j}].node", node)
-        with self._lock:
-            for _ in range(STALE_RETRIES):
-                stored = self._vehicles_named([vid for vid, _ in reports])
-                requests = self._requests_named(reports, names)
-                writes: dict[VehicleId, VehicleRecord] = {}
-                updates: list[StatusUpdate] = []
-                for name, (vid, events) in zip(names, reports, strict=True):
-                    if vid not in stored:
-                        raise BadInput(f"{name}vehicle_id={vid}: unknown vehicle")
-                    new, ups = apply_events(stored[vid], events, requests, where=name)
-                    if new != stored[vid]:
-                        writes[vid] = new
-                    updates += ups
-                try:
-                    self.store.commit_updates(vehicles=list(writes.values()), requests=updates)
-                except StaleWrite:
-                    continue
-                for u in updates:
-                    self.counters.request_entered(u.status)
-                # as stored: the store set each written record's revision to the one read + 1
-                fresh = {
-                    vid: replace(w, revision=stored[vid].revision + 1) for vid, w in writes.items()
-                }
-                return [fresh.get(vid, stored[vid]) for vid, _ in reports]
-            raise Conflict("vehicles: they kept changing while the events were applied; retry")
 
-    def _vehicles_named(self, ids: Sequence[VehicleId]) -> dict[VehicleId, VehicleRecord]:
+    def _apply_events_locked(
+        self,
+        reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]],
+        names: Sequence[str] | None = None,
+    ) -> tuple[list[VehicleRecord], list[VehicleRecord] | None]:
+        """`apply_events` under the lock; also the whole fleet as stored after the write, in id
+        order, when it was read (more than one vehicle named), else None."""
+        names = self._labels(reports) if names is None else names
+        for _ in range(STALE_RETRIES):
+            stored, whole = self._vehicles_named([vid for vid, _ in reports])
+            requests = self._requests_named(reports, names)
+            writes: dict[VehicleId, VehicleRecord] = {}
+            updates: list[StatusUpdate] = []
+            for name, (vid, events) in zip(names, reports, strict=True):
+                if vid not in stored:
+                    raise BadInput(f"{name}vehicle_id={vid}: unknown vehicle")
+                new, ups = apply_events(stored[vid], events, requests, where=name)
+                if new != stored[vid]:
+                    writes[vid] = new
+                updates += ups
+            try:
+                self.store.commit_updates(vehicles=list(writes.values()), requests=updates)
+            except StaleWrite:
+                continue
+            for u in updates:
+                self.counters.request_entered(u.status)
+            # as stored: the store set each written record's revision to the one read + 1
+            stored.update(
+                (vid, replace(w, revision=stored[vid].revision + 1)) for vid, w in writes.items()
+            )
+            fleet = [stored[vid] for vid in sorted(stored)] if whole else None
+            return [stored[vid] for vid, _ in reports], fleet
+        raise Conflict("vehicles: they kept changing while the events were applied; retry")
+
+    def _vehicles_named(
+        self, ids: Sequence[VehicleId]
+    ) -> tuple[dict[VehicleId, VehicleRecord], bool]:
+        """The stored vehicles `ids` name (or more), and whether that is the whole fleet."""
         if len(ids) == 1:
             try:
-                return {ids[0]: self.store.get_vehicle(ids[0])}
+                return {ids[0]: self.store.get_vehicle(ids[0])}, False
             except UnknownVehicle:
-                return {}
-        return {v.id: v for v in self.store.vehicles()}
+                return {}, False
+        return {v.id: v for v in self.store.vehicles()}, True
 
     def _requests_named(
         self, reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]], names: Sequence[str]

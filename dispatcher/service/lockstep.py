@@ -150,7 +150,9 @@ class Lockstep:
 
     # -- replay and live steps -------------------------------------------------------------------
 
-    def advance(self, now_s: float) -> ClockAnswer:
+    def advance(self, now_s: float, *, fleet: Sequence[VehicleRecord] | None = None) -> ClockAnswer:
+        """Run the batches due up to `now_s`; `fleet` (every vehicle as stored, in id order) is
+        what the first of them plans on, instead of reading it again."""
         current = self.start_s if self.clock_s is None else self.clock_s
         if now_s < current:
             raise BadInput(f"now_s={now_s!r}: before the clock {current!r} (it only goes on)")
@@ -165,7 +167,8 @@ class Lockstep:
         acc = self._pending = self._pending or _Answer()
         self._finish_last_batch(acc)
         for k in due:
-            self._run_batch(k, acc)
+            self._run_batch(k, acc, fleet)
+            fleet = None  # the batch changed it: the next one reads it again
             if self.is_tick(k):
                 self._run_tick(k, acc)
         self.set_clock(now_s)
@@ -190,10 +193,13 @@ class Lockstep:
 
     # -- one batch -------------------------------------------------------------------------------
 
-    def _run_batch(self, k: int, acc: _Answer) -> None:
+    def _run_batch(
+        self, k: int, acc: _Answer, fleet: Sequence[VehicleRecord] | None = None
+    ) -> None:
         t = self.batch_time(k)
-        for _ in range(STALE_RETRIES):
-            records = self.store.vehicles()
+        for attempt in range(STALE_RETRIES):
+            # a given fleet is current unless the commit finds a vehicle written meanwhile
+            records = list(fleet) if attempt == 0 and fleet is not None else self.store.vehicles()
             pending = self.store.requests(RequestStatus.PENDING)
             new = [r.request for r in pending if r.request.time_s <= t]
             held = self._held_requests(records)

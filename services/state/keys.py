@@ -11,6 +11,8 @@ refuses a ':' in the run name for that reason. Layout (`{p}` is the prefix):
     {p}:client:{client_id}      string request id stored under that client request id
     {p}:vehicle:{id}            string json (the VehicleRecord, with its revision)
     {p}:vehicles                zset   vehicle ids, score = id (id order)
+    {p}:vehicle_revisions       hash   vehicle id -> its revision (written with the vehicle):
+                                       the one key a vehicle write WATCHes and checks
     {p}:batch:{n}               string present once batch n is committed
     {p}:clock                   string simulation clock, float repr
     {p}:ack:{process}           string last tick the process acknowledged
@@ -69,6 +71,10 @@ class Keys:
     @property
     def vehicles(self) -> str:
         return f"{self.prefix}:vehicles"
+
+    @property
+    def vehicle_revisions(self) -> str:
+        return f"{self.prefix}:vehicle_revisions"
 
     def batch(self, batch_no: int) -> str:
         return f"{self.prefix}:batch:{int(batch_no)}"

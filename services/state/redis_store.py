@@ -12,6 +12,9 @@ a key this write read: an ordinary "someone else won" result, after which the wr
 and re-checks (e.g. a batch re-committed by another dispatcher then returns False), up to
 `max_attempts` times before `WriteConflict`.
 
+Vehicle writes WATCH one key, `{p}:vehicle_revisions` (every vehicle write updates it), and
+check revisions there without decoding the records (see `_commit`).
+
 `commit_batch` reads its records in one round trip through a second, plain pipeline after
 `WATCH`: any change after the `WATCH` still aborts the `EXEC`, so reads and writes stay one
 consistent step. (The client's connection pool must allow two connections; the default does.)
@@ -216,15 +219,17 @@ class RedisFleetStore:
 
         def body(pipe: Pipeline) -> tuple[VehicleRecord, Writer | None]:
             stored = _vehicle_or_none(pipe.get(vehicle_key))
-            text = rules.next_revision(stored, record, create=True).to_json()
+            new = rules.next_revision(stored, record, create=True)
+            text = new.to_json()
 
             def write(p: Pipeline) -> None:
                 p.set(vehicle_key, text)
+                p.hset(keys.vehicle_revisions, str(int(new.id)), new.revision)
                 p.zadd(keys.vehicles, {str(int(record.id)): int(record.id)})
 
             return VehicleRecord.from_json(text), write
 
-        return self._atomic("upsert_vehicle", [vehicle_key], body)
+        return self._atomic("upsert_vehicle", [vehicle_key, keys.vehicle_revisions], body)
 
     @_backend
     def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
@@ -271,12 +276,19 @@ class RedisFleetStore:
         requests: Sequence[StatusUpdate],
         what: str,
     ) -> bool:
-        """One atomic write of vehicles and status changes; with `batch_key`, once only."""
+        """One atomic write of vehicles and status changes; with `batch_key`, once only.
+
+        The vehicles' revisions are checked against `{p}:vehicle_revisions`, the one key every
+        vehicle write changes: WATCHing it (not one key per vehicle) makes any vehicle written
+        after our read abort our EXEC, and the records themselves need not be read or decoded.
+        """
         keys = self.keys
         vehicle_ids, request_ids = rules.batch_keys(vehicles, requests)
-        vehicle_keys = [keys.vehicle(v) for v in vehicle_ids]
         request_keys = [keys.request(r) for r in request_ids]
         batch_watch = [] if batch_key is None else [batch_key]
+        watch = [*batch_watch, *request_keys]
+        if vehicle_ids:
+            watch.append(keys.vehicle_revisions)
 
         def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
             # read after WATCH (one round trip on another connection): a change after the
@@ -286,25 +298,27 @@ class RedisFleetStore:
                     reads.exists(key)
                 for key in request_keys:
                     reads.hget(key, "json")
-                if vehicle_keys:
-                    reads.mget(vehicle_keys)
+                if vehicle_ids:
+                    reads.hmget(keys.vehicle_revisions, [str(int(v)) for v in vehicle_ids])
                 results = reads.execute()
             if batch_watch and results.pop(0):
                 return False, None
-            vehicle_texts = results.pop() if vehicle_keys else []
+            revisions = results.pop() if vehicle_ids else []
             plan = rules.plan_batch(
-                dict(zip(vehicle_ids, map(_vehicle_or_none, vehicle_texts), strict=True)),
+                dict(zip(vehicle_ids, map(_int_or_none, revisions), strict=True)),
                 dict(zip(request_ids, map(_request_or_none, results), strict=True)),
                 vehicles,
                 requests,
                 context=f"{what}: ",
             )
-            vehicle_writes = [(keys.vehicle(v.id), v.to_json()) for v in plan.vehicles]
+            vehicle_writes = {keys.vehicle(v.id): v.to_json() for v in plan.vehicles}
+            new_revisions = {str(int(v.id)): v.revision for v in plan.vehicles}
             request_writes = [(r, r.to_json(), old) for old, r in plan.requests]
 
             def write(p: Pipeline) -> None:
-                for key, text in vehicle_writes:
-                    p.set(key, text)
+                if vehicle_writes:
+                    p.mset(vehicle_writes)
+                    p.hset(keys.vehicle_revisions, mapping=new_revisions)
                 for record, text, old in request_writes:
                     self._queue_request(p, record, text, old)
                 for key in batch_watch:
@@ -312,7 +326,7 @@ class RedisFleetStore:
 
             return True, write
 
-        return self._atomic(what, [*batch_watch, *vehicle_keys, *request_keys], body)
+        return self._atomic(what, watch, body)
 
     # -- clock and lockstep ----------------------------------------------------------------------
 
@@ -421,6 +435,10 @@ def _text(value: Any) -> str:
 
 def _int(value: Any) -> int:
     return int(_text(value))
+
+
+def _int_or_none(value: Any) -> int | None:
+    return None if value is None else _int(value)
 
 
 def _vehicle_or_none(text: Any) -> VehicleRecord | None:

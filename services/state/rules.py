@@ -144,16 +144,23 @@ def apply_update(
 
 
 def next_revision(
-    stored: VehicleRecord | None, record: VehicleRecord, *, create: bool, context: str = ""
+    stored: VehicleRecord | int | None,
+    record: VehicleRecord,
+    *,
+    create: bool,
+    context: str = "",
 ) -> VehicleRecord:
-    """`record` as it is to be written (revision + 1), or `StaleWrite` / `UnknownVehicle`."""
+    """`record` as it is to be written (revision + 1), or `StaleWrite` / `UnknownVehicle`.
+
+    `stored` is the stored record, or only its revision (None: no such vehicle)."""
     if stored is None:
         if not create or record.revision != 0:
             raise UnknownVehicle(record.id, context)
         return replace(record, revision=1)
-    if record.revision != stored.revision:
-        raise StaleWrite(record.id, record.revision, stored.revision)
-    return replace(record, revision=stored.revision + 1)
+    stored_revision = stored if isinstance(stored, int) else stored.revision
+    if record.revision != stored_revision:
+        raise StaleWrite(record.id, record.revision, stored_revision)
+    return replace(record, revision=stored_revision + 1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,7 +181,7 @@ def batch_keys(
 
 
 def plan_batch(
-    stored_vehicles: Mapping[VehicleId, VehicleRecord | None],
+    stored_vehicles: Mapping[VehicleId, VehicleRecord | int | None],
     stored_requests: Mapping[RequestId, RequestRecord | None],
     vehicles: Sequence[VehicleRecord],
     requests: Sequence[StatusUpdate],
@@ -183,6 +190,7 @@ def plan_batch(
 ) -> BatchPlan:
     """What a batch writes, given the stored records of every id in `batch_keys`.
 
+    `stored_vehicles` may hold only each vehicle's stored revision (None: not stored).
     `context` starts the messages (the store method that writes: commit_batch, commit_updates).
     """
     seen: set[VehicleId] = set()

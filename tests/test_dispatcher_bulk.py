@@ -1,0 +1,83 @@
+"""`POST /requests/bulk` and `POST /clock` carrying the vehicles' reports (the replay's two calls
+a batch), on the memory store and a real Redis store."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import httpx
+import pytest
+from asgi_sync import sync_client
+from dispatch_calls import app_for, ok, position, refused, step, trip
+from dispatch_harness import tiny_scenario
+
+from services.ids import RequestId
+from services.state.memory import MemoryFleetStore
+from services.state.protocol import FleetStore
+from services.state.records import RequestStatus
+
+
+@pytest.fixture
+def sc():
+    return tiny_scenario(6, [])
+
+
+@pytest.fixture
+def api(store: FleetStore, sc) -> Iterator[httpx.Client]:
+    with sync_client(app_for(store, sc)) as client:
+        yield client
+
+
+def test_bulk_requests_are_answered_per_item_in_order(api: httpx.Client, store) -> None:
+    items = [
+        trip(client_request_id="a"),
+        trip(client_request_id="b", origin=999),  # unknown node: refused alone
+        trip(client_request_id="c", time_s=40.0),
+        trip(client_request_id="a"),  # a repeat: the first answer, nothing created
+        trip(client_request_id="c", time_s=50.0),  # a repeat naming another time: 409
+    ]
+    results = ok(api.post("/requests/bulk", json={"requests": items}))["results"]
+    assert [r["status_code"] for r in results] == [201, 422, 201, 200, 409]
+    assert results[1]["request"] is None and results[1]["detail"].startswith("origin=999")
+    assert "time_s" in results[4]["detail"]
+    a, c = results[0]["request"], results[2]["request"]
+    assert results[3]["request"] == a and a["id"] < c["id"]
+    assert [r.client_request_id for r in store.requests(RequestStatus.PENDING)] == ["a", "c"]
+    single = ok(api.post("/requests", json=trip(client_request_id="c", time_s=40.0)))
+    assert single == c  # the single endpoint agrees with the item's answer
+
+
+def test_a_malformed_bulk_body_creates_nothing(api: httpx.Client, store) -> None:
+    items = [trip(client_request_id="a"), trip(client_request_id="b", origin="101")]
+    assert api.post("/requests/bulk", json={"requests": items}).status_code == 422
+    assert store.requests(RequestStatus.PENDING) == []
+
+
+def test_clock_with_reports_equals_events_then_clock(sc) -> None:
+    answers = []
+    for combined in (True, False):
+        with sync_client(app_for(MemoryFleetStore(), sc)) as client:
+            ok(client.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
+            ok(client.post("/requests/bulk", json={"requests": [trip()]}))
+            step(client, 0.0)
+            report = [{"vehicle_id": 0, "events": [position(102, 60.0)]}]
+            if combined:
+                body = {"now_s": 60.0, "vehicles": report}
+            else:
+                ok(client.post("/vehicles/events", json={"vehicles": report}))
+                body = {"now_s": 60.0}
+            answer = ok(client.post("/clock", json=body))
+            vehicle = ok(client.get("/vehicles/0"))
+            answers.append((answer["batches"][0]["assigned"], answer["schedules"], vehicle))
+    assert answers[0] == answers[1]
+    assert answers[0][0] == {"0": 0} and answers[0][2]["node"] == 102
+
+
+def test_a_refused_report_on_the_clock_moves_nothing(api: httpx.Client, store) -> None:
+    ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
+    body = {"now_s": 60.0, "vehicles": [{"vehicle_id": 7, "events": [position(101, 60.0)]}]}
+    assert "vehicle_id=7" in refused(api.post("/clock", json=body), 422)
+    assert ok(api.get("/clock"))["batch_no"] is None
+    assert store.get_vehicle(0).plan.node == 0
+    with pytest.raises(KeyError):
+        store.get_request(RequestId(0))
