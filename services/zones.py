@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,11 +118,11 @@ def build_zones(
 
     The ILP (after exact reductions, hinted with a greedy cover) runs single-threaded and
     deterministically: `node_limit` caps SCIP's branch-and-bound nodes (default: the root only;
-    on Chicago branching barely moves the bound, 20 min close 1.4 of a 5-zone gap), and
+    on Chicago 20 minutes of branching lift the bound from 92.5 to 93.8 only), and
     `time_limit_s` (SCIP: CPU seconds per ILP call) is a safety net. Stopped early, the cover is
     improved by exact re-optimisation of small windows (`_improve_windows`); the result is then
     valid but maybe not minimal: `optimal=False`, `objective_bound` a lower bound.
-    Cached under kind "zones"; `network_key` names the network's times and access mask
+    Cached under kind "zones"; `network_key` names the network's calibrated times and access mask
     (default: a digest of their bytes).
     """
     if not (math.isfinite(max_wait_s) and max_wait_s >= 0):
@@ -192,11 +191,11 @@ def _min_cover(
     if rows.size == 0:  # the reductions solved it
         return np.sort(fixed), "reduction", "OPTIMAL", float(fixed.size)
     sub = covers[np.ix_(cols, rows)]
-    greedy = _improve(sub, _greedy_cover(sub))
+    greedy = _drop_redundant(sub, _greedy_cover(sub))
     picked, solver, status, bound = _solve_ilp(sub, greedy, node_limit, time_limit_s)
     if picked is None:  # no incumbent: the greedy cover is still a valid answer
         picked = greedy
-    picked = _improve(sub, picked)
+    picked = _drop_redundant(sub, picked)
     if math.ceil(bound - 1e-6) < picked.size:
         near_sub = near[np.ix_(cols, cols)]
         picked = _improve_windows(sub, picked, near_sub, time_limit_s)
@@ -285,24 +284,6 @@ def _drop_redundant(sub: np.ndarray, picked: np.ndarray) -> np.ndarray:
     return np.array(keep, dtype=np.int64)
 
 
-def _improve(sub: np.ndarray, picked: np.ndarray) -> np.ndarray:
-    """`picked` made irredundant, then 2-for-1 swaps (first pair, lowest column) to a fixed point."""
-    sol = _drop_redundant(sub, picked)
-    while True:
-        count = sub[sol].sum(axis=0, dtype=np.int64)
-        swap = None
-        for i, j in itertools.combinations(sol.tolist(), 2):
-            bare = count - sub[i] - sub[j] == 0  # rows only i or j covers
-            fits = np.flatnonzero(sub[:, bare].all(axis=1))
-            if fits.size:
-                swap = (i, j, int(fits[0]))
-                break
-        if swap is None:
-            return sol
-        better = np.array(sorted(set(sol.tolist()) - {swap[0], swap[1]} | {swap[2]}))
-        sol = _drop_redundant(sub, better)
-
-
 def _improve_windows(
     sub: np.ndarray, picked: np.ndarray, near: np.ndarray, time_limit_s: float
 ) -> np.ndarray:
@@ -310,8 +291,8 @@ def _improve_windows(
 
     A window is a centroid and its WINDOW_CENTROIDS - 1 nearest (by `near`); its rows go to a
     small ILP over every column; a smaller cover replaces the window. Passes repeat (at most
-    WINDOW_PASSES) while one improves. On Chicago this takes SCIP's stopped root from ~100 to ~97
-    zones in seconds, better than 20 minutes of branch and bound.
+    WINDOW_PASSES) while one improves. On Chicago this takes SCIP's root cover from 100 to 98 zones
+    in 10 s, as good as 20 minutes of branch and bound.
     """
     sol = sorted(picked.tolist())
     for _ in range(WINDOW_PASSES):
@@ -332,7 +313,7 @@ def _improve_windows(
                 improved = True
         if not improved:
             break
-    return _improve(sub, np.array(sol, dtype=np.int64))
+    return _drop_redundant(sub, np.array(sol, dtype=np.int64))
 
 
 def _solve_ilp(
@@ -397,10 +378,10 @@ def read_fleetpy_zones(path: str | Path, network: RoadNetwork) -> Zoning:
 
     `node_index` is a node's external id in `network` (rows of nodes the network does not have,
     e.g. outside its largest strongly connected part, are skipped); zone_id -1 (or a node
-    missing from the file) means no zone. Zone ids become 0..Z-1 in ascending order, the file's ids kept in
-    `labels`. A zone with no `is_centroid=1` row gets as centroid its node with the smallest
-    maximum travel time to the zone's nodes (ties to the lowest node index); two centroids in one
-    zone is an error.
+    missing from the file) means no zone. Zone ids become 0..Z-1 in ascending order, the file's
+    ids kept in `labels`. A zone with no `is_centroid=1` row (or whose centroid was skipped) gets
+    as centroid its node with the smallest maximum travel time to the zone's nodes (ties to the
+    lowest node index); two centroids in one zone is an error.
     """
     path = Path(path)
     zone_of_ext: dict[int, int] = {}

@@ -78,15 +78,19 @@ def assert_valid(zoning: Zoning, net: RoadNetwork, max_wait_s: float) -> None:
     assert (np.diag(zoning.centroid_time_s) == 0).all()
 
 
-def min_cover_size(net: RoadNetwork, max_wait_s: float) -> int:
-    """Brute force: the fewest access nodes that reach every access node within max_wait_s."""
-    acc = net.access_nodes
-    covers = net.time_s[np.ix_(acc, acc)] <= max_wait_s
-    for k in range(1, acc.size + 1):
-        for combo in itertools.combinations(range(acc.size), k):
+def brute_force(covers: np.ndarray) -> int:
+    """The fewest columns of `covers[column, row]` that together cover every row."""
+    for k in range(1, covers.shape[0] + 1):
+        for combo in itertools.combinations(range(covers.shape[0]), k):
             if covers[list(combo)].any(axis=0).all():
                 return k
     return 0
+
+
+def min_cover_size(net: RoadNetwork, max_wait_s: float) -> int:
+    """Brute force: the fewest access nodes that reach every access node within max_wait_s."""
+    acc = net.access_nodes
+    return brute_force(net.time_s[np.ix_(acc, acc)] <= max_wait_s)
 
 
 def test_line_of_six_has_one_optimal_cover() -> None:
@@ -120,6 +124,16 @@ def test_cycle_goes_through_the_ilp() -> None:
     assert_valid(zoning, net, 100.0)
 
 
+def test_a_stopped_solver_still_gives_a_valid_cover(monkeypatch: pytest.MonkeyPatch) -> None:
+    # As if SCIP hit its time limit before any solution: the greedy cover stands, not optimal.
+    monkeypatch.setattr(zones_module, "_solve_ilp", lambda *a: (None, "SCIP", "NOT_SOLVED", 0.0))
+    net = network(9, both_ways([(a, (a + 1) % 9) for a in range(9)]))
+    zoning = build_zones(net, max_wait_s=100.0, use_cache=False)
+    assert (zoning.status, zoning.optimal, zoning.objective_bound) == ("NOT_SOLVED", False, 0.0)
+    assert zoning.zone_count >= 3
+    assert_valid(zoning, net, 100.0)
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_random_networks_match_brute_force(seed: int) -> None:
     rng = np.random.default_rng(seed)
@@ -136,14 +150,6 @@ def test_random_networks_match_brute_force(seed: int) -> None:
     assert zoning.zone_count == min_cover_size(net, 120.0)
     assert zoning.optimal
     assert_valid(zoning, net, 120.0)
-
-
-def brute_force(covers: np.ndarray) -> int:
-    for k in range(1, covers.shape[0] + 1):
-        for combo in itertools.combinations(range(covers.shape[0]), k):
-            if covers[list(combo)].any(axis=0).all():
-                return k
-    return 0
 
 
 @pytest.mark.parametrize("seed", range(10))
