@@ -7,12 +7,12 @@ pass and the time it gets there (a vehicle always finishes the street it is on).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 from services.ids import NodeId, RequestId, VehicleId
 
 
-class StopKind(str, Enum):
+class StopKind(StrEnum):
     PICKUP = "pickup"
     DROPOFF = "dropoff"
 

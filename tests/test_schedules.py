@@ -30,8 +30,13 @@ def line_timing(n: int, link_s: float = 100.0, boarding_s: float = 30.0) -> Timi
 def req(rid: int, t: float, o: int, d: int, timing: Timing, params: ServiceParams = PARAMS):
     direct = timing.tt(o, d)
     return Request.create(
-        RequestId(rid), t, NodeId(o), NodeId(d),
-        direct_time_s=direct, direct_distance_m=direct * 10.0, params=params,
+        RequestId(rid),
+        t,
+        NodeId(o),
+        NodeId(d),
+        direct_time_s=direct,
+        direct_distance_m=direct * 10.0,
+        params=params,
     )
 
 
@@ -111,7 +116,10 @@ def test_best_insertion_pools_on_the_way():
     ins = best_insertion(v, base, b, rq, tm)
     assert ins is not None
     assert [(s.request_id, s.kind) for s in ins.schedule] == [
-        (1, StopKind.PICKUP), (2, StopKind.PICKUP), (2, StopKind.DROPOFF), (1, StopKind.DROPOFF)
+        (1, StopKind.PICKUP),
+        (2, StopKind.PICKUP),
+        (2, StopKind.DROPOFF),
+        (1, StopKind.DROPOFF),
     ]
     # 0->1 100, +30, ->2 230, +30, ->4 460, +30, ->5 590, +30 = 620
     assert ins.end_s == 620.0 == end_time_s(v, ins.schedule, rq, tm)
