@@ -129,6 +129,21 @@ def build_parser() -> argparse.ArgumentParser:
     from simulator_client.cli_simulate import add_simulate_parser
 
     add_simulate_parser(sub)
+    from dispatcher.api.cli import add_dispatcher_parser
+
+    add_dispatcher_parser(sub)
+    from repositioner.worker_cli import add_repositioner_parser
+
+    add_repositioner_parser(sub)
+    from simulator_client.replay_cli import add_replay_parser
+
+    add_replay_parser(sub)
+    from simulator_client.up import add_up_parser
+
+    add_up_parser(sub)
+    from simulator_client.experiments_cli import add_experiment_parsers
+
+    add_experiment_parsers(sub)
     return parser
 
 

@@ -1,0 +1,178 @@
+"""`ridepool experiment paper|sensitivity` and `ridepool report`: the case study's grids,
+tables and figures."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from pathlib import Path
+from typing import Any
+
+from simulator_client.experiments import (
+    BASE_FLEET,
+    OTHER_DAY,
+    QUICK_BASE_FLEET,
+    QUICK_WINDOW_S,
+    RunSpec,
+    paper_grid,
+    quick_paper_grid,
+    sensitivity_grid,
+)
+from simulator_client.experiments_runner import GridReport, run_grid, simulate_run, warm_scenarios
+
+DEFAULT_OUT = Path("runs/experiments")
+QUICK_OUT = Path("runs/experiments-quick")
+
+
+def add_experiment_parsers(sub: Any) -> None:
+    """The `experiment` and `report` subcommands."""
+    exp = sub.add_parser(
+        "experiment",
+        help="run the paper's case-study grids (resumable, parallel)",
+        description="Run a grid of embedded simulations, each into DIR/runs/<name>/; a run whose "
+        "kpis.json exists is not redone. Writes DIR/results.csv and DIR/results.md.",
+    )
+    grids = exp.add_subparsers(dest="grid", required=True, metavar="GRID")
+    paper = grids.add_parser(
+        "paper",
+        help="none/react/qt/hor/sampling x perfect/myopic x three fleet sizes, and the "
+        "second taxi day with the historical forecast",
+    )
+    _grid_options(paper)
+    paper.add_argument(
+        "--no-second-day",
+        action="store_true",
+        help="leave out the 2022-05-17 runs (perfect, myopic, historical forecast)",
+    )
+    paper.set_defaults(func=cmd_experiment_paper)
+    sens = grids.add_parser(
+        "sensitivity",
+        help="sampling (perfect forecast) at the base fleet: H in {1800, 2700, 3600} s x N_S in "
+        "{1, 3, 5}",
+    )
+    _grid_options(sens)
+    sens.set_defaults(func=cmd_experiment_sensitivity)
+
+    report = sub.add_parser(
+        "report",
+        help="tables and PNG figures from a results folder",
+        description="Rebuild DIR/results.csv and DIR/results.md from DIR/runs/*/kpis.json and "
+        "draw the paper's figures into DIR/figures/ (each one whose runs are there).",
+    )
+    report.add_argument("dir", type=Path, metavar="DIR", help="a results folder")
+    report.add_argument(
+        "--figures", type=Path, default=None, help="where the PNGs go (default DIR/figures)"
+    )
+    report.add_argument(
+        "--base-fleet",
+        type=int,
+        default=None,
+        help="fleet of the fleet-state and map figures (default: the grid's middle size)",
+    )
+    report.set_defaults(func=cmd_report)
+
+
+def _grid_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"results folder (default {DEFAULT_OUT}; with --quick {QUICK_OUT})",
+    )
+    p.add_argument(
+        "--workers", type=int, default=2, help="simulations run at once, one process each (2)"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"smoke test: 07:00-09:00 only, base fleet {QUICK_BASE_FLEET}",
+    )
+    p.add_argument(
+        "--base-fleet",
+        type=int,
+        default=None,
+        help=f"base fleet size (default {BASE_FLEET}: sampling with the perfect forecast "
+        f"serves about 89 %% of the day; with --quick {QUICK_BASE_FLEET})",
+    )
+    p.add_argument(
+        "--keep-events", action="store_true", help="keep each run's events.parquet (large)"
+    )
+    p.add_argument(
+        "--dry-run", action="store_true", help="list the runs and their commands, run nothing"
+    )
+
+
+def _setup(args: argparse.Namespace) -> tuple[Path, int, tuple[float, float]]:
+    base = args.base_fleet or (QUICK_BASE_FLEET if args.quick else BASE_FLEET)
+    if base < 1:
+        raise ValueError(f"--base-fleet {base} must be at least 1 vehicle")
+    out = args.out or (QUICK_OUT if args.quick else DEFAULT_OUT)
+    window = QUICK_WINDOW_S if args.quick else (0.0, 86_400.0)
+    return out, base, window
+
+
+def cmd_experiment_paper(args: argparse.Namespace) -> int:
+    out, base, window = _setup(args)
+    if args.quick:
+        specs = quick_paper_grid(base_fleet=base)
+    else:
+        specs = paper_grid(base_fleet=base, window=window)
+    if args.no_second_day:
+        specs = [s for s in specs if s.day != OTHER_DAY]
+    return _run(args, specs, out)
+
+
+def cmd_experiment_sensitivity(args: argparse.Namespace) -> int:
+    out, base, window = _setup(args)
+    if args.quick:  # two H and two N_S: enough to draw the lines
+        specs = sensitivity_grid(
+            base_fleet=base, window=window, horizons_s=(1800.0, 2700.0), samples=(1, 3)
+        )
+    else:
+        specs = sensitivity_grid(base_fleet=base, window=window)
+    return _run(args, specs, out)
+
+
+def _run(args: argparse.Namespace, specs: list[RunSpec], out: Path) -> int:
+    from simulator_client.results_table import write_tables
+
+    if args.dry_run:
+        for spec in specs:
+            print(f"{spec.name:<36} {spec.command(str(out / 'runs' / spec.name))}")  # noqa: T201
+        return 0
+    run_fn = functools.partial(simulate_run, keep_events=True) if args.keep_events else None
+    _stderr(f"{len(specs)} runs into {out}/runs/, {args.workers} at a time")
+    report = run_grid(specs, out, workers=args.workers, run_fn=run_fn, prepare=warm_scenarios)
+    csv_path, md_path = write_tables(out)
+    _stderr(_summary(report, csv_path, md_path))
+    return 1 if report.failed else 0
+
+
+def _summary(report: GridReport, csv_path: Path, md_path: Path) -> str:
+    minutes = report.wall_s / 60.0
+    text = (
+        f"{len(report.done)} runs done, {len(report.skipped)} done already, "
+        f"{len(report.failed)} failed, in {minutes:.1f} min; tables {csv_path} and {md_path}"
+    )
+    if report.failed:
+        text += "\nfailed: " + ", ".join(sorted(report.failed))
+    return text
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from simulator_client.figures import make_report
+    from simulator_client.results_table import write_tables
+
+    if not (args.dir / "runs").is_dir():
+        raise FileNotFoundError(f"{args.dir} has no runs/ folder: not a results folder")
+    csv_path, md_path = write_tables(args.dir)
+    paths = make_report(args.dir, fig_dir=args.figures, base_fleet=args.base_fleet)
+    for p in [csv_path, md_path, *paths]:
+        print(p)  # noqa: T201
+    return 0
+
+
+def _stderr(msg: str) -> None:
+    sys.stderr.write(msg + "\n")
+    sys.stderr.flush()

@@ -1,0 +1,249 @@
+"""Running a grid: each `RunSpec` in its own process and folder, resumably.
+
+A run is written to `DIR/runs/.<name>.partial/` and renamed to `DIR/runs/<name>/` when complete
+(kpis.json, fleet_states.csv, zones.csv, zone_geo.csv, run.json; events.parquet if kept), so an
+interrupted run leaves no kpis.json behind, and a run whose kpis.json exists is not redone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import wait as wait_futures
+from dataclasses import dataclass
+from functools import lru_cache
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from simulator_client.experiments import RunSpec, cost_estimate
+
+# -- running -----------------------------------------------------------------------------------
+
+RunFn = Callable[[RunSpec, Path], Mapping[str, Any]]
+"""`run(spec, folder) -> kpis`: writes the run's outputs (at least kpis.json) into `folder`."""
+
+
+@dataclass
+class GridReport:
+    done: list[str]
+    skipped: list[str]
+    failed: dict[str, str]
+    wall_s: float
+
+
+def run_grid(
+    specs: Sequence[RunSpec],
+    out_dir: Path,
+    *,
+    workers: int = 2,
+    run_fn: RunFn | None = None,
+    prepare: Callable[[Sequence[RunSpec]], None] | None = None,
+    say: Callable[[str], None] | None = None,
+) -> GridReport:
+    """Run every spec whose `out_dir/runs/<name>/kpis.json` is missing, `workers` at a time.
+
+    `run_fn` defaults to `simulate_run`; with workers > 1 it must be picklable (module level).
+    A failed run is reported and the others go on. A finished run recorded with other
+    parameters under the same name is a ValueError (remove it or choose another folder).
+    `prepare(todo)` runs first, in this process, if anything is left to do (`warm_scenarios`)."""
+    if workers < 1:
+        raise ValueError(f"--workers {workers} must be at least 1")
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate run names in the grid: {sorted(names)}")
+    run_fn = run_fn or simulate_run
+    say = say or _stderr
+    runs_dir = Path(out_dir) / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    report = GridReport([], [], {}, 0.0)
+    todo: list[RunSpec] = []
+    for spec in specs:
+        if finished(runs_dir / spec.name, spec):
+            report.skipped.append(spec.name)
+        else:
+            todo.append(spec)
+    n, k = len(specs), len(report.skipped)
+    if k:
+        say(f"[{k}/{n}] done already: {', '.join(report.skipped)}")
+    todo.sort(key=cost_estimate, reverse=True)
+    if todo and prepare is not None:
+        prepare(todo)
+    for spec, outcome in _execute_all(todo, runs_dir, run_fn, workers):
+        k += 1
+        if isinstance(outcome, BaseException):
+            report.failed[spec.name] = f"{type(outcome).__name__}: {outcome}"
+            say(f"[{k}/{n}] {spec.name} FAILED: {report.failed[spec.name]}")
+        else:
+            report.done.append(spec.name)
+            say(f"[{k}/{n}] {progress_line(spec.name, *outcome)}")
+    report.wall_s = time.perf_counter() - t0
+    return report
+
+
+def finished(folder: Path, spec: RunSpec) -> bool:
+    """True if `folder` holds a finished run of `spec`."""
+    if not (folder / "kpis.json").exists():
+        return False
+    recorded = folder / "run.json"
+    if recorded.exists():
+        old = RunSpec.from_json(json.loads(recorded.read_text())["spec"])
+        if old != spec:
+            raise ValueError(
+                f"{folder} holds a finished run with other parameters ({old}); "
+                "remove it or choose another --out"
+            )
+    return True
+
+
+def _execute_all(
+    todo: Sequence[RunSpec], runs_dir: Path, run_fn: RunFn, workers: int
+) -> Iterable[tuple[RunSpec, tuple[Mapping[str, Any], float] | BaseException]]:
+    if workers == 1 or len(todo) <= 1:
+        for spec in todo:
+            try:
+                yield spec, execute_run(run_fn, spec, runs_dir)
+            except Exception as exc:  # reported, and the grid goes on
+                yield spec, exc
+        return
+    # spawn, not fork: the solver's threads do not survive a fork well
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+        pending: dict[Future[Any], RunSpec] = {
+            pool.submit(execute_run, run_fn, spec, runs_dir): spec for spec in todo
+        }
+        while pending:
+            done, _ = wait_futures(pending, return_when="FIRST_COMPLETED")
+            for fut in sorted(done, key=lambda f: pending[f].name):
+                spec = pending.pop(fut)
+                error = fut.exception()
+                yield spec, error if error is not None else fut.result()
+
+
+def execute_run(run_fn: RunFn, spec: RunSpec, runs_dir: Path) -> tuple[Mapping[str, Any], float]:
+    """Run `spec` into a hidden folder, add run.json, rename to `runs_dir/<name>`."""
+    final = runs_dir / spec.name
+    tmp = runs_dir / f".{spec.name}.partial"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    t0 = time.perf_counter()
+    kpis = run_fn(spec, tmp)
+    wall_s = time.perf_counter() - t0
+    record = {"spec": spec.to_json(), "command": spec.command(str(final)), "wall_s": wall_s}
+    (tmp / "run.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    return kpis, wall_s
+
+
+def progress_line(name: str, kpis: Mapping[str, Any], wall_s: float) -> str:
+    def pct(key: str) -> str:
+        v = kpis.get(key)
+        return "-" if v is None else f"{100 * v:.1f} %"
+
+    wait = kpis.get("mean_wait_s")
+    vrh = kpis.get("vrh_per_vehicle_h")
+    step = (kpis.get("repositioning_step_s") or {}).get("mean")
+    return (
+        f"{name:<34} served {pct('served_share'):>7}  "
+        f"VRH {'-' if vrh is None else f'{vrh:.2f} h':>7}  empty {pct('empty_vkm_share'):>7}  "
+        f"wait {'-' if wait is None else f'{wait:.0f} s':>5}  "
+        f"repositioning step {'-' if step is None else f'{step:.2f} s'}  ({wall_s:.0f} s)"
+    )
+
+
+# -- the real runner ---------------------------------------------------------------------------
+
+
+def simulate_namespace(spec: RunSpec, out_dir: Path) -> argparse.Namespace:
+    """The arguments `ridepool simulate` would get for `spec` (its own parser and defaults)."""
+    from services.scenario_build import data_dir
+    from simulator_client.cli_simulate import add_simulate_parser
+
+    parser = argparse.ArgumentParser(prog="ridepool")
+    add_simulate_parser(parser.add_subparsers(dest="command"))
+    argv = spec.simulate_argv(trips_dir=data_dir() / "chicago")
+    return parser.parse_args(["simulate", *argv, "--out", str(out_dir), "--no-progress"])
+
+
+@lru_cache(maxsize=2)
+def _scenario(config: Any) -> Any:
+    from services.scenario_build import build_scenario
+
+    return build_scenario(config)
+
+
+def simulate_run(spec: RunSpec, out_dir: Path, *, keep_events: bool = False) -> dict[str, Any]:
+    """`ridepool simulate` for `spec` into `out_dir`, without events.parquet unless asked."""
+    from dispatcher.types import AssignmentConfig
+    from simulator_client.choices import (
+        make_forecast_for,
+        make_repositioner_for,
+        repositioning_params,
+    )
+    from simulator_client.cli import scenario_config
+    from simulator_client.embedded import run_embedded
+    from simulator_client.kpis import write_outputs
+
+    args = simulate_namespace(spec, out_dir)
+    scenario = _scenario(scenario_config(args))
+    forecast = make_forecast_for(args, scenario)
+    result = run_embedded(
+        scenario,
+        fleet_size=args.fleet,
+        repositioner=make_repositioner_for(args),
+        forecast=forecast,
+        assignment_config=AssignmentConfig(method=args.assignment),
+        start_s=spec.start_s,
+        end_s=spec.end_s,
+        seed=args.seed,
+        progress=False,
+        repositioning_name=args.repositioning,
+        repositioning_params=repositioning_params(args),
+        forecast_name=args.forecast if forecast is not None else None,
+    )
+    write_outputs(result, out_dir)
+    if not keep_events:
+        (out_dir / "events.parquet").unlink(missing_ok=True)
+    write_zone_geo(scenario, out_dir / "zone_geo.csv")
+    return result.kpis
+
+
+def warm_scenarios(specs: Sequence[RunSpec]) -> None:
+    """Build each scenario the specs need once, here, so its tables are cached on disk before
+    the workers start (each would otherwise build a cold one itself)."""
+    from services.scenario_build import build_scenario
+    from simulator_client.cli import scenario_config
+
+    configs = {scenario_config(simulate_namespace(s, Path("."))) for s in specs}
+    for config in sorted(configs, key=str):
+        build_scenario(config, progress=_stderr)
+
+
+def write_zone_geo(scenario: Any, path: Path) -> None:
+    """zone, centroid_node, lon, lat of each zone centroid (for the map figures)."""
+    import pandas as pd
+
+    nodes = scenario.zoning.centroids
+    frame = pd.DataFrame(
+        {
+            "zone": range(len(nodes)),
+            "centroid_node": nodes,
+            "lon": scenario.network.lon[nodes],
+            "lat": scenario.network.lat[nodes],
+        }
+    )
+    frame.to_csv(path, index=False)
+
+
+def _stderr(msg: str) -> None:
+    sys.stderr.write(msg + "\n")
+    sys.stderr.flush()

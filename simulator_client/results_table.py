@@ -1,0 +1,221 @@
+"""The results table of a grid folder: one row per finished run in `DIR/runs/*/kpis.json`.
+
+`write_tables(DIR)` writes `DIR/results.csv` (every column) and `DIR/results.md` (the paper's
+KPIs, in sections: fleet grid, the second day's forecasts, the H x N_S sensitivity).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from simulator_client.experiments import (
+    ALGORITHMS,
+    DAY_S,
+    DEFAULT_DAY,
+    DEFAULT_HORIZON_S,
+    DEFAULT_SAMPLES,
+)
+from simulator_client.timefmt import format_hhmm
+
+FORECAST_ORDER = ("", "perfect", "myopic", "historical")
+COLUMNS = (
+    "name",
+    "day",
+    "repositioning",
+    "forecast",
+    "fleet",
+    "horizon_s",
+    "samples",
+    "start_s",
+    "end_s",
+    "requests",
+    "served",
+    "served_share",
+    "vrh_per_vehicle_h",
+    "empty_vkm_share",
+    "repositioning_vkm_share",
+    "saved_distance",
+    "mean_wait_s",
+    "mean_rel_detour",
+    "mean_occupancy",
+    "repositioning_step_mean_s",
+    "repositioning_step_p95_s",
+    "assignment_step_mean_s",
+    "wall_s",
+)
+
+
+def row_of(name: str, kpis: Mapping[str, Any], run: Mapping[str, Any] | None) -> dict[str, Any]:
+    """One table row from a run's kpis.json (and run.json, which knows the day and wall time)."""
+    spec = (run or {}).get("spec", {})
+    rep = str(kpis.get("repositioning") or "none")
+    forecast = kpis.get("forecast")
+    params = kpis.get("repositioning_params") or {}
+    sampling = rep == "sampling"
+    step = kpis.get("repositioning_step_s") or {}
+    assign = kpis.get("assignment_step_s") or {}
+    return {
+        "name": name,
+        "day": spec.get("day", DEFAULT_DAY),
+        "repositioning": rep,
+        "forecast": "" if forecast in (None, "none") else str(forecast),
+        "fleet": int(kpis["fleet"]),
+        "horizon_s": float(params.get("horizon_s", DEFAULT_HORIZON_S)) if sampling else None,
+        "samples": int(params.get("samples", DEFAULT_SAMPLES)) if sampling else None,
+        "start_s": float(kpis.get("start_s", 0.0)),
+        "end_s": float(kpis.get("end_s", DAY_S)),
+        **{
+            k: kpis.get(k)
+            for k in (
+                "requests",
+                "served",
+                "served_share",
+                "vrh_per_vehicle_h",
+                "empty_vkm_share",
+                "repositioning_vkm_share",
+                "saved_distance",
+                "mean_wait_s",
+                "mean_rel_detour",
+                "mean_occupancy",
+            )
+        },
+        "repositioning_step_mean_s": step.get("mean"),
+        "repositioning_step_p95_s": step.get("p95"),
+        "assignment_step_mean_s": assign.get("mean"),
+        "wall_s": (run or {}).get("wall_s"),
+    }
+
+
+def collect(out_dir: Path) -> pd.DataFrame:
+    """Every finished run under `out_dir/runs/`, by day, algorithm, forecast, fleet, H, N_S."""
+    rows = []
+    for kpis_path in sorted(Path(out_dir).glob("runs/*/kpis.json")):
+        folder = kpis_path.parent
+        run_path = folder / "run.json"
+        run = json.loads(run_path.read_text()) if run_path.exists() else None
+        rows.append(row_of(folder.name, json.loads(kpis_path.read_text()), run))
+    frame = pd.DataFrame(rows, columns=list(COLUMNS))
+    if frame.empty:
+        return frame
+    order = {
+        "_a": frame["repositioning"].map(_rank(ALGORITHMS)),
+        "_f": frame["forecast"].map(_rank(FORECAST_ORDER)),
+    }
+    frame = frame.assign(**order).sort_values(
+        ["day", "_a", "_f", "fleet", "horizon_s", "samples", "start_s", "name"], na_position="first"
+    )
+    return frame.drop(columns=list(order)).reset_index(drop=True)
+
+
+def _rank(names: tuple[str, ...]) -> dict[str, int]:
+    return {n: i for i, n in enumerate(names)}
+
+
+def write_tables(out_dir: Path) -> tuple[Path, Path]:
+    """`results.csv` and `results.md` of every finished run in `out_dir`."""
+    frame = collect(out_dir)
+    csv_path, md_path = Path(out_dir) / "results.csv", Path(out_dir) / "results.md"
+    frame.to_csv(csv_path, index=False)
+    md_path.write_text(markdown(frame))
+    return csv_path, md_path
+
+
+# -- markdown ----------------------------------------------------------------------------------
+
+_MAIN = (
+    ("run", "name", "{}"),
+    ("fleet", "fleet", "{}"),
+    ("repositioning", "repositioning", "{}"),
+    ("forecast", "forecast", "{}"),
+    ("served", "served_share", "pct"),
+    ("VRH per vehicle", "vrh_per_vehicle_h", "{:.2f} h"),
+    ("empty km", "empty_vkm_share", "pct"),
+    ("repositioning km", "repositioning_vkm_share", "pct"),
+    ("saved distance", "saved_distance", "pct"),
+    ("mean wait", "mean_wait_s", "{:.0f} s"),
+    ("repositioning step mean / p95", "step", "{}"),
+)
+_SENS = (
+    ("H", "horizon_s", "{:.0f} s"),
+    ("N_S", "samples", "{}"),
+    ("served", "served_share", "pct"),
+    ("empty km", "empty_vkm_share", "pct"),
+    ("repositioning step mean", "repositioning_step_mean_s", "{:.2f} s"),
+    ("p95", "repositioning_step_p95_s", "{:.2f} s"),
+    ("run", "name", "{}"),
+)
+
+
+def markdown(frame: pd.DataFrame) -> str:
+    """The results as markdown sections (empty sections are left out)."""
+    if frame.empty:
+        return "# Results\n\nNo finished runs.\n"
+    frame = frame.assign(step=[_step(r) for r in frame.itertuples()])
+    default_hn = frame["horizon_s"].isna() | (
+        (frame["horizon_s"] == DEFAULT_HORIZON_S) & (frame["samples"] == DEFAULT_SAMPLES)
+    )
+    varied = frame[~default_hn]
+    out = ["# Results", ""]
+    out.append(
+        "Served: share of the day's requests delivered. VRH: hours per vehicle with a customer "
+        "on board. Empty km: share of fleet km with nobody on board (repositioning included). "
+        "Saved distance: 1 - fleet km / direct km of the served requests. Repositioning step: "
+        "wall time of one repositioning call (every 900 s)."
+    )
+    first = frame[(frame["day"] == DEFAULT_DAY) & default_hn]
+    if not first.empty:
+        out += _section(f"Fleet size x algorithm x forecast, {DEFAULT_DAY}", first, _MAIN)
+    for day in sorted(set(frame["day"]) - {DEFAULT_DAY}):
+        rows = frame[(frame["day"] == day) & default_hn]
+        title = f"{day}: perfect, myopic and historical forecast (learned from {DEFAULT_DAY})"
+        out += _section(title, rows, _MAIN)
+    if not varied.empty:
+        fleets = sorted(set(varied["fleet"]))
+        for fleet in fleets:
+            rows = frame[
+                (frame["repositioning"] == "sampling")
+                & (frame["forecast"] == "perfect")
+                & (frame["day"] == DEFAULT_DAY)
+                & (frame["fleet"] == fleet)
+            ].sort_values(["horizon_s", "samples"])
+            title = f"Sensitivity: sampling, perfect forecast, fleet {fleet}, H x N_S"
+            out += _section(title, rows, _SENS)
+    return "\n".join(out) + "\n"
+
+
+def _section(
+    title: str, rows: pd.DataFrame, columns: tuple[tuple[str, str, str], ...]
+) -> list[str]:
+    windows = sorted({(r.start_s, r.end_s) for r in rows.itertuples()})
+    if windows != [(0.0, DAY_S)]:
+        title += " (" + ", ".join(f"{format_hhmm(a)}-{format_hhmm(b)}" for a, b in windows) + ")"
+    lines = ["", f"## {title}", ""]
+    lines.append("| " + " | ".join(c[0] for c in columns) + " |")
+    lines.append("|" + "|".join("---" if c[2] == "{}" else "---:" for c in columns) + "|")
+    for r in rows.itertuples():
+        lines.append(
+            "| " + " | ".join(_cell(getattr(r, key), fmt) for _, key, fmt in columns) + " |"
+        )
+    return lines
+
+
+def _step(r: Any) -> str:
+    mean, p95 = r.repositioning_step_mean_s, r.repositioning_step_p95_s
+    if mean is None or pd.isna(mean):
+        return "-"
+    return f"{mean:.2f} / {p95:.2f} s"
+
+
+def _cell(value: Any, fmt: str) -> str:
+    if value is None or (isinstance(value, float) and pd.isna(value)) or value == "":
+        return "-"
+    if fmt == "pct":
+        return f"{100.0 * value:.1f} %"
+    if fmt == "{}" and isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return fmt.format(value)
