@@ -8,8 +8,9 @@ Each spec is one `ridepool simulate` run (`RunSpec.simulate_argv`) in `DIR/runs/
 - `sensitivity_grid`: sampling with the perfect forecast at the base fleet, H x N_S.
 
 BASE_FLEET (230) is the fleet at which sampling with the perfect forecast serves 88-90 % of the
-day, as the paper's 300 served 88 %: found by whole-day runs that served 83.0 % at 200,
-87.5 % at 220, 89.2 % at 230, 90.9 % at 240 and 94.2 % at 270 vehicles (docs/RESULTS.md).
+day, as the paper's 300 served 88 %: found by whole-day runs that served 87.5 % at 220,
+89.2 % at 230, 90.9 % at 240 and 94.2 % at 270 vehicles (81.1 % at 192 in the grid itself;
+docs/RESULTS.md).
 """
 
 from __future__ import annotations

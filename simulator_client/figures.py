@@ -281,6 +281,8 @@ def _zoom(ax: Axes, values: np.ndarray) -> None:
     pad = max(hi - lo, abs(hi) * 0.02, 1e-9) * 0.15
     bottom = 0.0 if lo >= 0 and lo < 0.35 * hi else lo - pad
     ax.set_ylim(bottom, hi + pad)
+    if lo < 0:
+        ax.axhline(0.0, color="black", linewidth=0.6)
 
 
 def plot_forecasts(frame: pd.DataFrame, day: str, path: Path) -> Path | None:
@@ -294,20 +296,23 @@ def plot_forecasts(frame: pd.DataFrame, day: str, path: Path) -> Path | None:
     axes = fig.subplots(1, len(panels))
     width = 0.8 / len(forecasts)
     for ax, (key, label, scale) in zip(axes, panels, strict=True):
-        for i, fc in enumerate(forecasts):
-            x, values = [], []
-            for j, rep in enumerate(reps):
-                want = "" if rep in ("none", "react") else fc
-                if rep in ("none", "react") and i != 1:
-                    continue  # one bar, in the middle, for algorithms without a forecast
-                r = rows[(rows.repositioning == rep) & (rows.forecast == want)]
-                if not r.empty:
-                    x.append(j + (i - 1) * width)
-                    values.append(scale * float(r[key].iloc[0]))
-            colours = [COLOURS[reps[round(xx)]] for xx in x]
-            ax.bar(
-                x, values, width, color=colours, hatch=HATCH[fc], edgecolor="white", linewidth=0.3
-            )
+        for j, rep in enumerate(reps):
+            # algorithms without a forecast get one plain bar in the middle
+            own = ("",) if rep in ("none", "react") else forecasts
+            for fc in own:
+                r = rows[(rows.repositioning == rep) & (rows.forecast == fc)]
+                if r.empty:
+                    continue
+                offset = (forecasts.index(fc) - 1) * width if fc else 0.0
+                ax.bar(
+                    j + offset,
+                    scale * float(r[key].iloc[0]),
+                    width,
+                    color=COLOURS[rep],
+                    hatch=HATCH[fc],
+                    edgecolor="white",
+                    linewidth=0.3,
+                )
         ax.set_xticks(np.arange(len(reps)), [LABELS[r] for r in reps], fontsize=8)
         ax.set_ylabel(label)
         _zoom(ax, rows[key].to_numpy(dtype=float) * scale)
@@ -319,7 +324,8 @@ def plot_forecasts(frame: pd.DataFrame, day: str, path: Path) -> Path | None:
     fig.legend(handles=legend, loc="outside lower center", ncols=3, fontsize=8)
     fleet = ", ".join(str(f) for f in sorted(set(rows["fleet"])))
     fig.suptitle(
-        f"{day} with forecasts perfect, myopic and historical ({DEFAULT_DAY}), fleet {fleet}"
+        f"{day}: forecast perfect, myopic and historical (learned from {DEFAULT_DAY}), "
+        f"fleet {fleet}"
     )
     return save(fig, path)
 
