@@ -18,7 +18,8 @@ from services.network import RoadNetwork, load_fleetpy_network, load_graphml, lo
 from services.scenario import Scenario
 from services.trips import DropReport, TripTable, load_trips
 from services.trips_fleetpy import load_fleetpy_demand
-from services.zones import Zoning, build_zones, read_fleetpy_zones
+from services.zones import Zoning, build_zones
+from services.zones_fleetpy import read_fleetpy_zones
 
 SCENARIOS = ("chicago", "fleetpy-example")
 DEFAULT_TRIPS = "taxi_trips_2022-05-16.csv"

@@ -12,7 +12,8 @@ from scipy.sparse.csgraph import dijkstra
 
 import services.zones as zones_module
 from services.network import RoadNetwork
-from services.zones import Zoning, build_zones, read_fleetpy_zones
+from services.zones import Zoning, build_zones
+from services.zones_fleetpy import read_fleetpy_zones
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "chicago"
 
