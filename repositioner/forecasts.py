@@ -139,19 +139,14 @@ class _PiecewiseRate:
         return np.diff(self._integral_to(edges), axis=0)
 
 
-class PerfectForecast:
-    """The scenario's own requests, counted per zone pair and aligned `bin_s` bin."""
+class _ProfileForecast:
+    """A forecast read off a piecewise-constant profile of zone-pair counts (`self._rate`)."""
 
-    def __init__(
-        self, requests: Sequence[Request], zoning: Zoning, *, bin_s: float = 900.0
-    ) -> None:
-        self.zone_count = zoning.zone_count
-        self.bin_s = float(bin_s)
-        self._rate = _PiecewiseRate(zone_pair_counts(requests, zoning, bin_s=bin_s), bin_s)
+    _rate: _PiecewiseRate
 
     @property
     def counts(self) -> np.ndarray:
-        """Requests per (aligned bin, origin zone, destination zone)."""
+        """Requests per (profile bin, origin zone, destination zone)."""
         return self._rate.counts
 
     def rates(
@@ -164,6 +159,17 @@ class PerfectForecast:
     ) -> np.ndarray:
         """(T, Z, Z): expected requests in [now_s + k bin_s, now_s + (k+1) bin_s)."""
         return self._rate.over_bins(now_s, horizon_s, bin_s)
+
+
+class PerfectForecast(_ProfileForecast):
+    """The scenario's own requests, counted per zone pair and aligned `bin_s` bin."""
+
+    def __init__(
+        self, requests: Sequence[Request], zoning: Zoning, *, bin_s: float = 900.0
+    ) -> None:
+        self.zone_count = zoning.zone_count
+        self.bin_s = float(bin_s)
+        self._rate = _PiecewiseRate(zone_pair_counts(requests, zoning, bin_s=bin_s), bin_s)
 
 
 class MyopicForecast:
@@ -192,7 +198,7 @@ class MyopicForecast:
         return np.repeat(per_bin[None], n, axis=0)
 
 
-class HistoricalForecast:
+class HistoricalForecast(_ProfileForecast):
     """Perfect forecast of another day (mean of several), applied to this day by time of day.
 
     Times are read modulo `day_s`, so a request at 25:00 of the other day counts at 01:00, and a
@@ -213,22 +219,6 @@ class HistoricalForecast:
         self.bin_s = float(bin_s)
         self.day_count = len(days)
         self._rate = _PiecewiseRate(np.mean(counts, axis=0), bin_s, periodic=True)
-
-    @property
-    def counts(self) -> np.ndarray:
-        """Mean requests per (time-of-day bin, origin zone, destination zone)."""
-        return self._rate.counts
-
-    def rates(
-        self,
-        now_s: float,
-        *,
-        horizon_s: float,
-        bin_s: float,
-        recent_requests: Sequence[Request] = (),
-    ) -> np.ndarray:
-        """(T, Z, Z): the other days' profile over [now_s + k bin_s, now_s + (k+1) bin_s)."""
-        return self._rate.over_bins(now_s, horizon_s, bin_s)
 
 
 def make_forecast(

@@ -96,7 +96,7 @@ def run_embedded(
     finally:
         if bar is not None:
             bar.close()
-    meta = _meta(
+    meta = run_meta(
         scenario,
         fleet_size=fleet_size,
         seed=seed,
@@ -281,7 +281,7 @@ def _progress_bar(total: int, enabled: bool) -> Any:
     return tqdm(total=total, file=sys.stderr, unit="batch", dynamic_ncols=True)
 
 
-def _meta(
+def run_meta(
     scenario: Scenario,
     *,
     fleet_size: int,
@@ -297,6 +297,8 @@ def _meta(
     forecast_name: str | None,
     repositioning_interval_s: float,
 ) -> dict[str, Any]:
+    """The labels of a run in kpis.json (scenario, fleet, seed, parameters); shared by the
+    embedded runner and the replay client so their kpis.json compare key by key."""
     if repositioning_name is None:
         repositioning_name = "none" if repositioner is None else _name_of(repositioner)
     if forecast_name is None:

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 from dispatcher.types import AssignmentConfig
 from services.domain import Request, Schedule, Stop, StopKind
 from services.ids import NodeId, RequestId, VehicleId
-from simulator_client.embedded import DEFAULT_MAX_DRAIN_S, _meta, finish_run
+from simulator_client.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
 from simulator_client.events import (
     Assigned,
     DroppedOff,
@@ -114,7 +114,7 @@ def run_replay(
     finally:
         if bar is not None:
             bar.close()
-    meta = _meta(  # the embedded run's meta, so the two kpis.json compare key by key
+    meta = run_meta(  # the embedded run's meta, so the two kpis.json compare key by key
         scenario,
         fleet_size=fleet_size,
         seed=seed,
