@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import replace
+from typing import Any
 
 import pytest
 import redis
@@ -24,7 +25,7 @@ from services.state.protocol import (
     StaleWrite,
     WriteConflict,
 )
-from services.state.records import RequestStatus, VehicleRecord
+from services.state.records import RequestRecord, RequestStatus, VehicleRecord
 from services.state.redis_store import RedisFleetStore
 
 pytestmark = pytest.mark.redis
@@ -46,6 +47,32 @@ class HookedRedis(redis.Redis):
             multi()
 
         pipe.multi = multi_after_hook  # type: ignore[method-assign]
+        return pipe
+
+
+class CountingRedis(redis.Redis):
+    """A client that counts its round trips: commands sent alone, and pipelines executed."""
+
+    round_trips = 0
+
+    def execute_command(self, *args: Any, **options: Any) -> Any:
+        self.round_trips += 1
+        return super().execute_command(*args, **options)
+
+    def pipeline(self, transaction: bool = True, shard_hint: str | None = None):  # type: ignore[no-untyped-def]
+        pipe = super().pipeline(transaction, shard_hint)
+        execute, immediate = pipe.execute, pipe.immediate_execute_command
+
+        def counted_execute(raise_on_error: bool = True) -> list[Any]:
+            self.round_trips += 1
+            return execute(raise_on_error)
+
+        def counted_immediate(*args: Any, **options: Any) -> Any:  # WATCH, and reads after it
+            self.round_trips += 1
+            return immediate(*args, **options)
+
+        pipe.execute = counted_execute  # type: ignore[method-assign]
+        pipe.immediate_execute_command = counted_immediate  # type: ignore[method-assign]
         return pipe
 
 
@@ -187,6 +214,134 @@ def test_a_duplicate_post_racing_the_first_gets_the_first(
     record, created = mine.add_request(new_record(second_id, "trip-9"))
     assert (record.id, created) == (first_id, False)
     assert [r.id for r in mine.requests(S.PENDING)] == [first_id]
+
+
+def test_add_requests_is_one_transaction_whatever_its_size(
+    mine: RedisFleetStore, hooked: HookedRedis
+) -> None:
+    hooked.hooks = [lambda: None] * 3  # one is used up by each MULTI
+    records = [new_record(rid) for rid in mine.next_request_ids(50)]
+    assert all(created for _, created in mine.add_requests(records))
+    assert len(hooked.hooks) == 2
+    assert [r.id for r in mine.requests(S.PENDING)] == list(range(50))
+    assert mine.add_requests(records) == [(r, False) for r in records]  # reads only, no MULTI
+    assert len(hooked.hooks) == 2
+
+
+def test_a_writer_racing_add_requests_aborts_it_and_the_retry_sees_its_write(
+    mine: RedisFleetStore, other: RedisFleetStore, hooked: HookedRedis
+) -> None:
+    theirs = new_record(other.next_request_id(), "trip-2")
+    ids = mine.next_request_ids(3)
+    records = [new_record(rid, f"trip-{i}") for i, rid in enumerate(ids, start=1)]
+    hooked.hooks = [lambda: other.add_request(theirs)]
+    results = mine.add_requests(records)
+    assert hooked.hooks == []
+    assert results == [(records[0], True), (theirs, False), (records[2], True)]
+    assert [r.client_request_id for r in mine.requests(S.PENDING)] == ["trip-2", "trip-1", "trip-3"]
+
+
+def test_bulk_reads_and_id_reservations_take_one_round_trip(redis_url: str, prefix: str) -> None:
+    client = CountingRedis.from_url(redis_url)
+    try:
+        store = RedisFleetStore(client, prefix=prefix)
+        ids = store.next_request_ids(40)
+        records = [new_record(rid) for rid in ids]
+        store.add_requests(records)
+        client.round_trips = 0
+        assert store.next_request_ids(1000) == list(range(40, 1040))
+        assert client.round_trips == 1  # one INCRBY
+        client.round_trips = 0
+        assert store.get_requests(ids[::-1]) == records[::-1]
+        assert client.round_trips == 1  # one pipeline, not a GET per id
+        client.round_trips = 0
+        store.add_requests([new_record(rid) for rid in store.next_request_ids(1)])
+        one = client.round_trips
+        client.round_trips = 0
+        store.add_requests([new_record(rid) for rid in store.next_request_ids(200)])
+        assert client.round_trips == one  # WATCH, the reads, MULTI/EXEC: not one per record
+    finally:
+        client.close()
+
+
+# -- decode memo ---------------------------------------------------------------------------------
+
+
+def _count_decodes(store: RedisFleetStore) -> dict[str, int]:
+    """Count the decodes behind the store's memos from now on."""
+    counts = {"vehicle": 0, "request": 0}
+
+    def counted(kind: str, from_json: Callable[[Any], Any]) -> Callable[[Any], Any]:
+        def decode(text: Any) -> Any:
+            counts[kind] += 1
+            return from_json(text)
+
+        return decode
+
+    store._vehicle_memo._from_json = counted("vehicle", VehicleRecord.from_json)
+    store._request_memo._from_json = counted("request", RequestRecord.from_json)
+    return counts
+
+
+def test_the_memo_never_serves_a_record_another_client_rewrote(
+    mine: RedisFleetStore, other: RedisFleetStore
+) -> None:
+    v0 = _setup(mine)
+    mine.upsert_vehicle(vehicle(1))
+    decodes = _count_decodes(mine)
+    fleet, pending = mine.vehicles(), mine.requests(S.PENDING)
+    assert mine.vehicles() == fleet and mine.get_vehicle(VehicleId(0)) is fleet[0]
+    assert mine.get_requests([RequestId(0)]) == pending and mine.find_request("c0") is pending[0]
+    assert decodes == {"vehicle": 0, "request": 0}  # all decoded when written, kept since
+    # another process (its own client and store) rewrites vehicle 0 and request 0
+    moved = other.upsert_vehicle(replace(v0, plan=replace(v0.plan, node=NodeId(5))))
+    cancelled = other.set_request_status(to(0, S.CANCELLED, 110.0))
+    assert mine.get_vehicle(VehicleId(0)) == moved
+    assert mine.vehicles() == [moved, fleet[1]]
+    assert mine.get_request(RequestId(0)) == cancelled
+    assert mine.get_requests([RequestId(0)]) == [cancelled] == mine.requests(S.CANCELLED)
+    assert mine.find_request("c0") == cancelled and mine.requests(S.PENDING) == []
+    assert decodes == {"vehicle": 1, "request": 1}  # each new text once
+    # a write from the memo's own store after that starts from the new records
+    with pytest.raises(IllegalTransition, match="illegal transition cancelled -> assigned"):
+        mine.set_request_status(assign(0, 0))
+    with pytest.raises(StaleWrite, match="revision=1 is stale, the store holds revision 2"):
+        mine.upsert_vehicle(v0)
+
+
+def test_a_write_files_its_record_under_the_text_reads_return(redis_url: str, prefix: str) -> None:
+    for decode_responses in (False, True):
+        client = redis.Redis.from_url(redis_url, decode_responses=decode_responses)
+        try:
+            run = f"{prefix}-{int(decode_responses)}"
+            store = RedisFleetStore(client, prefix=run)
+            v0 = store.upsert_vehicle(vehicle(0))
+            (r0, _), (r1, _) = store.add_requests([new_record(0), new_record(1)])
+            decodes = _count_decodes(store)
+            assert store.vehicles()[0] is v0 and store.get_requests([RequestId(1)])[0] is r1
+            assert store.requests(S.PENDING)[0] is r0
+            assert decodes == {"vehicle": 0, "request": 0}
+            assigned = store.set_request_status(assign(0, 0))  # decodes the text it wrote, once
+            assert store.get_request(RequestId(0)) is assigned
+            assert store.requests(S.ASSIGNED) == [assigned]
+            assert decodes == {"vehicle": 0, "request": 1}
+        finally:
+            delete_prefix(client, run)
+            client.close()
+
+
+def test_the_memo_stays_bounded(redis_client: redis.Redis, prefix: str) -> None:
+    store = RedisFleetStore(redis_client, prefix=prefix, memo_entries=4)
+    fleet = [store.upsert_vehicle(vehicle(vid)) for vid in range(10)]
+    (_, created), *_ = store.add_requests([new_record(rid) for rid in store.next_request_ids(10)])
+    assert created
+    for _ in range(3):
+        assert store.vehicles() == fleet
+        assert [r.id for r in store.requests(S.PENDING)] == list(range(10))
+        assert [store.get_vehicle(VehicleId(v)) for v in range(10)] == fleet
+        assert len(store._vehicle_memo) <= 4 and len(store._request_memo) <= 4
+    with pytest.raises(ValueError, match="memo_entries=0: must be >= 1"):
+        RedisFleetStore(redis_client, prefix=prefix, memo_entries=0)
 
 
 def test_key_layout(other: RedisFleetStore, redis_client: redis.Redis, prefix: str) -> None:

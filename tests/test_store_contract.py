@@ -21,6 +21,7 @@ from fleet_records import (
 from repositioner.base import RepositionOrder
 from services.domain import Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
+from services.state.memory import MemoryFleetStore
 from services.state.protocol import (
     ClockError,
     DuplicateRequest,
@@ -69,6 +70,104 @@ def test_request_ids_are_monotone_across_a_restart(case: StoreCase) -> None:
     ids = [case.store.next_request_id() for _ in range(3)]
     ids += [case.reopen().next_request_id() for _ in range(2)]
     assert ids == [0, 1, 2, 3, 4]
+
+
+def test_next_request_ids_reserves_consecutive_ids(case: StoreCase) -> None:
+    store = case.store
+    assert store.next_request_ids(3) == [0, 1, 2]
+    assert store.next_request_id() == 3
+    assert store.next_request_ids(0) == []
+    assert store.next_request_ids(1) == [4]
+    with pytest.raises(ValueError, match="count=-1: must be an int >= 0"):
+        store.next_request_ids(-1)
+    assert case.reopen().next_request_ids(2) == [5, 6]
+    assert store.next_request_id() == 7
+
+
+def test_get_requests_in_the_order_given(store: FleetStore) -> None:
+    r0, r1, r2 = (add(store, f"c{i}", time_s=100.0 + i) for i in range(3))
+    store.upsert_vehicle(vehicle(0))
+    r1 = store.set_request_status(assign(1, 0))
+    ids = [RequestId(i) for i in (2, 0, 2, 1)]
+    assert store.get_requests(ids) == [r2, r0, r2, r1]
+    assert store.get_requests([]) == []
+    with pytest.raises(UnknownRequest, match="get_requests: unknown request_id=7") as err:
+        store.get_requests([RequestId(1), RequestId(7), RequestId(9)])
+    assert err.value.request_id == 7
+    with pytest.raises(KeyError):
+        store.get_requests([RequestId(9)])
+
+
+def _bulk(ids: list[RequestId], client_ids: list[str]) -> list[RequestRecord]:
+    return [
+        new_record(rid, cid, time_s=100.0 + i)
+        for i, (rid, cid) in enumerate(zip(ids, client_ids, strict=True))
+    ]
+
+
+def test_add_requests_in_order_and_idempotent_within_and_across_calls(store: FleetStore) -> None:
+    records = _bulk(store.next_request_ids(4), ["a", "b", "a", "c"])
+    (a, a_new), (b, b_new), (a2, a2_new), (c, c_new) = store.add_requests(records)
+    assert (a_new, b_new, a2_new, c_new) == (True, True, False, True)
+    assert (a, b, c) == (records[0], records[1], records[3])
+    assert a2 == a  # the second "a" gets the first one's record, as a second add_request would
+    assert store.requests(S.PENDING) == [a, b, c]
+    with pytest.raises(UnknownRequest, match="unknown request_id=2"):  # nothing written for it
+        store.get_request(RequestId(2))
+    # the same call again creates nothing; a stored client id answers in its current status
+    assert store.add_requests(records) == [(a, False), (b, False), (a, False), (c, False)]
+    store.upsert_vehicle(vehicle(0))
+    b = store.set_request_status(assign(1, 0))
+    d, e = _bulk(store.next_request_ids(2), ["d", "b"])
+    assert store.add_requests([d, e]) == [(d, True), (b, False)]
+    assert store.find_request("d") == d
+    assert store.add_requests([]) == []
+    assert [r.id for r in store.requests(S.PENDING)] == [0, 3, 4]
+
+
+def test_add_requests_equals_sequential_add_request(store: FleetStore) -> None:
+    """Mixed items (new, repeats within the call and of stored requests) against the memory
+    store taking them one `add_request` at a time."""
+    sequential = MemoryFleetStore()
+    for s in (store, sequential):
+        s.upsert_vehicle(vehicle(0))
+        for cid in ("old-0", "old-1"):
+            add(s, cid)
+        s.set_request_status(assign(1, 0))
+    ids = store.next_request_ids(6)
+    assert sequential.next_request_ids(6) == ids
+    records = _bulk(ids, ["n0", "old-1", "n1", "n0", "old-0", "n2"])
+    bulk = store.add_requests(records)
+    assert bulk == [sequential.add_request(r) for r in records]
+    assert [created for _, created in bulk] == [True, False, True, False, False, True]
+    assert _state(store) == _state(sequential)
+    for cid in ("n0", "n1", "n2", "old-0", "old-1"):
+        assert store.find_request(cid) == sequential.find_request(cid)
+
+
+@pytest.mark.parametrize(
+    ("bad", "error", "message"),
+    [
+        (replace(new_record(7, "bad"), status=S.ASSIGNED), ValueError, "status='assigned'"),
+        (new_record(7, ""), ValueError, "client_request_id=''"),
+        (new_record(7, "bad", time_s=float("inf")), ValueError, "time_s=inf"),
+        (new_record(0, "bad"), DuplicateRequest, "request_id=0 is already stored"),
+        (new_record(5, "bad"), DuplicateRequest, "request_id=5 is already stored"),
+    ],
+)
+def test_a_refused_add_requests_writes_nothing(
+    store: FleetStore, bad: RequestRecord, error: type[Exception], message: str
+) -> None:
+    """One refused item refuses the whole call: the good items before and after it too.
+    (Id 0 is stored under another client id; id 5 is the first good item's, in this call.)"""
+    add(store, "stored")
+    before = _state(store)
+    good = _bulk([RequestId(5), RequestId(6)], ["good-5", "good-6"])
+    with pytest.raises(error, match=message):
+        store.add_requests([good[0], bad, good[1]])
+    assert _state(store) == before
+    assert store.find_request("good-5") is store.find_request("bad") is None
+    assert [created for _, created in store.add_requests(good)] == [True, True]
 
 
 def test_lifecycle_history_and_status_index(store: FleetStore) -> None:

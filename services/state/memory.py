@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterable, Sequence
 
 from services.ids import RequestId, VehicleId
 from services.state import rules
-from services.state.protocol import DuplicateRequest, UnknownRequest, UnknownVehicle
+from services.state.protocol import UnknownRequest, UnknownVehicle
 from services.state.records import (
     OrderBatch,
     OrderLike,
@@ -50,18 +50,31 @@ class MemoryFleetStore:
             self._request_counter += 1
             return RequestId(self._request_counter - 1)
 
-    def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
-        rules.check_new_request(record)
-        record = _normalized_request(record)
+    def next_request_ids(self, count: int) -> list[RequestId]:
+        rules.check_count("count", count)
         with self._lock:
-            existing = self._by_client.get(record.client_request_id)
-            if existing is not None:
-                return self._requests[existing], False
-            if record.id in self._requests:
-                raise DuplicateRequest(record.id, record.client_request_id)
-            self._requests[record.id] = record
-            self._by_client[record.client_request_id] = record.id
-            return record, True
+            first = self._request_counter
+            self._request_counter += count
+        return [RequestId(i) for i in range(first, first + count)]
+
+    def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
+        return self.add_requests([record])[0]
+
+    def add_requests(self, records: Sequence[RequestRecord]) -> list[tuple[RequestRecord, bool]]:
+        new = [_new_request(r) for r in records]
+        with self._lock:
+            stored = {
+                r.client_request_id: self._requests[self._by_client[r.client_request_id]]
+                for r in new
+                if r.client_request_id in self._by_client
+            }
+            results = rules.plan_new_requests(new, stored, self._requests)
+            # every check passed: from here on nothing raises
+            for record, created in results:
+                if created:
+                    self._requests[record.id] = record
+                    self._by_client[record.client_request_id] = record.id
+            return results
 
     def get_request(self, request_id: RequestId) -> RequestRecord:
         with self._lock:
@@ -69,6 +82,16 @@ class MemoryFleetStore:
         if record is None:
             raise UnknownRequest(request_id)
         return record
+
+    def get_requests(self, request_ids: Sequence[RequestId]) -> list[RequestRecord]:
+        with self._lock:
+            found = [(rid, self._requests.get(rid)) for rid in request_ids]
+        records = []
+        for rid, record in found:
+            if record is None:
+                raise UnknownRequest(rid, "get_requests: ")
+            records.append(record)
+        return records
 
     def set_request_status(self, update: StatusUpdate) -> RequestRecord:
         with self._lock:
@@ -224,6 +247,12 @@ class MemoryFleetStore:
 
 # Stored records go through the JSON codec, as in Redis: the same refusals (non-finite numbers)
 # and the same values read back (Python ints and floats, not numpy scalars).
+
+
+def _new_request(record: RequestRecord) -> RequestRecord:
+    """`record` checked as `add_request` checks it, and as it will be stored."""
+    rules.check_new_request(record)
+    return _normalized_request(record)
 
 
 def _normalized_request(record: RequestRecord) -> RequestRecord:

@@ -7,9 +7,10 @@ Two implementations keep the same contract (`tests/test_store_contract.py`):
 Rules every implementation keeps:
 - Every write is all or nothing; a reader never sees half of one.
 - Iteration is in id order (requests, vehicles) or append order (orders), never set order.
-- Retries are safe: `add_request` is idempotent on the client request id, `commit_batch` on the
-  batch number, `push_orders` on the tick; `set_clock`, `ack_tick` and `ack_orders` accept the
-  value they already hold; a status update the request has already made is a no-op.
+- Retries are safe: `add_request` (and `add_requests`) is idempotent on the client request id,
+  `commit_batch` on the batch number, `push_orders` on the tick; `set_clock`, `ack_tick` and
+  `ack_orders` accept the value they already hold; a status update the request has already made
+  is a no-op.
 - Vehicles are written by compare-and-set: a `VehicleRecord` carries the `revision` it was read
   at (0 for a new vehicle) and the store refuses it (`StaleWrite`) if the vehicle was written
   since, so a batch planned on an old fleet state cannot overwrite a pick-up reported meanwhile.
@@ -127,6 +128,13 @@ class FleetStore(Protocol):
         """A fresh request id: 0, 1, 2, ... never handed out twice (ids may have gaps)."""
         ...
 
+    def next_request_ids(self, count: int) -> list[RequestId]:
+        """`count` fresh request ids in one step, ascending and consecutive (`[]` for 0).
+
+        What `count` calls of `next_request_id` would give; `ValueError` for a negative count.
+        """
+        ...
+
     def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
         """Store a new pending request; `(stored record, True)`.
 
@@ -136,8 +144,25 @@ class FleetStore(Protocol):
         """
         ...
 
+    def add_requests(self, records: Sequence[RequestRecord]) -> list[tuple[RequestRecord, bool]]:
+        """`add_request` of each record in order, in one write; the `(stored record, created)` each.
+
+        The same answers as sequential `add_request` calls: a client id stored before, or by an
+        earlier record of the call, gives that record and False, and nothing is written for the
+        item. Every record is checked before anything is written, and one refused record
+        (`ValueError`, `DuplicateRequest`) refuses the whole call: nothing is written.
+        """
+        ...
+
     def get_request(self, request_id: RequestId) -> RequestRecord:
         """The record, or `UnknownRequest`."""
+        ...
+
+    def get_requests(self, request_ids: Sequence[RequestId]) -> list[RequestRecord]:
+        """The records of `request_ids` in the order given (a repeated id comes back repeated).
+
+        One consistent snapshot; `UnknownRequest` names the first unknown id.
+        """
         ...
 
     def set_request_status(self, update: StatusUpdate) -> RequestRecord:

@@ -15,9 +15,17 @@ and re-checks (e.g. a batch re-committed by another dispatcher then returns Fals
 Vehicle writes WATCH one key, `{p}:vehicle_revisions` (every vehicle write updates it), and
 check revisions there without decoding the records (see `_commit`).
 
-`commit_batch` reads its records in one round trip through a second, plain pipeline after
-`WATCH`: any change after the `WATCH` still aborts the `EXEC`, so reads and writes stay one
-consistent step. (The client's connection pool must allow two connections; the default does.)
+`commit_batch` and `add_requests` read their records in one round trip (`add_requests`: two if
+some client ids are stored) through a second, plain pipeline after `WATCH`: any change after the
+`WATCH` still aborts the `EXEC`, so reads and writes stay one consistent step. (The client's
+connection pool must allow two connections; the default does.)
+
+Decode memo: the dispatcher reads the whole fleet and the live requests every batch, most of them
+unchanged since the last read. Each store keeps the records it decoded, keyed by their exact
+stored text, so an unchanged record is not decoded again; a record any client rewrote has a new
+text and is decoded afresh, so the memo never serves stale data. Records are frozen and nothing
+mutates one in place, so one decoded object serves every reader. A write that decodes what it
+just encoded (to return the record as a read would) files it under the text a read will return.
 
 Responses may be bytes or str (either `decode_responses` setting works). Redis errors are
 re-raised as `BackendError`.
@@ -27,7 +35,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any, Concatenate, ParamSpec, TypeVar
+from typing import Any, Concatenate, Generic, ParamSpec, TypeVar
 
 import redis
 from redis.client import Pipeline
@@ -38,7 +46,6 @@ from services.state import rules
 from services.state.keys import DEFAULT_PREFIX, Keys
 from services.state.protocol import (
     BackendError,
-    DuplicateRequest,
     StoreError,
     UnknownRequest,
     UnknownVehicle,
@@ -57,6 +64,12 @@ from services.state.records import (
 
 T = TypeVar("T")
 P = ParamSpec("P")
+R = TypeVar("R")
+DEFAULT_MEMO_ENTRIES = 32_768
+"""Records each decode memo holds (one for vehicles, one for requests; 65,536 together): far
+above a day's fleet plus its live requests, so an unchanged record is decoded about once between
+two emptyings. An entry (text and record) is ~1 KB, more with long schedules: ~32 MB a full memo.
+"""
 Writer = Callable[[Pipeline], object]
 """Queues the writes of one transaction (after MULTI); what it returns is ignored."""
 
@@ -74,17 +87,66 @@ def _backend(
     return wrapper
 
 
+class _DecodeMemo(Generic[R]):
+    """Stored text -> its decoded record, so a record read again unchanged is not decoded again.
+
+    Keyed by the exact text (bytes or str, as redis-py returns it): a rewritten record has a new
+    text, so an entry never goes stale. Bounded: at `max_entries` it is emptied before the next
+    entry goes in (O(1) a call amortized, no bookkeeping on a hit; the texts still in use are
+    decoded once more). Each step is one dict operation, so threads may share it: at worst two
+    threads decode the same text, or the bound is passed by an entry per thread.
+    """
+
+    def __init__(self, from_json: Callable[[Any], R], max_entries: int) -> None:
+        self._from_json = from_json
+        self._max_entries = max_entries
+        self._records: dict[Any, R] = {}
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def __call__(self, text: Any) -> R:
+        record = self._records.get(text)
+        if record is None:
+            record = self._from_json(text)
+            if len(self._records) >= self._max_entries:
+                self._records.clear()
+            self._records[text] = record
+        return record
+
+    def or_none(self, text: Any) -> R | None:
+        return None if text is None else self(text)
+
+
 class RedisFleetStore:
-    """A `FleetStore` in Redis, under `prefix` (see `services.state.keys` for the layout)."""
+    """A `FleetStore` in Redis, under `prefix` (see `services.state.keys` for the layout).
+
+    `memo_entries` bounds each of the two decode memos (vehicles, requests; see the module).
+    """
 
     def __init__(
-        self, client: redis.Redis, *, prefix: str = DEFAULT_PREFIX, max_attempts: int = 16
+        self,
+        client: redis.Redis,
+        *,
+        prefix: str = DEFAULT_PREFIX,
+        max_attempts: int = 16,
+        memo_entries: int = DEFAULT_MEMO_ENTRIES,
     ) -> None:
         if max_attempts < 1:
             raise ValueError(f"max_attempts={max_attempts!r}: must be >= 1")
+        if memo_entries < 1:
+            raise ValueError(f"memo_entries={memo_entries!r}: must be >= 1")
         self._r = client
         self.keys = Keys(prefix)
         self._max_attempts = max_attempts
+        self._encoder = client.get_encoder()
+        self._vehicle_memo = _DecodeMemo(VehicleRecord.from_json, memo_entries)
+        self._request_memo = _DecodeMemo(RequestRecord.from_json, memo_entries)
+
+    def _as_read(self, text: str) -> Any:
+        """`text` as a read returns it once stored (bytes unless the client decodes responses):
+        the memo key under which a write files the record it decoded for the next read."""
+        return text if self._encoder.decode_responses else self._encoder.encode(text)
 
     def _atomic(
         self, what: str, watch: Sequence[str], body: Callable[[Pipeline], tuple[T, Writer | None]]
@@ -114,36 +176,106 @@ class RedisFleetStore:
         return RequestId(int(self._r.incr(self.keys.request_counter)) - 1)
 
     @_backend
-    def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
-        rules.check_new_request(record)
-        keys, cid = self.keys, record.client_request_id
-        client_key = keys.client(cid)
-        text = record.to_json()
+    def next_request_ids(self, count: int) -> list[RequestId]:
+        rules.check_count("count", count)
+        if count == 0:
+            return []
+        end = int(self._r.incrby(self.keys.request_counter, count))
+        return [RequestId(i) for i in range(end - count, end)]
 
-        def body(pipe: Pipeline) -> tuple[tuple[RequestRecord, bool], Writer | None]:
-            existing = pipe.get(client_key)
-            if existing is not None:
-                stored = pipe.hget(keys.request(_int(existing)), "json")
-                if stored is None:
-                    raise StoreError(f"client_request_id={cid!r}: request {_text(existing)} lost")
-                return (RequestRecord.from_json(stored), False), None
-            if pipe.exists(keys.request(record.id)):
-                raise DuplicateRequest(record.id, cid)
+    @_backend
+    def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
+        return self._add_requests([record], "add_request")[0]
+
+    @_backend
+    def add_requests(self, records: Sequence[RequestRecord]) -> list[tuple[RequestRecord, bool]]:
+        return self._add_requests(records, "add_requests")
+
+    def _add_requests(
+        self, records: Sequence[RequestRecord], what: str
+    ) -> list[tuple[RequestRecord, bool]]:
+        """One transaction: WATCH the records' client and request keys, plan, write the new."""
+        new = [self._new_request(r) for r in records]
+        if not new:
+            return []  # WATCH needs a key
+        keys = self.keys
+        client_ids = list(dict.fromkeys(r.client_request_id for r, _ in new))
+        request_ids = list(dict.fromkeys(r.id for r, _ in new))
+        watch = [*map(keys.client, client_ids), *map(keys.request, request_ids)]
+
+        def body(pipe: Pipeline) -> tuple[list[tuple[RequestRecord, bool]], Writer | None]:
+            stored_by_client, stored_ids = self._stored_for_new(client_ids, request_ids)
+            results = rules.plan_new_requests([r for r, _ in new], stored_by_client, stored_ids)
+            writes = [rt for rt, (_, created) in zip(new, results, strict=True) if created]
+            if not writes:
+                return results, None
 
             def write(p: Pipeline) -> None:
-                self._queue_request(p, record, text, None)
-                p.set(client_key, int(record.id))
+                for record, text in writes:
+                    self._queue_request(p, record, text, None)
+                    p.set(keys.client(record.client_request_id), int(record.id))
 
-            return (RequestRecord.from_json(text), True), write
+            return results, write
 
-        return self._atomic("add_request", [client_key, keys.request(record.id)], body)
+        return self._atomic(what, watch, body)
+
+    def _new_request(self, record: RequestRecord) -> tuple[RequestRecord, str]:
+        """`record` checked as `add_request` checks it and as it will be stored; its text."""
+        rules.check_new_request(record)
+        text = record.to_json()
+        return self._request_memo(self._as_read(text)), text
+
+    def _stored_for_new(
+        self, client_ids: Sequence[str], request_ids: Sequence[RequestId]
+    ) -> tuple[dict[str, RequestRecord], set[RequestId]]:
+        """The stored record of each of `client_ids` stored, and which of `request_ids` are.
+
+        Reads after the caller's WATCH, on another connection: one round trip, two if some
+        client ids are stored.
+        """
+        keys = self.keys
+        with self._r.pipeline(transaction=False) as reads:
+            for cid in client_ids:
+                reads.get(keys.client(cid))
+            for rid in request_ids:
+                reads.exists(keys.request(rid))
+            results = reads.execute()
+        n = len(client_ids)
+        stored_ids = {rid for rid, found in zip(request_ids, results[n:], strict=True) if found}
+        known = [(c, r) for c, r in zip(client_ids, results[:n], strict=True) if r is not None]
+        if not known:
+            return {}, stored_ids
+        with self._r.pipeline(transaction=False) as reads:
+            for _, rid in known:
+                reads.hget(keys.request(_int(rid)), "json")
+            texts = reads.execute()
+        stored = {}
+        for (cid, rid), text in zip(known, texts, strict=True):
+            if text is None:
+                raise StoreError(f"client_request_id={cid!r}: request {_text(rid)} lost")
+            stored[cid] = self._request_memo(text)
+        return stored, stored_ids
 
     @_backend
     def get_request(self, request_id: RequestId) -> RequestRecord:
         text = self._r.hget(self.keys.request(request_id), "json")
         if text is None:
             raise UnknownRequest(request_id)
-        return RequestRecord.from_json(text)
+        return self._request_memo(text)
+
+    @_backend
+    def get_requests(self, request_ids: Sequence[RequestId]) -> list[RequestRecord]:
+        ids = list(request_ids)
+        if not ids:
+            return []
+        with self._r.pipeline(transaction=True) as p:  # MULTI: one round trip, one snapshot
+            for rid in ids:
+                p.hget(self.keys.request(rid), "json")
+            texts = p.execute()
+        for rid, text in zip(ids, texts, strict=True):
+            if text is None:
+                raise UnknownRequest(rid, "get_requests: ")
+        return [self._request_memo(t) for t in texts]
 
     @_backend
     def set_request_status(self, update: StatusUpdate) -> RequestRecord:
@@ -157,7 +289,7 @@ class RedisFleetStore:
             text = pipe.hget(request_key, "json")
             if text is None:
                 raise UnknownRequest(update.request_id)
-            record = RequestRecord.from_json(text)
+            record = self._request_memo(text)
             new = rules.apply_update(
                 record, update, vehicle_known=lambda vid: bool(pipe.exists(keys.vehicle(vid)))
             )
@@ -168,7 +300,7 @@ class RedisFleetStore:
             def write(p: Pipeline) -> None:
                 self._queue_request(p, new, new_text, record.status)
 
-            return RequestRecord.from_json(new_text), write
+            return self._request_memo(self._as_read(new_text)), write
 
         return self._atomic("set_request_status", watch, body)
 
@@ -182,7 +314,7 @@ class RedisFleetStore:
             for rid in ids:
                 p.hget(self.keys.request(_int(rid)), "json")
             texts = p.execute()
-        records = [RequestRecord.from_json(t) for t in texts if t is not None]
+        records = [self._request_memo(t) for t in texts if t is not None]
         # a record that changed status between ZRANGE and EXEC is no longer in `status`
         return [r for r in records if r.status is status]
 
@@ -194,7 +326,7 @@ class RedisFleetStore:
         text = self._r.hget(self.keys.request(_int(rid)), "json")
         if text is None:
             raise StoreError(f"client_request_id={client_request_id!r}: request {_text(rid)} lost")
-        return RequestRecord.from_json(text)
+        return self._request_memo(text)
 
     def _queue_request(
         self, p: Pipeline, record: RequestRecord, text: str, old: RequestStatus | None
@@ -218,7 +350,7 @@ class RedisFleetStore:
         vehicle_key = keys.vehicle(record.id)
 
         def body(pipe: Pipeline) -> tuple[VehicleRecord, Writer | None]:
-            stored = _vehicle_or_none(pipe.get(vehicle_key))
+            stored = self._vehicle_memo.or_none(pipe.get(vehicle_key))
             new = rules.next_revision(stored, record, create=True)
             text = new.to_json()
 
@@ -227,13 +359,13 @@ class RedisFleetStore:
                 p.hset(keys.vehicle_revisions, str(int(new.id)), new.revision)
                 p.zadd(keys.vehicles, {str(int(record.id)): int(record.id)})
 
-            return VehicleRecord.from_json(text), write
+            return self._vehicle_memo(self._as_read(text)), write
 
         return self._atomic("upsert_vehicle", [vehicle_key, keys.vehicle_revisions], body)
 
     @_backend
     def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
-        stored = _vehicle_or_none(self._r.get(self.keys.vehicle(vehicle_id)))
+        stored = self._vehicle_memo.or_none(self._r.get(self.keys.vehicle(vehicle_id)))
         if stored is None:
             raise UnknownVehicle(vehicle_id)
         return stored
@@ -244,7 +376,7 @@ class RedisFleetStore:
         if not ids:
             return []
         texts = self._r.mget([self.keys.vehicle(_int(v)) for v in ids])  # MGET is one snapshot
-        return [VehicleRecord.from_json(t) for t in texts if t is not None]
+        return [self._vehicle_memo(t) for t in texts if t is not None]
 
     # -- one batch's results ---------------------------------------------------------------------
 
@@ -306,13 +438,13 @@ class RedisFleetStore:
             revisions = results.pop() if vehicle_ids else []
             plan = rules.plan_batch(
                 dict(zip(vehicle_ids, map(_int_or_none, revisions), strict=True)),
-                dict(zip(request_ids, map(_request_or_none, results), strict=True)),
+                dict(zip(request_ids, map(self._request_memo.or_none, results), strict=True)),
                 vehicles,
                 requests,
                 context=f"{what}: ",
             )
             vehicle_writes = {keys.vehicle(v.id): v.to_json() for v in plan.vehicles}
-            new_revisions = {str(int(v.id)): v.revision for v in plan.vehicles}
+            new_revisions: dict[Any, Any] = {str(int(v.id)): v.revision for v in plan.vehicles}
             request_writes = [(r, r.to_json(), old) for old, r in plan.requests]
 
             def write(p: Pipeline) -> None:
@@ -439,11 +571,3 @@ def _int(value: Any) -> int:
 
 def _int_or_none(value: Any) -> int | None:
     return None if value is None else _int(value)
-
-
-def _vehicle_or_none(text: Any) -> VehicleRecord | None:
-    return None if text is None else VehicleRecord.from_json(text)
-
-
-def _request_or_none(text: Any) -> RequestRecord | None:
-    return None if text is None else RequestRecord.from_json(text)

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Container, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 from services.ids import RequestId, VehicleId
 from services.state.protocol import (
     ClockError,
+    DuplicateRequest,
     IllegalTransition,
     StaleWrite,
     UnknownRequest,
@@ -61,6 +62,36 @@ def check_new_request(record: RequestRecord) -> None:
             "a new request must be 'pending'"
         )
     check_count("request_id", int(record.id))
+
+
+def plan_new_requests(
+    records: Sequence[RequestRecord],
+    stored_by_client: Mapping[str, RequestRecord],
+    stored_ids: Container[RequestId],
+) -> list[tuple[RequestRecord, bool]]:
+    """`add_requests`' answer: `(record, True)` for each record to write, `(stored, False)` else.
+
+    `records` are checked (`check_new_request`) and as they will be stored; `stored_by_client`
+    holds the stored record of each of their client ids that is stored, `stored_ids` the stored
+    request ids. Each record is taken as one `add_request` after the ones before it: a client id
+    already stored, or created earlier in the call, gives that record and False; an id stored or
+    created earlier under another client id raises `DuplicateRequest` (the whole call refused).
+    """
+    by_client = dict(stored_by_client)
+    created_ids: set[RequestId] = set()
+    results = []
+    for record in records:
+        cid = record.client_request_id
+        known = by_client.get(cid)
+        if known is not None:
+            results.append((known, False))
+            continue
+        if record.id in created_ids or record.id in stored_ids:
+            raise DuplicateRequest(record.id, cid)
+        by_client[cid] = record
+        created_ids.add(record.id)
+        results.append((record, True))
+    return results
 
 
 def next_clock(current: float | None, now_s: float) -> float | None:
