@@ -86,7 +86,8 @@ def snapshot_from_store(
     idle: list[VehicleId] = []
     legs: dict[VehicleId, tuple[NodeId, float]] = {}
     for record in records:
-        plan = settled_plan(record.plan, now_s, _with_missing(store, record, table), timing)
+        at_now = record.plan.at(now_s)  # a vehicle at rest is free at the tick time
+        plan = settled_plan(at_now, now_s, _with_missing(store, record, table), timing)
         plans.append(plan)
         if plan.schedule or plan.onboard:
             continue  # a new schedule ends a repositioning leg (World.apply_schedules)

@@ -6,7 +6,7 @@ pass and the time it gets there (a vehicle always finishes the street it is on).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 from services.ids import NodeId, RequestId, VehicleId
@@ -88,7 +88,8 @@ class VehiclePlan:
     id: VehicleId
     node: NodeId
     time_s: float
-    """When the vehicle reaches `node` (or finishes boarding there) and can drive on."""
+    """When the vehicle reaches `node` (or finishes boarding there) and can drive on. A vehicle
+    at rest keeps the time it got there: it is free from then on (see `at`)."""
     capacity_seats: int
     onboard: tuple[RequestId, ...] = ()
     """Requests on board, sorted by id."""
@@ -100,3 +101,11 @@ class VehiclePlan:
     @property
     def onboard_seats(self) -> int:
         return len(self.onboard)
+
+    def at(self, now_s: float) -> VehiclePlan:
+        """The plan as of `now_s`: a vehicle free since before `now_s` is free at `now_s`.
+
+        A world's planning view of a vehicle at rest says "at its node, now"; a stored plan need
+        not be rewritten every batch to say so, because this gives the same view.
+        """
+        return self if self.time_s >= now_s else replace(self, time_s=float(now_s))

@@ -4,7 +4,8 @@ It does what the embedded loop (`simulator_client.embedded`) does, in the same o
 same world, except that assignment and repositioning happen in the services. Per batch time
 t = start + 60 k (docs/SERVICES.md):
   1. `world.advance(t)`; report the vehicles' events since the last report (pick-ups, drop-offs,
-     repositioning ends) and every vehicle's planning position, in one bulk call;
+     repositioning ends) and each planning position the dispatcher does not have yet, in one
+     bulk call (a vehicle at rest is not reported again: it is planned as free at t);
   2. post the requests with time in (t - 60, t] (and before the slice end), in scenario order;
   3. `POST /clock {now_s: t}`;
   4. apply the answer: `world.apply_schedules`, then (at a tick) `world.start_repositioning`.
@@ -171,6 +172,8 @@ class _Replay:
         self.assign_s: list[float] = []
         self.reposition_s: list[float] = []
         self.seen = self.assigned = 0
+        self.reported: dict[int, tuple[int, float]] = {}
+        """Each vehicle's planning position (dense node, time) as the dispatcher last heard it."""
 
     # -- set-up ----------------------------------------------------------------------------------
 
@@ -191,6 +194,7 @@ class _Replay:
 
     def register_fleet(self) -> None:
         for plan in self.world.plans():
+            self.reported[int(plan.id)] = (int(plan.node), plan.time_s)
             self.api.add_vehicle(
                 int(plan.id),
                 node=self.external[plan.node],
@@ -261,19 +265,38 @@ class _Replay:
             self.scenario_id[sid] = r.id
 
     def _reports(self, events: Sequence[Event]) -> list[dict[str, Any]]:
-        """Per vehicle: its pick-ups, drop-offs and repositioning ends, then its position."""
+        """Per vehicle: its pick-ups, drop-offs and repositioning ends, then its position.
+
+        Only vehicles with news: a position the dispatcher already has (see `_news`) is left
+        out, and a vehicle with no events and no new position is not named.
+        """
         per_vehicle: dict[int, list[dict[str, Any]]] = {}
         for e in events:
             if isinstance(e, PickedUp | DroppedOff | RepositioningEnded):
                 item = self._report(e)
                 if item is not None:
                     per_vehicle.setdefault(int(e.vehicle_id), []).append(item)
+        now_s = self.world.now_s
         out = []
         for plan in self.world.plans():
-            items = per_vehicle.get(int(plan.id), [])
-            position = {"kind": "position", "node": self.external[plan.node], "time_s": plan.time_s}
-            out.append({"vehicle_id": int(plan.id), "events": [*items, position]})
+            vid = int(plan.id)
+            items = per_vehicle.get(vid, [])
+            if self._news(vid, int(plan.node), plan.time_s, now_s):
+                self.reported[vid] = (int(plan.node), plan.time_s)
+                node = self.external[plan.node]
+                items = [*items, {"kind": "position", "node": node, "time_s": plan.time_s}]
+            if items:
+                out.append({"vehicle_id": vid, "events": items})
         return out
+
+    def _news(self, vid: int, node: int, time_s: float, now_s: float) -> bool:
+        """Is (node, time_s) news to the dispatcher? Not if it heard exactly that, nor if the
+        vehicle rests where it was heard of, free since then (it plans such a vehicle as free at
+        the batch time: `VehiclePlan.at`)."""
+        last_node, last_s = self.reported[vid]
+        if node != last_node:
+            return True
+        return not (time_s == last_s or (time_s == now_s and last_s <= now_s))
 
     def _report(self, e: PickedUp | DroppedOff | RepositioningEnded) -> dict[str, Any] | None:
         if isinstance(e, PickedUp):

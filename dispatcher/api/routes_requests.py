@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
 
+from dispatcher.api.convert import Wire
 from dispatcher.api.deps import CoreDep, WireDep
 from dispatcher.api.models import (
     RequestCancelled,
@@ -14,6 +15,7 @@ from dispatcher.api.models import (
     RequestsBulkAnswer,
 )
 from dispatcher.service import BadInput, Conflict
+from dispatcher.service.intake import NewRequest, Outcome
 from services.ids import RequestId
 
 router = APIRouter(prefix="/requests", tags=["requests"])
@@ -42,24 +44,30 @@ def create_request(
 @router.post("/bulk")
 def create_requests(body: RequestsBulk, core: CoreDep, wire: WireDep) -> RequestsBulkAnswer:
     """Many requests in one call, in order; each one answered as `POST /requests` would."""
-    results = []
+    outcomes: list[Outcome | None] = []
+    items: list[NewRequest] = []
     for item in body.requests:
         try:
-            record, created = core.add_request(
-                origin=wire.node_in("origin", item.origin),
-                destination=wire.node_in("destination", item.destination),
-                time_s=item.time_s,
-                client_request_id=item.client_request_id,
-            )
-        except (BadInput, Conflict) as exc:
-            code = 422 if isinstance(exc, BadInput) else 409
-            results.append(RequestItemAnswer(status_code=code, request=None, detail=str(exc)))
+            origin = wire.node_in("origin", item.origin)
+            destination = wire.node_in("destination", item.destination)
+        except BadInput as exc:
+            outcomes.append(exc)
             continue
-        code = 201 if created else 200
-        results.append(
-            RequestItemAnswer(status_code=code, request=wire.request(record), detail=None)
-        )
+        outcomes.append(None)
+        items.append(NewRequest(origin, destination, item.time_s, item.client_request_id))
+    stored = iter(core.add_requests(items))
+    results = [_item_answer(o if o is not None else next(stored), wire) for o in outcomes]
     return RequestsBulkAnswer(results=results)
+
+
+def _item_answer(outcome: Outcome, wire: Wire) -> RequestItemAnswer:
+    if isinstance(outcome, BadInput | Conflict):
+        code = 422 if isinstance(outcome, BadInput) else 409
+        return RequestItemAnswer(status_code=code, request=None, detail=str(outcome))
+    record, created = outcome
+    return RequestItemAnswer(
+        status_code=201 if created else 200, request=wire.request(record), detail=None
+    )
 
 
 @router.get("/{request_id}")

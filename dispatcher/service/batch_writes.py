@@ -84,12 +84,13 @@ def batch_writes(
                 reassigned[stop.request_id] = vid
                 vehicle_of[stop.request_id] = vid
         rec = by_id[vid]
-        for stop, st in zip(schedule, stop_times(rec.plan, schedule, table, timing), strict=True):
+        plan = rec.plan.at(now_s)  # what the batch planned on
+        for stop, st in zip(schedule, stop_times(plan, schedule, table, timing), strict=True):
             if stop.is_pickup:
                 eta[stop.request_id] = (vid, st.begin_s)
         repositioning = None if schedule else rec.repositioning
         vehicles.append(
-            replace(rec, plan=replace(rec.plan, schedule=schedule), repositioning=repositioning)
+            replace(rec, plan=replace(plan, schedule=schedule), repositioning=repositioning)
         )
         schedules[vid] = schedule
     updates = _status_updates(now_s, assigned, rejected, reassigned, eta, held)

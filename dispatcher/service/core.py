@@ -18,7 +18,8 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from dispatcher.service.counters import Counters
-from dispatcher.service.errors import BadInput, Conflict, NotFound
+from dispatcher.service.errors import BadInput, Conflict, DispatcherError, NotFound
+from dispatcher.service.intake import Intake, NewRequest, Outcome, check_node, finite_s
 from dispatcher.service.lockstep import (
     STALE_RETRIES,
     AssignFn,
@@ -27,11 +28,10 @@ from dispatcher.service.lockstep import (
     Lockstep,
     WaitForAck,
 )
-from dispatcher.service.vehicle_events import VehicleEvent, apply_events, referenced_requests
+from dispatcher.service.vehicle_events import VehicleEvent, apply_events
 from dispatcher.types import AssignmentConfig
-from services.domain import Request, VehiclePlan
+from services.domain import VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
-from services.state import rules
 from services.state.protocol import FleetStore, StaleWrite, UnknownRequest, UnknownVehicle
 from services.state.records import RequestRecord, RequestStatus, StatusUpdate, VehicleRecord
 
@@ -103,6 +103,16 @@ class DispatcherCore:
             wait_for_ack=wait_for_ack,
             counters=self.counters,
         )
+        self.intake = Intake(
+            store,
+            self.network,
+            self.params,
+            start_s=self.start_s,
+            end_s=self.end_s,
+            now_s=self.now_s,
+            clock_s=lambda: self.lockstep.clock_s,
+            counters=self.counters,
+        )
         self._lock = threading.RLock()
         self._monotonic = monotonic
         self._live_origin = monotonic()
@@ -139,7 +149,7 @@ class DispatcherCore:
         """
         if self.clock_mode == "live":
             raise Conflict("now_s: the dispatcher runs in live mode; its clock is the wall clock")
-        now = _finite("now_s", now_s)
+        now = finite_s("now_s", now_s)
         if reports is not None:
             self._check_reports(reports, self._labels(reports))
         with self._lock:
@@ -171,55 +181,15 @@ class DispatcherCore:
     ) -> tuple[RequestRecord, bool]:
         """A new pending request, `(record, True)`; for a known client id, the stored one and
         False (`Conflict` if the repeat names another origin, destination or time)."""
-        cid = client_request_id
-        if cid is not None and not 0 < len(cid) <= rules.MAX_CLIENT_ID_CHARS:
-            raise BadInput(
-                f"client_request_id={cid!r}: must be 1-{rules.MAX_CLIENT_ID_CHARS} characters"
-            )
-        try:
-            request = self._new_request(origin, destination, time_s)
-        except BadInput:
-            # a repeat whose time has passed meanwhile still gets its request
-            existing = None if cid is None else self.store.find_request(cid)
-            if existing is None:
-                raise
-            _check_same(existing, origin=origin, destination=destination, time_s=time_s)
-            return existing, False
-        # the store's add_request is the idempotency check (a repeat uses up an id: a gap)
-        record = RequestRecord.new(request, client_request_id=cid or f"auto:{request.id}")
-        stored, created = self.store.add_request(record)
-        if created:
-            self.counters.request_entered(RequestStatus.PENDING)
-        else:
-            _check_same(stored, origin=origin, destination=destination, time_s=time_s)
-        return stored, created
+        (outcome,) = self.add_requests([NewRequest(origin, destination, time_s, client_request_id)])
+        if isinstance(outcome, DispatcherError):
+            raise outcome
+        return outcome
 
-    def _new_request(self, origin: NodeId, destination: NodeId, time_s: float | None) -> Request:
-        """A request with a fresh id, or `BadInput` naming the field refused."""
-        o, d = self._node("origin", origin), self._node("destination", destination)
-        if o == d:
-            raise BadInput(f"destination={self._ext(d)}: the same node as the origin")
-        n = self.network.node_count
-        direct_s = self.network.tt_flat[o * n + d]
-        if not math.isfinite(direct_s):
-            raise BadInput(f"destination={self._ext(d)}: not reachable from origin {self._ext(o)}")
-        t = self.now_s() if time_s is None else _finite("time_s", time_s)
-        if not self.start_s <= t < self.end_s:
-            raise BadInput(
-                f"time_s={t!r}: outside the scenario slice [{self.start_s!r}, {self.end_s!r})"
-            )
-        clock = self.lockstep.clock_s
-        if clock is not None and t < clock:
-            raise BadInput(f"time_s={t!r}: before the clock {clock!r} (its batch has run)")
-        return Request.create(
-            self.store.next_request_id(),
-            t,
-            o,
-            d,
-            direct_time_s=direct_s,
-            direct_distance_m=self.network.dist_flat[o * n + d],
-            params=self.params,
-        )
+    def add_requests(self, items: Sequence[NewRequest]) -> list[Outcome]:
+        """Many requests, each answered as `add_request` would (a refused one by its error),
+        in two store round trips (`dispatcher.service.intake`)."""
+        return self.intake.add(items)
 
     def get_request(self, request_id: RequestId) -> RequestRecord:
         try:
@@ -271,7 +241,7 @@ class DispatcherCore:
         seats = self.params.capacity_seats if capacity_seats is None else capacity_seats
         if seats < 1:
             raise BadInput(f"capacity_seats={seats}: must be >= 1")
-        t = self.now_s() if time_s is None else _finite("time_s", time_s)
+        t = self.now_s() if time_s is None else finite_s("time_s", time_s)
         plan = VehiclePlan(VehicleId(vehicle_id), self._node("node", node), t, seats)
         try:
             return self.store.upsert_vehicle(VehicleRecord(plan))
@@ -368,45 +338,21 @@ class DispatcherCore:
     def _requests_named(
         self, reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]], names: Sequence[str]
     ) -> dict[RequestId, RequestRecord]:
-        out: dict[RequestId, RequestRecord] = {}
+        """The stored record of every request the reports name, in one read."""
+        where: dict[RequestId, str] = {}  # the first field naming each request
         for name, (_, events) in zip(names, reports, strict=True):
-            for rid in referenced_requests(events):
-                if rid in out:
-                    continue
-                try:
-                    out[rid] = self.store.get_request(rid)
-                except UnknownRequest:
-                    j = next(i for i, e in enumerate(events) if getattr(e, "request_id", -1) == rid)
-                    raise BadInput(f"{name}events[{j}].request_id={rid}: unknown request") from None
-        return out
+            for j, e in enumerate(events):
+                rid = getattr(e, "request_id", None)
+                if rid is not None and rid not in where:
+                    where[rid] = f"{name}events[{j}].request_id"
+        if not where:
+            return {}
+        try:
+            records = self.store.get_requests(list(where))
+        except UnknownRequest as exc:
+            rid = RequestId(exc.request_id)
+            raise BadInput(f"{where[rid]}={rid}: unknown request") from None
+        return dict(zip(where, records, strict=True))
 
     def _node(self, name: str, node: int) -> NodeId:
-        if not 0 <= int(node) < self.network.node_count:
-            raise BadInput(f"{name}={node}: not a node index of network {self.network.name!r}")
-        return NodeId(int(node))
-
-    def _ext(self, node: int) -> int:
-        """The node's external id: what messages show (the caller knows nodes by it)."""
-        return int(self.network.external_ids[node])
-
-
-def _finite(name: str, value: float) -> float:
-    x = float(value)
-    if not math.isfinite(x):
-        raise BadInput(f"{name}={value!r}: must be a finite number of seconds")
-    return x
-
-
-def _check_same(
-    record: RequestRecord, *, origin: int, destination: int, time_s: float | None
-) -> None:
-    """A repeated client request id must repeat its request, not name another one."""
-    r = record.request
-    given = {"origin": origin, "destination": destination, "time_s": time_s}
-    stored = {"origin": r.origin, "destination": r.destination, "time_s": r.time_s}
-    for name, value in given.items():
-        if value is not None and value != stored[name]:
-            raise Conflict(
-                f"{name}: client_request_id={record.client_request_id!r} was posted before "
-                f"(request {r.id}) with another {name}; a repeat must repeat the request"
-            )
+        return check_node(self.network, name, node)

@@ -120,6 +120,8 @@ class Lockstep:
         self.clock_s = store.get_clock()
         """The stored clock (None before the first batch): every batch at or before it ran."""
         self.last_batch = None if self.clock_s is None else self.batch_at(self.clock_s)
+        self._acked = store.acked_tick(PROCESS)
+        """Our last ack as stored (we are its only writer)."""
         self._pending: _Answer | None = None
         self._last_answer: ClockAnswer | None = None
         self._ticks_done: set[int] = set()
@@ -182,7 +184,7 @@ class Lockstep:
         for k in self.due(now_s):
             self._run_batch(k, acc)
         for batch in self.store.read_orders():
-            acc.orders.extend(self._apply_orders(batch.orders))
+            acc.orders.extend(self._apply_orders(batch.orders, now_s))
             self.store.ack_orders(batch.stream_id)
         return acc.finish(now_s)
 
@@ -205,7 +207,7 @@ class Lockstep:
             held = self._held_requests(records)
             table: dict[RequestId, Request] = {rid: r.request for rid, r in held.items()}
             table.update((r.id, r) for r in new)
-            plans = [r.plan for r in records]
+            plans = [r.plan.at(t) for r in records]  # vehicles at rest: free at t
             inp = BatchInput(now_s=t, vehicles=plans, new_requests=new, requests=table)
             t0 = time.perf_counter()
             result = self.assign(inp, timing=self.timing, params=self.params, config=self.config)
@@ -232,24 +234,20 @@ class Lockstep:
         self._signal(k)
 
     def _held_requests(self, records: Sequence[VehicleRecord]) -> dict[RequestId, RequestRecord]:
-        """Every request a vehicle holds (on board or in its schedule), by id."""
+        """Every request a vehicle holds (on board or in its schedule), by id (one read)."""
         ids: set[RequestId] = set()
         for r in records:
             ids.update(r.plan.onboard)
             ids.update(s.request_id for s in r.plan.schedule)
-        if not ids:
-            return {}
-        live = {r.id: r for s in _HELD for r in self.store.requests(s)}
-        return {
-            rid: live[rid] if rid in live else self.store.get_request(rid) for rid in sorted(ids)
-        }
+        held = sorted(ids)
+        return dict(zip(held, self.store.get_requests(held), strict=True)) if held else {}
 
     def _signal(self, k: int) -> None:
         """Batch k is committed: the clock at its time and our ack (both idempotent)."""
         self.set_clock(self.batch_time(k))
-        acked = self.store.acked_tick(PROCESS)
-        if acked is None or acked < k:
+        if self._acked is None or self._acked < k:
             self.store.ack_tick(PROCESS, k)
+            self._acked = k
 
     # -- ticks -----------------------------------------------------------------------------------
 
@@ -287,7 +285,7 @@ class Lockstep:
         waited_s = time.perf_counter() - t0
         batches = [b for b in self.store.read_orders() if b.tick <= tick]
         orders = next((b.orders for b in batches if b.tick == tick), ())
-        applied = self._apply_orders(orders)
+        applied = self._apply_orders(orders, t)
         if batches:
             self.store.ack_orders(batches[-1].stream_id)
         self._ticks_done.add(tick)
@@ -307,7 +305,7 @@ class Lockstep:
                 return False
             time.sleep(ACK_POLL_S)
 
-    def _apply_orders(self, orders: Sequence[OrderRecord]) -> list[OrderRecord]:
+    def _apply_orders(self, orders: Sequence[OrderRecord], now_s: float) -> list[OrderRecord]:
         """Send the vehicles still idle, as `World.start_repositioning`; the orders applied."""
         if not orders:
             return []
@@ -322,7 +320,7 @@ class Lockstep:
                 if rec is None or not 0 <= target < n:
                     log.warning("order %s names an unknown vehicle or node: skipped", order)
                     continue
-                plan = rec.plan
+                plan = rec.plan.at(now_s)
                 if not rec.is_idle or target == plan.node:
                     continue  # as the world: idle vehicles only, and never to where they are
                 arrival_s = plan.time_s + self.timing.tt(plan.node, target)
@@ -335,6 +333,3 @@ class Lockstep:
                 continue
             return applied
         raise Conflict("repositioning orders: vehicles kept changing while they were applied")
-
-
-_HELD = (RequestStatus.ASSIGNED, RequestStatus.PICKED_UP)

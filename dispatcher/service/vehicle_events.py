@@ -50,15 +50,6 @@ class RepositioningEndReport:
 VehicleEvent = PositionReport | PickupReport | DropoffReport | RepositioningEndReport
 
 
-def referenced_requests(events: Sequence[VehicleEvent]) -> list[RequestId]:
-    """The request ids the pick-up and drop-off reports name, in order of first mention."""
-    out: list[RequestId] = []
-    for e in events:
-        if isinstance(e, PickupReport | DropoffReport) and e.request_id not in out:
-            out.append(e.request_id)
-    return out
-
-
 def apply_events(
     record: VehicleRecord,
     events: Sequence[VehicleEvent],
