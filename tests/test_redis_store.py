@@ -21,12 +21,13 @@ from services.ids import NodeId, RequestId, VehicleId
 from services.state.keys import Keys
 from services.state.protocol import (
     BackendError,
+    ClockError,
     IllegalTransition,
     StaleWrite,
     WriteConflict,
 )
 from services.state.records import RequestRecord, RequestStatus, VehicleRecord
-from services.state.redis_store import RedisFleetStore
+from services.state.redis_store import FLEET_READ_ATTEMPTS, RedisFleetStore
 
 pytestmark = pytest.mark.redis
 S = RequestStatus
@@ -51,12 +52,19 @@ class HookedRedis(redis.Redis):
 
 
 class CountingRedis(redis.Redis):
-    """A client that counts its round trips: commands sent alone, and pipelines executed."""
+    """A client that counts its round trips: commands sent alone, and pipelines executed.
+
+    `sent` holds each command sent alone (name and arguments), e.g. `("MGET", key, ...)`."""
 
     round_trips = 0
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.sent: list[tuple[Any, ...]] = []
+
     def execute_command(self, *args: Any, **options: Any) -> Any:
         self.round_trips += 1
+        self.sent.append(args)
         return super().execute_command(*args, **options)
 
     def pipeline(self, transaction: bool = True, shard_hint: str | None = None):  # type: ignore[no-untyped-def]
@@ -342,6 +350,204 @@ def test_the_memo_stays_bounded(redis_client: redis.Redis, prefix: str) -> None:
         assert len(store._vehicle_memo) <= 4 and len(store._request_memo) <= 4
     with pytest.raises(ValueError, match="memo_entries=0: must be >= 1"):
         RedisFleetStore(redis_client, prefix=prefix, memo_entries=0)
+
+
+# -- a batch with its clock and ack -------------------------------------------------------------
+
+
+def test_a_batch_with_clock_and_ack_is_one_transaction(
+    mine: RedisFleetStore, hooked: HookedRedis
+) -> None:
+    v0 = _setup(mine)
+    hooked.hooks = [lambda: None] * 2  # one is used up by each MULTI
+    assert mine.commit_batch(
+        0, vehicles=[with_schedule(v0, 0)], requests=[assign(0, 0)], clock_s=60.0, ack=("d", 0)
+    )
+    assert len(hooked.hooks) == 1
+    assert (mine.get_clock(), mine.acked_tick("d")) == (60.0, 0)
+    assert mine.commit_batch(0, clock_s=60.0, ack=("d", 0)) is False  # nothing to write: no MULTI
+    assert len(hooked.hooks) == 1
+    assert mine.commit_batch(0, clock_s=120.0) is False  # the clock alone, in one MULTI
+    assert hooked.hooks == [] and mine.get_clock() == 120.0
+
+
+def test_a_clock_moved_during_the_commit_refuses_the_batch_whole(
+    mine: RedisFleetStore, other: RedisFleetStore, hooked: HookedRedis
+) -> None:
+    """The clock key is WATCHed: a clock set elsewhere after our read aborts our EXEC, and the
+    retry finds our clock behind it and writes nothing."""
+    v0 = _setup(mine)
+    hooked.hooks = [lambda: other.set_clock(180.0)]
+    with pytest.raises(ClockError, match=r"commit_batch: clock_s=120\.0 is before the clock 180"):
+        mine.commit_batch(
+            0, vehicles=[with_schedule(v0, 0)], requests=[assign(0, 0)], clock_s=120.0
+        )
+    assert hooked.hooks == []
+    assert mine.get_vehicle(VehicleId(0)) == v0
+    assert mine.get_request(RequestId(0)).status is S.PENDING
+    assert not mine._r.exists(mine.keys.batch(0))
+    # an ack written elsewhere meanwhile is seen the same way
+    hooked.hooks = [lambda: other.ack_tick("d", 5)]
+    with pytest.raises(ClockError, match="commit_batch: ack process 'd' tick=4 is below its ack 5"):
+        mine.commit_batch(0, clock_s=240.0, ack=("d", 4))
+    assert (mine.get_clock(), mine.acked_tick("d")) == (180.0, 5)
+    assert not mine._r.exists(mine.keys.batch(0))
+
+
+# -- fleet cache ---------------------------------------------------------------------------------
+
+
+def _moved(v: VehicleRecord, node: int) -> VehicleRecord:
+    return replace(v, plan=replace(v.plan, node=NodeId(node)))
+
+
+def _mget_keys(client: CountingRedis) -> list[list[str]]:
+    """The keys of each MGET the client sent alone since `sent` was last emptied."""
+    return [[_text(k) for k in args[1:]] for args in client.sent if args[0] == "MGET"]
+
+
+def test_vehicles_sees_what_another_store_wrote(
+    mine: RedisFleetStore, other: RedisFleetStore
+) -> None:
+    fleet = [mine.upsert_vehicle(vehicle(vid)) for vid in range(3)]
+    assert mine.vehicles() == fleet
+    moved = other.upsert_vehicle(_moved(fleet[1], 5))
+    assert mine.vehicles() == [fleet[0], moved, fleet[2]]
+    other.commit_batch(0, vehicles=[_moved(fleet[0], 6), _moved(moved, 7)])
+    added = other.upsert_vehicle(vehicle(9))
+    now = mine.vehicles()
+    assert [(v.id, v.plan.node, v.revision) for v in now] == [
+        (0, 6, 2),
+        (1, 7, 3),
+        (2, 0, 1),
+        (9, 0, 1),
+    ]
+    assert now == other.vehicles() == RedisFleetStore(other._r, prefix=other.keys.prefix).vehicles()
+    assert now[-1] == added
+    assert mine.get_vehicle(VehicleId(1)) == now[1]
+
+
+def test_vehicles_fetches_only_the_records_that_changed(
+    redis_url: str, other: RedisFleetStore, prefix: str
+) -> None:
+    client = CountingRedis.from_url(redis_url)
+    assert isinstance(client, CountingRedis)
+    try:
+        store = RedisFleetStore(client, prefix=prefix)
+        fleet = [store.upsert_vehicle(vehicle(vid)) for vid in range(5)]
+        client.round_trips, client.sent = 0, []
+        assert store.vehicles() == fleet  # its own writes are cached
+        assert (client.round_trips, _mget_keys(client)) == (1, [])  # ZRANGE + HGETALL, one MULTI
+        moved = other.upsert_vehicle(_moved(fleet[3], 8))
+        client.round_trips, client.sent = 0, []
+        assert store.vehicles() == [*fleet[:3], moved, fleet[4]]
+        assert (client.round_trips, _mget_keys(client)) == (2, [[store.keys.vehicle(3)]])
+        # a record read by get_vehicle or written by a commit is cached too
+        other.upsert_vehicle(_moved(fleet[0], 9))
+        got = store.get_vehicle(VehicleId(0))
+        store.commit_updates(vehicles=[_moved(fleet[1], 9)])
+        client.round_trips, client.sent = 0, []
+        now = store.vehicles()
+        assert now[0] is got and now[1].revision == 2
+        assert (client.round_trips, _mget_keys(client)) == (1, [])
+        # a fresh store fetches every record once, then only what changes
+        fresh = RedisFleetStore(client, prefix=prefix)
+        client.round_trips, client.sent = 0, []
+        assert fresh.vehicles() == now and fresh.vehicles() == now
+        assert client.round_trips == 3
+        assert _mget_keys(client) == [[store.keys.vehicle(v) for v in range(5)]]
+    finally:
+        client.close()
+
+
+def test_the_fleet_cache_holds_only_vehicles_in_the_zset(
+    mine: RedisFleetStore, redis_client: redis.Redis
+) -> None:
+    for vid in range(4):
+        mine.upsert_vehicle(vehicle(vid))
+    keys = mine.keys
+    redis_client.zrem(keys.vehicles, "2")  # no store method removes a vehicle; a tool might
+    redis_client.hdel(keys.vehicle_revisions, "2")
+    redis_client.delete(keys.vehicle(2))
+    assert [v.id for v in mine.vehicles()] == [0, 1, 3]
+    assert sorted(mine._fleet) == [0, 1, 3]
+
+
+def _race_mgets(
+    monkeypatch: pytest.MonkeyPatch, client: redis.Redis, races: list[Callable[[], object]]
+) -> list[list[str]]:
+    """Run `races` one each just before the client's next MGETs (between `vehicles()`'s two
+    round trips); returns the keys of every MGET sent."""
+    asked: list[list[str]] = []
+    mget = client.mget
+
+    def racing_mget(keys: list[str], *args: Any) -> Any:
+        asked.append([_text(k) for k in keys])
+        if races:
+            races.pop(0)()
+        return mget(keys, *args)
+
+    monkeypatch.setattr(client, "mget", racing_mget)
+    return asked
+
+
+def test_a_write_between_the_two_round_trips_is_not_mixed_in(
+    mine: RedisFleetStore,
+    other: RedisFleetStore,
+    hooked: HookedRedis,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Vehicle 1 changed (so vehicles() fetches it); then, after the revisions were read and
+    before the MGET, a commit elsewhere moves vehicles 0 and 1 together. Taking the fetched
+    vehicle 1 with the cached vehicle 0 would give a fleet that never was; the read starts
+    again and gives the fleet after the commit."""
+    fleet = [mine.upsert_vehicle(vehicle(vid)) for vid in range(3)]
+    v1 = other.upsert_vehicle(_moved(fleet[1], 5))
+
+    def commit_both() -> None:
+        other.commit_updates(vehicles=[_moved(fleet[0], 6), _moved(v1, 7)])
+
+    asked = _race_mgets(monkeypatch, hooked, [commit_both])
+    got = mine.vehicles()
+    assert got == other.vehicles()
+    assert [(v.plan.node, v.revision) for v in got] == [(6, 2), (7, 3), (0, 1)]
+    k = mine.keys.vehicle
+    assert asked == [[k(1)], [k(0)]]  # the retry fetched only vehicle 0: 1 at rev 3 was kept
+
+
+def test_endless_racing_writes_fall_back_to_one_snapshot(
+    mine: RedisFleetStore,
+    other: RedisFleetStore,
+    hooked: HookedRedis,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A writer moving vehicles 1 and 2 together before each MGET: every attempt fetches one
+    of them newer than its revisions said (and keeps it, so the next attempt fetches the other),
+    until `vehicles()` reads every record inside one MULTI."""
+    fleet = [mine.upsert_vehicle(vehicle(vid)) for vid in range(3)]
+    other.upsert_vehicle(_moved(fleet[1], 1))
+
+    def move_vehicles_1_and_2() -> None:
+        seen = [other.get_vehicle(VehicleId(v)) for v in (1, 2)]
+        other.commit_updates(vehicles=[_moved(v, v.plan.node + 1) for v in seen])
+
+    races = [move_vehicles_1_and_2] * FLEET_READ_ATTEMPTS
+    asked = _race_mgets(monkeypatch, hooked, races)
+    # the snapshot WATCHes the id zset: a vehicle added before its MULTI makes it read again
+    hooked.hooks = [lambda: other.upsert_vehicle(vehicle(7))]
+    got = mine.vehicles()
+    k = mine.keys.vehicle
+    assert asked == [[k(1 + i % 2)] for i in range(FLEET_READ_ATTEMPTS)]
+    assert races == [] and hooked.hooks == []
+    assert got == other.vehicles()
+    n = FLEET_READ_ATTEMPTS
+    assert [(v.id, v.plan.node, v.revision) for v in got] == [
+        (0, 0, 1),
+        (1, 1 + n, 2 + n),
+        (2, n, 1 + n),
+        (7, 0, 1),
+    ]
+    assert mine.vehicles() == got and len(asked) == n  # all cached by the snapshot: no MGET
 
 
 def test_key_layout(other: RedisFleetStore, redis_client: redis.Redis, prefix: str) -> None:

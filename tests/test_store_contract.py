@@ -443,6 +443,98 @@ def test_tick_acks(case: StoreCase) -> None:
     assert (restarted.acked_tick("repositioner"), restarted.acked_tick("dispatcher")) == (1, 15)
 
 
+# -- a batch with its clock and ack -------------------------------------------------------------
+
+
+def test_commit_batch_moves_the_clock_and_ack_with_the_batch(case: StoreCase) -> None:
+    store = case.store
+    v0, _ = _fleet(store)
+    planned = with_schedule(v0, 0)
+    assert store.commit_batch(
+        0, vehicles=[planned], requests=[assign(0, 0)], clock_s=AWKWARD_S, ack=("dispatcher", 0)
+    )
+    assert store.get_vehicle(VehicleId(0)) == replace(planned, revision=2)
+    assert store.get_request(RequestId(0)).status is S.ASSIGNED
+    assert (store.get_clock(), store.acked_tick("dispatcher")) == (AWKWARD_S, 0)
+    # the values they hold already are no-ops, as for set_clock and ack_tick
+    assert store.commit_batch(1, clock_s=AWKWARD_S, ack=("dispatcher", 0)) is True
+    assert store.commit_batch(2, clock_s=120.0, ack=("dispatcher", 2)) is True
+    restarted = case.reopen()
+    assert (restarted.get_clock(), restarted.acked_tick("dispatcher")) == (120.0, 2)
+    assert restarted.acked_tick("repositioner") is None
+    # without them, commit_batch leaves the clock and every ack as they are
+    assert store.commit_batch(3, requests=[to(1, S.REJECTED, 180.0)]) is True
+    assert (store.get_clock(), store.acked_tick("dispatcher")) == (120.0, 2)
+
+
+@pytest.mark.parametrize(
+    ("clock_s", "ack", "error", "message"),
+    [
+        (
+            60.0,
+            ("dispatcher", 3),
+            ClockError,
+            r"commit_batch: clock_s=60\.0 is before the clock 120\.0",
+        ),
+        (
+            180.0,
+            ("dispatcher", 1),
+            ClockError,
+            "commit_batch: ack process 'dispatcher' tick=1 is below its ack 2",
+        ),
+        (float("inf"), None, ClockError, "commit_batch: clock_s=inf is not finite"),
+        (None, ("two words", 3), ValueError, "process='two words'"),
+        (None, ("dispatcher", -1), ValueError, "tick=-1: must be an int >= 0"),
+        (None, ("dispatcher",), ValueError, r"ack=\('dispatcher',\): expected a \(process, tick\)"),
+    ],
+)
+def test_a_refused_clock_or_ack_refuses_the_whole_batch(
+    store: FleetStore,
+    clock_s: float | None,
+    ack: tuple[str, int] | None,
+    error: type[Exception],
+    message: str,
+) -> None:
+    v0, _ = _fleet(store)
+    store.set_clock(120.0)
+    store.ack_tick("dispatcher", 2)
+    before = _state(store)
+    with pytest.raises(error, match=message):
+        store.commit_batch(
+            3, vehicles=[with_schedule(v0, 0)], requests=[assign(0, 0)], clock_s=clock_s, ack=ack
+        )
+    assert _state(store) == before
+    assert (store.get_clock(), store.acked_tick("dispatcher")) == (120.0, 2)
+    assert store.commit_batch(3) is True  # the batch was not committed either
+
+
+def test_a_recommitted_batch_still_moves_the_clock_and_ack_forward(store: FleetStore) -> None:
+    v0, _ = _fleet(store)
+    assert store.commit_batch(
+        3,
+        vehicles=[with_schedule(v0, 0)],
+        requests=[assign(0, 0)],
+        clock_s=180.0,
+        ack=("dispatcher", 3),
+    )
+    after = _state(store)
+    # a retry (even a stale one) writes nothing of the batch, but the clock and ack move on
+    again = store.commit_batch(
+        3, vehicles=[with_schedule(v0, 1)], clock_s=240.0, ack=("dispatcher", 4)
+    )
+    assert again is False
+    assert _state(store) == after
+    assert (store.get_clock(), store.acked_tick("dispatcher")) == (240.0, 4)
+    assert store.commit_batch(3, clock_s=240.0, ack=("dispatcher", 4)) is False  # a no-op
+    assert store.commit_batch(3, ack=("repositioner", 0)) is False
+    assert store.acked_tick("repositioner") == 0
+    # the rules still hold on a retry: an older clock refuses the call
+    with pytest.raises(ClockError, match=r"clock_s=180\.0 is before the clock 240\.0"):
+        store.commit_batch(3, clock_s=180.0, ack=("dispatcher", 5))
+    assert (store.get_clock(), store.acked_tick("dispatcher")) == (240.0, 4)
+    assert _state(store) == after
+
+
 # -- repositioning orders ------------------------------------------------------------------------
 
 

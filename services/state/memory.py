@@ -142,14 +142,27 @@ class MemoryFleetStore:
         *,
         vehicles: Sequence[VehicleRecord] = (),
         requests: Sequence[StatusUpdate] = (),
+        clock_s: float | None = None,
+        ack: tuple[str, int] | None = None,
     ) -> bool:
         rules.check_count("batch_no", batch_no)
+        checked_ack = rules.check_ack(ack)
         with self._lock:
-            if batch_no in self._batches:
-                return False
-            self._commit(vehicles, requests, "commit_batch: ")
-            self._batches.add(batch_no)
-            return True
+            stored_tick = None if checked_ack is None else self._acks.get(checked_ack[0])
+            step = rules.plan_lockstep(self._clock, clock_s, stored_tick, checked_ack)
+            first = batch_no not in self._batches
+            if first:
+                self._commit(vehicles, requests, "commit_batch: ")  # raises before any write
+                self._batches.add(batch_no)
+            self._apply_lockstep(step, checked_ack)
+            return first
+
+    def _apply_lockstep(self, step: rules.LockstepPlan, ack: tuple[str, int] | None) -> None:
+        """Write what `rules.plan_lockstep` planned (under the lock; raises nothing)."""
+        if step.clock_s is not None:
+            self._clock = step.clock_s
+        if step.tick is not None and ack is not None:
+            self._acks[ack[0]] = step.tick
 
     def commit_updates(
         self,

@@ -9,8 +9,8 @@ Rules every implementation keeps:
 - Iteration is in id order (requests, vehicles) or append order (orders), never set order.
 - Retries are safe: `add_request` (and `add_requests`) is idempotent on the client request id,
   `commit_batch` on the batch number, `push_orders` on the tick; `set_clock`, `ack_tick` and
-  `ack_orders` accept the value they already hold; a status update the request has already made
-  is a no-op.
+  `ack_orders` accept the value they already hold (so do `commit_batch`'s `clock_s` and `ack`);
+  a status update the request has already made is a no-op.
 - Vehicles are written by compare-and-set: a `VehicleRecord` carries the `revision` it was read
   at (0 for a new vehicle) and the store refuses it (`StaleWrite`) if the vehicle was written
   since, so a batch planned on an old fleet state cannot overwrite a pick-up reported meanwhile.
@@ -207,14 +207,22 @@ class FleetStore(Protocol):
         *,
         vehicles: Sequence[VehicleRecord] = (),
         requests: Sequence[StatusUpdate] = (),
+        clock_s: float | None = None,
+        ack: tuple[str, int] | None = None,
     ) -> bool:
         """Write a batch's vehicle updates and status changes all together, or nothing.
 
-        False (and nothing written) if `batch_no` was committed before, whatever this call holds.
-        Otherwise every check runs before anything is written: each vehicle must exist and carry
-        its stored revision (`UnknownVehicle`, `StaleWrite`), each request must exist and make a
-        legal change (`UnknownRequest`, `IllegalTransition`); updates of one request apply in
-        order. A vehicle may appear once.
+        False (and nothing of the batch written) if `batch_no` was committed before, whatever
+        this call holds. Otherwise every check runs before anything is written: each vehicle must
+        exist and carry its stored revision (`UnknownVehicle`, `StaleWrite`), each request must
+        exist and make a legal change (`UnknownRequest`, `IllegalTransition`); updates of one
+        request apply in order. A vehicle may appear once.
+
+        `clock_s` moves the clock as `set_clock(clock_s)` would, and `ack=(process, tick)`
+        records `ack_tick(process, tick)`, in the same atomic write as the batch; also when the
+        batch was committed before (they only move forward, so a retry is safe). A refused clock
+        or ack (`ClockError`: backwards or not finite; `ValueError`: a bad process or tick)
+        refuses the whole call: nothing is written.
         """
         ...
 

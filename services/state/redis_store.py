@@ -13,19 +13,31 @@ and re-checks (e.g. a batch re-committed by another dispatcher then returns Fals
 `max_attempts` times before `WriteConflict`.
 
 Vehicle writes WATCH one key, `{p}:vehicle_revisions` (every vehicle write updates it), and
-check revisions there without decoding the records (see `_commit`).
+check revisions there without decoding the records (see `_commit`). `commit_batch` with `clock_s`
+or `ack` WATCHes the clock and ack keys too and writes them in the same MULTI/EXEC.
+
+Fleet cache: every vehicle write stores the record and its revision in `{p}:vehicle_revisions`
+in one MULTI, and revisions only go up, so a (vehicle id, revision) pair names one stored state.
+Each store keeps the last record of each vehicle it read or wrote; `vehicles()` reads the ids and
+the revisions hash in one MULTI (a few KB for a fleet of hundreds) and MGETs only the records
+whose revision differs from the cached one. A record so fetched that carries another revision
+than the hash said was rewritten in between: the read starts again (`FLEET_READ_ATTEMPTS`), then
+falls back to one MGET of every record inside a MULTI. Either way the answer is every record as
+of one moment. (The pairs are unique within a run's keys; a store must not outlive the deletion
+and re-creation of its prefix's keys, or a vehicle re-created at a cached revision is not seen.)
 
 `commit_batch` and `add_requests` read their records in one round trip (`add_requests`: two if
 some client ids are stored) through a second, plain pipeline after `WATCH`: any change after the
 `WATCH` still aborts the `EXEC`, so reads and writes stay one consistent step. (The client's
 connection pool must allow two connections; the default does.)
 
-Decode memo: the dispatcher reads the whole fleet and the live requests every batch, most of them
-unchanged since the last read. Each store keeps the records it decoded, keyed by their exact
-stored text, so an unchanged record is not decoded again; a record any client rewrote has a new
-text and is decoded afresh, so the memo never serves stale data. Records are frozen and nothing
-mutates one in place, so one decoded object serves every reader. A write that decodes what it
-just encoded (to return the record as a read would) files it under the text a read will return.
+Decode memo: the dispatcher reads the live requests every batch (and the records the fleet cache
+lacks), most of them unchanged since the last read. Each store keeps the records it decoded,
+keyed by their exact stored text, so an unchanged record is not decoded again; a record any
+client rewrote has a new text and is decoded afresh, so the memo never serves stale data. Records
+are frozen and nothing mutates one in place, so one decoded object serves every reader. A write
+that decodes what it just encoded (to return the record as a read would) files it under the text
+a read will return.
 
 Responses may be bytes or str (either `decode_responses` setting works). Redis errors are
 re-raised as `BackendError`.
@@ -35,7 +47,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any, Concatenate, Generic, ParamSpec, TypeVar
+from typing import Any, Concatenate, Generic, NamedTuple, ParamSpec, TypeVar
 
 import redis
 from redis.client import Pipeline
@@ -70,6 +82,9 @@ DEFAULT_MEMO_ENTRIES = 32_768
 above a day's fleet plus its live requests, so an unchanged record is decoded about once between
 two emptyings. An entry (text and record) is ~1 KB, more with long schedules: ~32 MB a full memo.
 """
+FLEET_READ_ATTEMPTS = 3
+"""`vehicles()` reads by revision this many times before one full snapshot read: an attempt
+fails only if a record it fetched was rewritten between its two round trips."""
 Writer = Callable[[Pipeline], object]
 """Queues the writes of one transaction (after MULTI); what it returns is ignored."""
 
@@ -118,6 +133,31 @@ class _DecodeMemo(Generic[R]):
         return None if text is None else self(text)
 
 
+class _Step(NamedTuple):
+    """The clock and ack a `commit_batch` moves with its batch (None: leave it)."""
+
+    clock_s: float | None
+    ack: tuple[str, int] | None
+    """(process, tick), checked by `rules.check_ack`."""
+
+    def keys(self, keys: Keys) -> list[str]:
+        """The keys the step reads and writes: the clock's, then the ack's."""
+        clock = [] if self.clock_s is None else [keys.clock]
+        return clock + ([] if self.ack is None else [keys.ack(self.ack[0])])
+
+
+class _CommitReads(NamedTuple):
+    """What `_commit` read: each in the order of the ids it was read for."""
+
+    committed: bool
+    """The batch was committed before."""
+    requests: list[RequestRecord | None]
+    revisions: list[int | None]
+    clock_s: float | None
+    tick: int | None
+    """The stored ack of the step's process."""
+
+
 class RedisFleetStore:
     """A `FleetStore` in Redis, under `prefix` (see `services.state.keys` for the layout).
 
@@ -142,6 +182,8 @@ class RedisFleetStore:
         self._encoder = client.get_encoder()
         self._vehicle_memo = _DecodeMemo(VehicleRecord.from_json, memo_entries)
         self._request_memo = _DecodeMemo(RequestRecord.from_json, memo_entries)
+        self._fleet: dict[VehicleId, VehicleRecord] = {}
+        """The fleet cache: the last record of each vehicle this store read or wrote."""
 
     def _as_read(self, text: str) -> Any:
         """`text` as a read returns it once stored (bytes unless the client decodes responses):
@@ -361,22 +403,96 @@ class RedisFleetStore:
 
             return self._vehicle_memo(self._as_read(text)), write
 
-        return self._atomic("upsert_vehicle", [vehicle_key, keys.vehicle_revisions], body)
+        written = self._atomic("upsert_vehicle", [vehicle_key, keys.vehicle_revisions], body)
+        self._remember([written])
+        return written
 
     @_backend
     def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
+        """One GET, as before the fleet cache (checking the cache would take a round trip of
+        its own); the record read goes into the cache for the next `vehicles()`."""
         stored = self._vehicle_memo.or_none(self._r.get(self.keys.vehicle(vehicle_id)))
         if stored is None:
             raise UnknownVehicle(vehicle_id)
+        self._remember([stored])
         return stored
 
     @_backend
     def vehicles(self) -> list[VehicleRecord]:
-        ids = self._r.zrange(self.keys.vehicles, 0, -1)
-        if not ids:
-            return []
-        texts = self._r.mget([self.keys.vehicle(_int(v)) for v in ids])  # MGET is one snapshot
-        return [self._vehicle_memo(t) for t in texts if t is not None]
+        for _ in range(FLEET_READ_ATTEMPTS):
+            fleet = self._fleet_by_revision()
+            if fleet is not None:
+                return fleet
+        return self._fleet_snapshot()
+
+    def _fleet_by_revision(self) -> list[VehicleRecord] | None:
+        """Every vehicle as stored at one MULTI (the ids and their revisions), fetching only the
+        records the fleet cache lacks at those revisions; None if a record fetched after that
+        MULTI had been rewritten meanwhile (the cache keeps it; the caller reads again).
+
+        Two round trips (one if nothing changed since this store last saw the fleet): ZRANGE +
+        HGETALL of `{p}:vehicle_revisions` in one MULTI, then one MGET of the changed records.
+        """
+        ids, revisions = self._fleet_revisions()
+        known = {vid: self._fleet.get(vid) for vid in ids}
+        changed = [vid for vid, r in known.items() if r is None or r.revision != revisions[vid]]
+        known.update(self._fetch_vehicles(changed))
+        # one entry per vehicle in the zset: a vehicle no longer there leaves the cache
+        self._fleet = {vid: r for vid, r in known.items() if r is not None}
+        fleet = [r for vid in ids if (r := known[vid]) is not None and r.revision == revisions[vid]]
+        return fleet if len(fleet) == len(ids) else None
+
+    def _fleet_revisions(self) -> tuple[list[VehicleId], dict[VehicleId, int | None]]:
+        """The vehicle ids in id order and each one's stored revision, of one moment (MULTI)."""
+        keys = self.keys
+        with self._r.pipeline(transaction=True) as p:
+            p.zrange(keys.vehicles, 0, -1)
+            p.hgetall(keys.vehicle_revisions)
+            raw_ids, raw_revisions = p.execute()
+        ids = [VehicleId(_int(v)) for v in raw_ids]
+        stored = {_int(k): _int(r) for k, r in raw_revisions.items()}
+        return ids, {vid: stored.get(vid) for vid in ids}
+
+    def _fetch_vehicles(self, vehicle_ids: Sequence[VehicleId]) -> dict[VehicleId, VehicleRecord]:
+        """The stored records of `vehicle_ids` (one MGET; none for []), by id; a missing one
+        is left out."""
+        if not vehicle_ids:
+            return {}
+        texts = self._r.mget([self.keys.vehicle(v) for v in vehicle_ids])
+        found = zip(vehicle_ids, texts, strict=True)
+        return {vid: self._vehicle_memo(t) for vid, t in found if t is not None}
+
+    def _fleet_snapshot(self) -> list[VehicleRecord]:
+        """Every vehicle by one MGET of every record inside a MULTI (the read before the fleet
+        cache, made a snapshot): WATCH the id zset, ZRANGE, then MULTI/MGET/EXEC, so a vehicle
+        added in between aborts the EXEC and the read starts again."""
+        keys = self.keys
+        for _ in range(self._max_attempts):
+            with self._r.pipeline(transaction=True) as pipe:
+                try:
+                    pipe.watch(keys.vehicles)
+                    ids = pipe.zrange(keys.vehicles, 0, -1)
+                    if not ids:
+                        self._fleet = {}
+                        return []
+                    pipe.multi()
+                    pipe.mget([keys.vehicle(_int(v)) for v in ids])
+                    (texts,) = pipe.execute()
+                except WatchError:
+                    continue
+            fleet = [self._vehicle_memo(t) for t in texts if t is not None]
+            self._fleet = {r.id: r for r in fleet}
+            return fleet
+        raise WriteConflict(
+            f"vehicles: gave up after {self._max_attempts} attempts; "
+            f"other clients kept adding vehicles to {keys.vehicles}"
+        )
+
+    def _remember(self, records: Iterable[VehicleRecord]) -> None:
+        """File records as stored (read, or written by this store) in the fleet cache: each is
+        the stored state of its (id, revision), whatever was written since."""
+        for record in records:
+            self._fleet[record.id] = record
 
     # -- one batch's results ---------------------------------------------------------------------
 
@@ -387,9 +503,12 @@ class RedisFleetStore:
         *,
         vehicles: Sequence[VehicleRecord] = (),
         requests: Sequence[StatusUpdate] = (),
+        clock_s: float | None = None,
+        ack: tuple[str, int] | None = None,
     ) -> bool:
         rules.check_count("batch_no", batch_no)
-        return self._commit(self.keys.batch(batch_no), vehicles, requests, "commit_batch")
+        step = _Step(clock_s, rules.check_ack(ack))
+        return self._commit(self.keys.batch(batch_no), vehicles, requests, "commit_batch", step)
 
     @_backend
     def commit_updates(
@@ -399,7 +518,7 @@ class RedisFleetStore:
         requests: Sequence[StatusUpdate] = (),
     ) -> None:
         if vehicles or requests:  # WATCH needs a key
-            self._commit(None, vehicles, requests, "commit_updates")
+            self._commit(None, vehicles, requests, "commit_updates", _Step(None, None))
 
     def _commit(
         self,
@@ -407,38 +526,35 @@ class RedisFleetStore:
         vehicles: Sequence[VehicleRecord],
         requests: Sequence[StatusUpdate],
         what: str,
+        step: _Step,
     ) -> bool:
-        """One atomic write of vehicles and status changes; with `batch_key`, once only.
+        """One atomic write of vehicles and status changes; with `batch_key`, once only; with
+        `step`, the clock and ack too (also when the batch was committed before).
 
         The vehicles' revisions are checked against `{p}:vehicle_revisions`, the one key every
         vehicle write changes: WATCHing it (not one key per vehicle) makes any vehicle written
         after our read abort our EXEC, and the records themselves need not be read or decoded.
+        The records written go into the fleet cache once the EXEC went through.
         """
         keys = self.keys
         vehicle_ids, request_ids = rules.batch_keys(vehicles, requests)
         request_keys = [keys.request(r) for r in request_ids]
         batch_watch = [] if batch_key is None else [batch_key]
-        watch = [*batch_watch, *request_keys]
+        watch = [*batch_watch, *request_keys, *step.keys(keys)]
         if vehicle_ids:
             watch.append(keys.vehicle_revisions)
 
-        def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
-            # read after WATCH (one round trip on another connection): a change after the
-            # WATCH still aborts our EXEC
-            with self._r.pipeline(transaction=False) as reads:
-                for key in batch_watch:
-                    reads.exists(key)
-                for key in request_keys:
-                    reads.hget(key, "json")
-                if vehicle_ids:
-                    reads.hmget(keys.vehicle_revisions, [str(int(v)) for v in vehicle_ids])
-                results = reads.execute()
-            if batch_watch and results.pop(0):
-                return False, None
-            revisions = results.pop() if vehicle_ids else []
+        def body(pipe: Pipeline) -> tuple[tuple[bool, list[VehicleRecord]], Writer | None]:
+            stored = self._read_for_commit(batch_key, request_keys, vehicle_ids, step)
+            lockstep = rules.plan_lockstep(
+                stored.clock_s, step.clock_s, stored.tick, step.ack, context=f"{what}: "
+            )
+            if stored.committed:
+                write_step = self._lockstep_writer(lockstep, step) if lockstep.writes else None
+                return (False, []), write_step
             plan = rules.plan_batch(
-                dict(zip(vehicle_ids, map(_int_or_none, revisions), strict=True)),
-                dict(zip(request_ids, map(self._request_memo.or_none, results), strict=True)),
+                dict(zip(vehicle_ids, stored.revisions, strict=True)),
+                dict(zip(request_ids, stored.requests, strict=True)),
                 vehicles,
                 requests,
                 context=f"{what}: ",
@@ -446,6 +562,8 @@ class RedisFleetStore:
             vehicle_writes = {keys.vehicle(v.id): v.to_json() for v in plan.vehicles}
             new_revisions: dict[Any, Any] = {str(int(v.id)): v.revision for v in plan.vehicles}
             request_writes = [(r, r.to_json(), old) for old, r in plan.requests]
+            written = [self._vehicle_memo(self._as_read(t)) for t in vehicle_writes.values()]
+            write_step = self._lockstep_writer(lockstep, step)
 
             def write(p: Pipeline) -> None:
                 if vehicle_writes:
@@ -455,10 +573,58 @@ class RedisFleetStore:
                     self._queue_request(p, record, text, old)
                 for key in batch_watch:
                     p.set(key, "1")
+                write_step(p)
 
-            return True, write
+            return (True, written), write
 
-        return self._atomic(what, watch, body)
+        committed, written = self._atomic(what, watch, body)
+        self._remember(written)
+        return committed
+
+    def _read_for_commit(
+        self,
+        batch_key: str | None,
+        request_keys: Sequence[str],
+        vehicle_ids: Sequence[VehicleId],
+        step: _Step,
+    ) -> _CommitReads:
+        """What `_commit` checks, read after its WATCH in one round trip on another connection
+        (a change after the WATCH still aborts the EXEC)."""
+        keys = self.keys
+        with self._r.pipeline(transaction=False) as reads:
+            if batch_key is not None:
+                reads.exists(batch_key)
+            for key in request_keys:
+                reads.hget(key, "json")
+            if vehicle_ids:
+                reads.hmget(keys.vehicle_revisions, [str(int(v)) for v in vehicle_ids])
+            for key in step.keys(keys):
+                reads.get(key)
+            results = iter(reads.execute())
+        committed = bool(next(results)) if batch_key is not None else False
+        texts = [next(results) for _ in request_keys]
+        revisions = next(results) if vehicle_ids else []
+        clock = next(results) if step.clock_s is not None else None
+        tick = next(results) if step.ack is not None else None
+        return _CommitReads(
+            committed,
+            [self._request_memo.or_none(t) for t in texts],
+            [_int_or_none(r) for r in revisions],
+            None if clock is None else float(clock),
+            _int_or_none(tick),
+        )
+
+    def _lockstep_writer(self, lockstep: rules.LockstepPlan, step: _Step) -> Writer:
+        """Queues the clock and ack writes `rules.plan_lockstep` asked for (maybe none)."""
+        keys = self.keys
+
+        def write(p: Pipeline) -> None:
+            if lockstep.clock_s is not None:
+                p.set(keys.clock, repr(lockstep.clock_s))
+            if lockstep.tick is not None and step.ack is not None:
+                p.set(keys.ack(step.ack[0]), lockstep.tick)
+
+        return write
 
     # -- clock and lockstep ----------------------------------------------------------------------
 

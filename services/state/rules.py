@@ -94,22 +94,73 @@ def plan_new_requests(
     return results
 
 
-def next_clock(current: float | None, now_s: float) -> float | None:
-    """The clock value to write, or None if `now_s` is the current value."""
+def next_clock(
+    current: float | None, now_s: float, *, context: str = "set_clock: ", name: str = "now_s"
+) -> float | None:
+    """The clock value to write, or None if `now_s` is the current value.
+
+    `context` starts the messages, `name` is the argument's name in them."""
     now = float(now_s)
     if not math.isfinite(now):
-        raise ClockError(f"set_clock: now_s={now_s!r} is not finite")
+        raise ClockError(f"{context}{name}={now_s!r} is not finite")
     if current is not None and now < current:
-        raise ClockError(f"set_clock: now_s={now!r} is before the clock {current!r}")
+        raise ClockError(f"{context}{name}={now!r} is before the clock {current!r}")
     return None if current == now else now
 
 
-def next_ack(process: str, current: int | None, tick: int) -> int | None:
+def next_ack(
+    process: str, current: int | None, tick: int, *, context: str = "ack_tick: "
+) -> int | None:
     """The tick to write, or None if `tick` is already acknowledged."""
     check_count("tick", tick)
     if current is not None and tick < current:
-        raise ClockError(f"ack_tick: process {process!r} tick={tick} is below its ack {current}")
+        raise ClockError(f"{context}process {process!r} tick={tick} is below its ack {current}")
     return None if current == tick else tick
+
+
+def check_ack(ack: tuple[str, int] | None) -> tuple[str, int] | None:
+    """`commit_batch`'s `ack`: None, or a (process, tick) pair with both checked."""
+    if ack is None:
+        return None
+    if not isinstance(ack, tuple) or len(ack) != 2:
+        raise ValueError(f"ack={ack!r}: expected a (process, tick) pair")
+    process, tick = ack
+    return check_process(process), check_count("tick", tick)
+
+
+@dataclass(frozen=True, slots=True)
+class LockstepPlan:
+    """The clock and ack a `commit_batch` writes with its batch; None leaves that key as is."""
+
+    clock_s: float | None
+    """The clock to write."""
+    tick: int | None
+    """The tick to write as the ack of the call's process."""
+
+    @property
+    def writes(self) -> bool:
+        return self.clock_s is not None or self.tick is not None
+
+
+def plan_lockstep(
+    stored_clock_s: float | None,
+    clock_s: float | None,
+    stored_tick: int | None,
+    ack: tuple[str, int] | None,
+    *,
+    context: str = "commit_batch: ",
+) -> LockstepPlan:
+    """What `commit_batch(..., clock_s=, ack=)` writes to the clock and the ack, by the rules of
+    `set_clock` and `ack_tick` (`next_clock`, `next_ack`): never back (`ClockError`), the stored
+    value again is no write. `stored_tick` is the stored ack of `ack`'s process (`check_ack`ed).
+    """
+    new_clock = None
+    if clock_s is not None:
+        new_clock = next_clock(stored_clock_s, clock_s, context=context, name="clock_s")
+    new_tick = None
+    if ack is not None:
+        new_tick = next_ack(ack[0], stored_tick, ack[1], context=f"{context}ack ")
+    return LockstepPlan(new_clock, new_tick)
 
 
 def orders_stream_id(tick: int) -> str:
