@@ -4,8 +4,8 @@ Batches run at start_s + k * 60 s for k = 0 .. ceil((end_s - start_s) / 60) (the
 the requests up to end_s); tick j is at batch k = 15 j while its time is before end_s. Per batch:
 
   batch k   vehicles, pending requests (time <= t) and the requests the vehicles hold, from the
-            store -> `assign_batch` -> `commit_batch(k)` (schedules and status changes, atomic)
-            -> `set_clock(t)` and `ack_tick("dispatcher", k)`: the worker's signal
+            store -> `assign_batch` -> `commit_batch(k)`: schedules, status changes, the clock
+            at t and the ack `("dispatcher", k)` in one atomic write (the worker's signal)
   tick j    wait for `ack_tick("repositioner", j)` (`wait_for_ack`, with a timeout) -> the
             orders of tick j from the stream -> vehicles still idle start repositioning
             (atomic) -> `ack_orders`: the tick is done, for a restarted dispatcher too
@@ -213,9 +213,12 @@ class Lockstep:
             result = self.assign(inp, timing=self.timing, params=self.params, config=self.config)
             duration_s = time.perf_counter() - t0
             writes = batch_writes(k, t, records, new, held, table, result, self.timing)
+            clock_s = t if self.clock_s is None or t > self.clock_s else None
+            ack = (PROCESS, k) if self._acked is None or self._acked < k else None
             try:
+                # the batch, the clock at its time and our ack: one atomic write (the signal)
                 committed = self.store.commit_batch(
-                    k, vehicles=writes.vehicles, requests=writes.updates
+                    k, vehicles=writes.vehicles, requests=writes.updates, clock_s=clock_s, ack=ack
                 )
             except StaleWrite as exc:
                 log.info("batch %d: %s; planning it again", k, exc)
@@ -223,6 +226,10 @@ class Lockstep:
             break
         else:
             raise Conflict(f"batch {k} at {t} s: vehicles kept changing while it was planned")
+        if clock_s is not None:
+            self.clock_s = clock_s
+        if ack is not None:
+            self._acked = k
         if committed:
             d = writes.decisions
             acc.batches.append(replace(d, duration_s=duration_s))
