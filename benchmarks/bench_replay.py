@@ -10,7 +10,11 @@ replay runs in this process over HTTP (keep-alive) and is timed from the fleet r
 the outputs; the embedded run likewise from `run_embedded`'s call to its result. Prints one JSON
 object: both wall times, the ratio (target <= 1.3), where the replay's time went per endpoint
 (client round trips, and the dispatcher's own assignment / repositioning-wait times), and
-whether the deterministic KPIs are equal.
+whether the deterministic KPIs are equal. `overhead_per_batch_ms` is the replay's extra wall time
+per 60 s batch: what the services add (HTTP, Redis, the lockstep), whatever the algorithms cost.
+
+The day's busiest two hours are 16:00-18:00 (1,822 requests of 2022-05-16); the morning peak
+07:00-09:00 has 1,242. Both are worth a run: `--start 16h --end 18h`.
 """
 
 from __future__ import annotations
@@ -175,6 +179,10 @@ def main() -> None:
                 "replay_s": round(replay_s, 3),
                 "ratio": round(replay_s / embedded_s, 3),
                 "target_ratio": TARGET_RATIO,
+                "batches": k["assignment_step_s"]["count"],
+                "overhead_per_batch_ms": round(
+                    1e3 * (replay_s - embedded_s) / max(1, k["assignment_step_s"]["count"]), 2
+                ),
                 "services_startup_s": round(startup_s, 3),
                 "kpis_equal": a == b,
                 "embedded_assignment_total_s": total_s(embedded.kpis["assignment_step_s"]),

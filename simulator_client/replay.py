@@ -193,14 +193,18 @@ class _Replay:
             )
 
     def register_fleet(self) -> None:
+        items = []
         for plan in self.world.plans():
             self.reported[int(plan.id)] = (int(plan.node), plan.time_s)
-            self.api.add_vehicle(
-                int(plan.id),
-                node=self.external[plan.node],
-                time_s=plan.time_s,
-                capacity_seats=plan.capacity_seats,
+            items.append(
+                {
+                    "vehicle_id": int(plan.id),
+                    "node": self.external[plan.node],
+                    "time_s": plan.time_s,
+                    "capacity_seats": plan.capacity_seats,
+                }
             )
+        self.api.add_vehicles(items)  # one call
 
     # -- one batch -------------------------------------------------------------------------------
 

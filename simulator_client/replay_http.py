@@ -88,6 +88,14 @@ class DispatcherClient:
         }
         return self._call("POST", "/vehicles", json=body, expect=(201,))  # type: ignore[no-any-return]
 
+    def add_vehicles(self, items: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+        """`POST /vehicles/bulk`: each item as `add_vehicle` takes it; the vehicle of each.
+
+        A refused item raises `DispatcherRejected` (the first one's status and detail), after the
+        others were registered.
+        """
+        return self._bulk("/vehicles/bulk", "vehicles", items, ok=(201,))
+
     def add_request(
         self, *, client_request_id: str, origin: int, destination: int, time_s: float
     ) -> dict[str, Any]:
@@ -106,23 +114,28 @@ class DispatcherClient:
         Refused items raise `DispatcherRejected` (the first one's status and detail), after the
         accepted ones were stored: posting the same items again is safe (client request ids).
         """
-        answer = self._call("POST", "/requests/bulk", json={"requests": list(items)})
+        return self._bulk("/requests/bulk", "requests", items, ok=(200, 201))
+
+    def _bulk(
+        self, path: str, field: str, items: Sequence[Mapping[str, Any]], *, ok: tuple[int, ...]
+    ) -> list[dict[str, Any]]:
+        """POST `{field: items}` to a bulk endpoint; the `field[:-1]` of each result."""
+        answer = self._call("POST", path, json={field: list(items)})
         results = answer.get("results") if isinstance(answer, dict) else None
         if not isinstance(results, list) or len(results) != len(items):
             raise DispatcherFailed(
-                f"POST {self.base_url}/requests/bulk: expected {len(items)} results, got "
-                f"{answer!r:.200}"
+                f"POST {self.base_url}{path}: expected {len(items)} results, got {answer!r:.200}"
             )
         for i, item in enumerate(results):
-            if item.get("status_code") not in (200, 201):
+            if item.get("status_code") not in ok:
                 code = int(item.get("status_code") or 0)
                 raise DispatcherRejected(
-                    f"POST {self.base_url}/requests/bulk answered {code} for requests[{i}]: "
+                    f"POST {self.base_url}{path} answered {code} for {field}[{i}]: "
                     f"{item.get('detail')}",
                     status_code=code,
                     detail=item.get("detail"),
                 )
-        return [item["request"] for item in results]
+        return [item[field[:-1]] for item in results]
 
     def post_events(self, vehicles: Sequence[Mapping[str, Any]]) -> Any:
         """`POST /vehicles/events` with `{vehicles: [{vehicle_id, events}]}`: one call a batch."""

@@ -1,4 +1,4 @@
-"""`POST /requests/bulk` and `POST /clock` carrying the vehicles' reports (the replay's two calls
+"""`POST /requests/bulk`, `POST /vehicles/bulk` and `POST /clock` carrying the vehicles' reports (the replay's two calls
 a batch), on the memory store and a real Redis store."""
 
 from __future__ import annotations
@@ -45,6 +45,22 @@ def test_bulk_requests_are_answered_per_item_in_order(api: httpx.Client, store) 
     assert [r.client_request_id for r in store.requests(RequestStatus.PENDING)] == ["a", "c"]
     single = ok(api.post("/requests", json=trip(client_request_id="c", time_s=40.0)))
     assert single == c  # the single endpoint agrees with the item's answer
+
+
+def test_bulk_vehicles_are_answered_per_item_in_order(api: httpx.Client, store) -> None:
+    items = [
+        {"vehicle_id": 0, "node": 100},
+        {"vehicle_id": 1, "node": 999},  # unknown node: refused alone
+        {"vehicle_id": 2, "node": 101, "capacity_seats": 2},
+        {"vehicle_id": 0, "node": 102},  # registered already: 409
+    ]
+    results = ok(api.post("/vehicles/bulk", json={"vehicles": items}))["results"]
+    assert [r["status_code"] for r in results] == [201, 422, 201, 409]
+    assert results[1]["vehicle"] is None and results[1]["detail"].startswith("node=999")
+    assert "vehicle_id=0" in results[3]["detail"]
+    assert [v.id for v in store.vehicles()] == [0, 2]
+    assert results[2]["vehicle"] == ok(api.get("/vehicles/2"))
+    assert results[2]["vehicle"]["capacity_seats"] == 2 and store.get_vehicle(0).plan.node == 0
 
 
 def test_a_malformed_bulk_body_creates_nothing(api: httpx.Client, store) -> None:

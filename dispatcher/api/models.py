@@ -94,6 +94,11 @@ class VehicleCreate(_In):
     """Default: the scenario's capacity."""
 
 
+class VehiclesBulk(_In):
+    vehicles: Annotated[list[VehicleCreate], Field(max_length=10_000)]
+    """Registered in the order given."""
+
+
 class RepositioningPublic(BaseModel):
     target_node: int
     arrival_s: float
@@ -113,6 +118,20 @@ class VehiclePublic(BaseModel):
     schedule: list[StopPublic]
     repositioning: RepositioningPublic | None
     revision: int
+
+
+class VehicleItemAnswer(BaseModel):
+    status_code: int
+    """What `POST /vehicles` would answer for the item alone: 201, 409 (registered), 422."""
+    vehicle: VehiclePublic | None
+    """The vehicle registered (201); null if the item was refused."""
+    detail: str | None
+    """Why the item was refused, naming the field and value; null otherwise."""
+
+
+class VehiclesBulkAnswer(BaseModel):
+    results: list[VehicleItemAnswer]
+    """One per item, in the order posted."""
 
 
 class VehicleList(BaseModel):

@@ -10,8 +10,12 @@ from dispatcher.api.models import (
     FleetEventsApplied,
     VehicleCreate,
     VehicleEvents,
+    VehicleItemAnswer,
     VehiclePublic,
+    VehiclesBulk,
+    VehiclesBulkAnswer,
 )
+from dispatcher.service import BadInput, Conflict
 from services.ids import VehicleId
 
 router = APIRouter(prefix="/vehicles", tags=["vehicles"])
@@ -27,6 +31,29 @@ def create_vehicle(body: VehicleCreate, core: CoreDep, wire: WireDep) -> Vehicle
         capacity_seats=body.capacity_seats,
     )
     return wire.vehicle(record)
+
+
+@router.post("/bulk")
+def create_vehicles(body: VehiclesBulk, core: CoreDep, wire: WireDep) -> VehiclesBulkAnswer:
+    """Many vehicles in one call, in order; each one answered as `POST /vehicles` would (a
+    refused item does not stop the others)."""
+    results = []
+    for item in body.vehicles:
+        try:
+            record = core.register_vehicle(
+                VehicleId(item.vehicle_id),
+                wire.node_in("node", item.node),
+                time_s=item.time_s,
+                capacity_seats=item.capacity_seats,
+            )
+        except (BadInput, Conflict) as exc:
+            code = 422 if isinstance(exc, BadInput) else 409
+            results.append(VehicleItemAnswer(status_code=code, vehicle=None, detail=str(exc)))
+            continue
+        results.append(
+            VehicleItemAnswer(status_code=201, vehicle=wire.vehicle(record), detail=None)
+        )
+    return VehiclesBulkAnswer(results=results)
 
 
 @router.get("")
