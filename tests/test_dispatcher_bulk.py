@@ -1,5 +1,5 @@
-"""`POST /requests/bulk`, `POST /vehicles/bulk` and `POST /clock` carrying the vehicles' reports (the replay's two calls
-a batch), on the memory store and a real Redis store."""
+"""`POST /requests/bulk`, `POST /vehicles/bulk` and `POST /clock` carrying the vehicles' reports
+(the replay's two calls a batch), on the memory store and a real Redis store."""
 
 from __future__ import annotations
 

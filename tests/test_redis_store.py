@@ -27,7 +27,8 @@ from services.state.protocol import (
     WriteConflict,
 )
 from services.state.records import RequestRecord, RequestStatus, VehicleRecord
-from services.state.redis_store import FLEET_READ_ATTEMPTS, RedisFleetStore
+from services.state.redis_cache import FLEET_READ_ATTEMPTS, REQUEST_READ_ATTEMPTS
+from services.state.redis_store import RedisFleetStore
 
 pytestmark = pytest.mark.redis
 S = RequestStatus
@@ -54,13 +55,19 @@ class HookedRedis(redis.Redis):
 class CountingRedis(redis.Redis):
     """A client that counts its round trips: commands sent alone, and pipelines executed.
 
-    `sent` holds each command sent alone (name and arguments), e.g. `("MGET", key, ...)`."""
+    `sent` holds each command sent alone (name and arguments), e.g. `("MGET", key, ...)`;
+    `piped` each pipeline executed: whether in a MULTI, and its commands."""
 
     round_trips = 0
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.sent: list[tuple[Any, ...]] = []
+        self.piped: list[tuple[bool, list[tuple[Any, ...]]]] = []
+
+    def forget(self) -> None:
+        """Start counting afresh."""
+        self.round_trips, self.sent, self.piped = 0, [], []
 
     def execute_command(self, *args: Any, **options: Any) -> Any:
         self.round_trips += 1
@@ -73,6 +80,7 @@ class CountingRedis(redis.Redis):
 
         def counted_execute(raise_on_error: bool = True) -> list[Any]:
             self.round_trips += 1
+            self.piped.append((pipe.transaction, [args for args, _ in pipe.command_stack]))
             return execute(raise_on_error)
 
         def counted_immediate(*args: Any, **options: Any) -> Any:  # WATCH, and reads after it
@@ -550,6 +558,213 @@ def test_endless_racing_writes_fall_back_to_one_snapshot(
     assert mine.vehicles() == got and len(asked) == n  # all cached by the snapshot: no MGET
 
 
+# -- request cache -------------------------------------------------------------------------------
+
+
+def _added(store: RedisFleetStore, count: int) -> list[RequestRecord]:
+    written = store.add_requests([new_record(rid) for rid in store.next_request_ids(count)])
+    assert all(created for _, created in written)
+    return [record for record, _ in written]
+
+
+def _fetched(client: CountingRedis) -> list[list[str]]:
+    """The request keys each pipeline since `forget()` read (get_requests' second round trip)."""
+    return [[_text(args[1]) for args in cmds if args[0] == "HMGET"] for _, cmds in client.piped]
+
+
+def test_get_requests_sees_what_another_store_wrote(
+    mine: RedisFleetStore, other: RedisFleetStore
+) -> None:
+    mine.upsert_vehicle(vehicle(0))
+    r0, r1, r2 = _added(mine, 3)
+    ids = [RequestId(i) for i in range(3)]
+    assert mine.get_requests(ids) == [r0, r1, r2]
+    assigned = other.set_request_status(assign(1, 0))
+    assert mine.get_requests(ids) == [r0, assigned, r2]
+    other.commit_batch(0, requests=[assign(0, 0), to(1, S.PICKED_UP, 150.0)])
+    (r3,) = _added(other, 1)
+    now = mine.get_requests([*ids, RequestId(3)])
+    assert [(r.id, r.status) for r in now] == [
+        (0, S.ASSIGNED),
+        (1, S.PICKED_UP),
+        (2, S.PENDING),
+        (3, S.PENDING),
+    ]
+    assert now == other.get_requests([*ids, RequestId(3)]) and now[3] == r3
+    assert mine.get_request(RequestId(1)) == now[1]
+
+
+def test_get_requests_fetches_only_the_requests_that_changed(
+    redis_url: str, other: RedisFleetStore, prefix: str
+) -> None:
+    client = CountingRedis.from_url(redis_url)
+    assert isinstance(client, CountingRedis)
+    try:
+        store = RedisFleetStore(client, prefix=prefix)
+        store.upsert_vehicle(vehicle(0))
+        records = _added(store, 5)
+        ids = [r.id for r in records]
+        client.forget()
+        assert store.get_requests(ids) == records  # its own writes are cached
+        assert (client.round_trips, client.piped) == (1, [])  # one HMGET of the revisions
+        assert [_text(a) for a in client.sent[0][:3]] == [
+            "HMGET",
+            store.keys.request_revisions,
+            "0",
+        ]
+        assigned = other.set_request_status(assign(3, 0))
+        client.forget()
+        assert store.get_requests(ids[::-1]) == [*records[4:], assigned, *records[2::-1]]
+        assert (client.round_trips, _fetched(client)) == (2, [[store.keys.request(3)]])
+        assert client.piped[0][0] is False  # no MULTI: see _requests_by_revision
+        # a record this store wrote or set is cached too
+        store.commit_updates(requests=[assign(0, 0)])
+        done = store.set_request_status(to(3, S.CANCELLED, 130.0))
+        client.forget()
+        now = store.get_requests(ids)
+        assert now[3] is done and now[0].status is S.ASSIGNED
+        assert (client.round_trips, client.piped) == (1, [])
+        # a fresh store fetches every record once, then only what changes
+        fresh = RedisFleetStore(client, prefix=prefix)
+        client.forget()
+        assert fresh.get_requests(ids) == now and fresh.get_requests(ids) == now
+        assert client.round_trips == 3
+        assert _fetched(client) == [[store.keys.request(r) for r in ids]]
+    finally:
+        client.close()
+
+
+def _race_revision_reads(
+    monkeypatch: pytest.MonkeyPatch, client: redis.Redis, races: list[Callable[[], object]]
+) -> None:
+    """Run `races` one each just after the client's next HMGETs sent alone (the revisions
+    `get_requests` reads first), before it fetches what changed."""
+    hmget = client.hmget
+
+    def racing_hmget(name: str, keys: Any, *args: Any) -> Any:
+        found = hmget(name, keys, *args)
+        if races:
+            races.pop(0)()
+        return found
+
+    monkeypatch.setattr(client, "hmget", racing_hmget)
+
+
+def test_a_request_write_between_the_two_round_trips_is_not_mixed_in(
+    redis_url: str, other: RedisFleetStore, prefix: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Request 1 changed (so get_requests fetches it); then, after the revisions were read and
+    before the fetch, a commit elsewhere changes requests 0 and 1 together. Taking the fetched
+    request 1 with the cached request 0 would give a state that never was; the read starts
+    again and gives the requests after the commit."""
+    client = CountingRedis.from_url(redis_url)
+    assert isinstance(client, CountingRedis)
+    try:
+        store = RedisFleetStore(client, prefix=prefix)
+        other.upsert_vehicle(vehicle(0))
+        ids = [r.id for r in _added(store, 3)]
+        other.set_request_status(assign(1, 0))
+
+        def commit_both() -> None:
+            other.commit_updates(requests=[assign(0, 0), to(1, S.PICKED_UP, 150.0)])
+
+        _race_revision_reads(monkeypatch, client, [commit_both])
+        client.forget()
+        got = store.get_requests(ids)
+        assert got == other.get_requests(ids)
+        assert [r.status for r in got] == [S.ASSIGNED, S.PICKED_UP, S.PENDING]
+        k = store.keys.request
+        assert _fetched(client) == [[k(1)], [k(0)]]  # the retry kept request 1 at its new state
+    finally:
+        client.close()
+
+
+def test_endless_racing_request_writes_fall_back_to_one_snapshot(
+    redis_url: str, other: RedisFleetStore, prefix: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A writer changing requests 1 and 2 together after each revisions read: every attempt
+    fetches one of them newer than the revisions said (and keeps it, so the next attempt
+    fetches the other), until `get_requests` reads every record inside one MULTI."""
+    client = CountingRedis.from_url(redis_url)
+    assert isinstance(client, CountingRedis)
+    try:
+        store = RedisFleetStore(client, prefix=prefix)
+        other.upsert_vehicle(vehicle(0))
+        ids = [r.id for r in _added(store, 3)]
+        other.set_request_status(assign(1, 0))
+        n = REQUEST_READ_ATTEMPTS
+
+        def move_requests_1_and_2(i: int) -> Callable[[], object]:
+            updates = [assign(1, 0, eta_s=300.0 + i), assign(2, 0, eta_s=400.0 + i)]
+            return lambda: other.commit_updates(requests=updates)
+
+        races = [move_requests_1_and_2(i) for i in range(n)]
+        _race_revision_reads(monkeypatch, client, races)
+        client.forget()
+        got = store.get_requests(ids)
+        k = store.keys.request
+        assert races == []
+        assert _fetched(client) == [*([k(1 + i % 2)] for i in range(n)), [k(0), k(1), k(2)]]
+        assert [multi for multi, _ in client.piped] == [False] * n + [True]
+        assert got == other.get_requests(ids)
+        assert [(r.status, r.pickup_eta_s) for r in got] == [
+            (S.PENDING, None),
+            (S.ASSIGNED, 300.0 + n - 1),
+            (S.ASSIGNED, 400.0 + n - 1),
+        ]
+        client.forget()
+        assert store.get_requests(ids) == got  # all cached by the snapshot: one HMGET
+        assert (client.round_trips, client.piped) == (1, [])
+    finally:
+        client.close()
+
+
+def test_requests_stored_without_revisions_are_read_but_not_cached(
+    redis_url: str, other: RedisFleetStore, redis_client: redis.Redis, prefix: str
+) -> None:
+    """Records written by older code (no revision field, no `{p}:request_revisions`) read as
+    before, fetched each time; the first write gives a record revision 1."""
+    other.upsert_vehicle(vehicle(0))
+    records = _added(other, 3)
+    keys = other.keys
+    for r in records:
+        redis_client.hdel(keys.request(r.id), "revision")
+    redis_client.delete(keys.request_revisions)
+    client = CountingRedis.from_url(redis_url)
+    assert isinstance(client, CountingRedis)
+    try:
+        store = RedisFleetStore(client, prefix=prefix)
+        ids = [r.id for r in records]
+        client.forget()
+        assert store.get_requests(ids) == records and store.get_requests(ids) == records
+        assert _fetched(client) == [[keys.request(r) for r in ids]] * 2
+        assigned = other.set_request_status(assign(1, 0))
+        assert redis_client.hget(keys.request(1), "revision") == b"1"
+        assert redis_client.hgetall(keys.request_revisions) == {b"1": b"1"}
+        client.forget()
+        assert store.get_requests(ids) == [records[0], assigned, records[2]]
+        assert store.get_requests(ids) == [records[0], assigned, records[2]]
+        assert _fetched(client) == [
+            [keys.request(r) for r in ids],
+            [keys.request(0), keys.request(2)],
+        ]
+    finally:
+        client.close()
+
+
+def test_the_request_cache_stays_bounded(redis_client: redis.Redis, prefix: str) -> None:
+    store = RedisFleetStore(redis_client, prefix=prefix, request_cache_entries=4)
+    records = _added(store, 10)
+    ids = [r.id for r in records]
+    assert len(store._request_cache) <= 4
+    for _ in range(3):
+        assert store.get_requests(ids) == records
+        assert store.get_requests(ids[:3]) == records[:3]
+        assert len(store._request_cache) <= 4
+    with pytest.raises(ValueError, match="request_cache_entries=0: must be >= 1"):
+        RedisFleetStore(redis_client, prefix=prefix, request_cache_entries=0)
+
+
 def test_key_layout(other: RedisFleetStore, redis_client: redis.Redis, prefix: str) -> None:
     store = other
     _setup(store)
@@ -568,6 +783,7 @@ def test_key_layout(other: RedisFleetStore, redis_client: redis.Redis, prefix: s
     p = prefix
     assert found == {  # no {p}:requests:pending: Redis deletes a zset once it is empty
         f"{p}:request:0": "hash",
+        f"{p}:request_revisions": "hash",
         f"{p}:requests:assigned": "zset",
         f"{p}:request_counter": "string",
         f"{p}:client:c0": "string",
@@ -582,6 +798,8 @@ def test_key_layout(other: RedisFleetStore, redis_client: redis.Redis, prefix: s
         f"{p}:health:repositioner": "string",
     }
     assert redis_client.hget(f"{p}:request:0", "status") == b"assigned"
+    assert redis_client.hget(f"{p}:request:0", "revision") == b"2"  # added, then assigned
+    assert redis_client.hgetall(f"{p}:request_revisions") == {b"0": b"2"}
     assert redis_client.get(f"{p}:clock") == b"60.0"
     assert redis_client.xrange(f"{p}:orders") == [(b"0-1", {b"tick": b"0", b"orders": b"[]"})]
 

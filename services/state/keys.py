@@ -5,8 +5,11 @@ Several runs share a server by taking different prefixes (`Keys.for_run("exp-7")
 `ridepool:a:b`), or deleting `ridepool:a:*` would take the other run's keys too; `for_run`
 refuses a ':' in the run name for that reason. Layout (`{p}` is the prefix):
 
-    {p}:request:{id}            hash   json (the RequestRecord), status, client_request_id
+    {p}:request:{id}            hash   json (the RequestRecord), status, client_request_id,
+                                       revision (1 when added, + 1 on every write)
     {p}:requests:{status}       zset   request ids in that status, score = id (id order)
+    {p}:request_revisions       hash   request id -> its revision (written with the request):
+                                       what get_requests() reads to fetch only changed records
     {p}:request_counter         string INCR counter behind next_request_id()
     {p}:client:{client_id}      string request id stored under that client request id
     {p}:vehicle:{id}            string json (the VehicleRecord, with its revision)
@@ -58,6 +61,10 @@ class Keys:
 
     def requests_in(self, status: str) -> str:
         return f"{self.prefix}:requests:{status}"
+
+    @property
+    def request_revisions(self) -> str:
+        return f"{self.prefix}:request_revisions"
 
     @property
     def request_counter(self) -> str:
