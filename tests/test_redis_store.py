@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
 import pytest
 import redis
 from conftest import delete_prefix
@@ -344,6 +345,26 @@ def test_a_write_files_its_record_under_the_text_reads_return(redis_url: str, pr
         finally:
             delete_prefix(client, run)
             client.close()
+
+
+def test_a_committed_vehicle_is_kept_undecoded_only_if_it_decodes_to_itself(
+    other: RedisFleetStore, redis_url: str, prefix: str
+) -> None:
+    store = other
+    v0, v1 = store.upsert_vehicle(vehicle(0)), store.upsert_vehicle(vehicle(1))
+    decodes = _count_decodes(store)
+    moved = replace(v0, plan=replace(v0.plan, node=NodeId(2), time_s=60.5))
+    numpy_time = replace(v1, plan=replace(v1.plan, time_s=np.float32(1) / np.float32(3)))
+    store.commit_updates(vehicles=[moved, numpy_time])
+    assert decodes == {"vehicle": 1, "request": 0}  # the numpy one only
+    mine = store.vehicles()
+    assert mine[0] == replace(moved, revision=moved.revision + 1)
+    assert type(mine[1].plan.time_s) is float
+    fresh = redis.Redis.from_url(redis_url)
+    try:
+        assert RedisFleetStore(fresh, prefix=prefix).vehicles() == mine  # what a reader decodes
+    finally:
+        fresh.close()
 
 
 def test_the_memo_stays_bounded(redis_client: redis.Redis, prefix: str) -> None:

@@ -15,6 +15,7 @@ from services.state.records import (
     LEGAL_TRANSITIONS,
     RequestRecord,
     VehicleRecord,
+    decodes_to_itself,
     request_from_json,
     request_to_json,
     schedule_from_json,
@@ -59,6 +60,30 @@ def test_records_round_trip_and_bytes_are_deterministic() -> None:
     assert VehicleRecord.from_json(v.to_json()) == v
     assert json.loads(v.to_json())["ride_deadline_s"] == [[9, 1.5], [10, 2.5]]
     assert v.to_json() == VehicleRecord.from_json(v.to_json()).to_json()
+
+
+def test_a_record_that_decodes_to_itself_is_told_from_one_that_does_not() -> None:
+    plan = replace(
+        with_schedule(vehicle(0, time_s=AWKWARD_S), 7).plan,
+        onboard=(RequestId(3), RequestId(5)),
+        ride_deadline_s={RequestId(3): 1.5, RequestId(5): 2.5},
+    )
+    v = VehicleRecord(plan, repositioning=(NodeId(3), AWKWARD_S), revision=4)
+    back = VehicleRecord.from_json(v.to_json())
+    assert decodes_to_itself(v) and decodes_to_itself(back) and back == v
+    unlike = [
+        replace(v, plan=replace(plan, time_s=np.float32(1) / np.float32(3))),  # numpy scalar
+        replace(v, plan=replace(plan, node=np.int64(2))),
+        replace(v, plan=replace(plan, ride_deadline_s={RequestId(5): 2.5, RequestId(3): 1.5})),
+        replace(v, plan=replace(plan, onboard=[RequestId(3), RequestId(5)])),  # a list
+        replace(v, repositioning=(NodeId(3), 7)),  # an int time
+        replace(
+            v, plan=replace(plan, schedule=(Stop(np.int64(1), RequestId(7), StopKind.PICKUP),))
+        ),
+    ]
+    for other in unlike:
+        assert not decodes_to_itself(other), other
+        assert decodes_to_itself(VehicleRecord.from_json(other.to_json()))
 
 
 def test_non_finite_numbers_are_refused_by_name() -> None:

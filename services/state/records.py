@@ -2,20 +2,22 @@
 
 A `RequestRecord` is a `Request` plus where it stands (status, vehicle, pick-up ETA, the times of
 its status changes). A `VehicleRecord` is a `VehiclePlan` plus a repositioning leg in progress and
-a store-assigned `revision` (see `services.state.protocol`). Floats are written with Python's
-`repr` (what `json` does), which reads back bit for bit; non-finite numbers are refused, since
-JSON has none. Dictionaries are written as `[key, value]` pairs sorted by key so the bytes, and the
-order of a decoded dict, are deterministic.
+a store-assigned `revision` (see `services.state.protocol`). The JSON is orjson's (several times
+faster than `json` on the dispatcher's hot path): floats in their shortest round-trip form, which
+reads back bit for bit; non-finite numbers are refused, since JSON has none. Dictionaries are
+written as `[key, value]` pairs sorted by key so the bytes, and the order of a decoded dict, are
+deterministic.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
+
+import orjson
 
 from services.domain import Request, Schedule, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
@@ -107,7 +109,7 @@ class RequestRecord:
 
     @staticmethod
     def from_json(text: str | bytes) -> RequestRecord:
-        obj = json.loads(text)
+        obj = orjson.loads(text)
         vehicle_id = obj["vehicle_id"]
         eta = obj["pickup_eta_s"]
         return RequestRecord(
@@ -162,7 +164,7 @@ class VehicleRecord:
 
     @staticmethod
     def from_json(text: str | bytes) -> VehicleRecord:
-        obj = json.loads(text)
+        obj = orjson.loads(text)
         plan = VehiclePlan(
             id=VehicleId(int(obj["id"])),
             node=NodeId(int(obj["node"])),
@@ -178,6 +180,38 @@ class VehicleRecord:
             repositioning=None if leg is None else (NodeId(int(leg[0])), float(leg[1])),
             revision=int(obj["revision"]),
         )
+
+
+def decodes_to_itself(record: VehicleRecord) -> bool:
+    """Is `record` exactly what decoding its own JSON gives: Python ints and floats (no numpy
+    scalars), tuples, deadlines in id order? Then a store may keep the object it wrote instead of
+    decoding the text again (a check of a few microseconds, against ~8 for the decode)."""
+    plan, leg = record.plan, record.repositioning
+    if not (
+        type(plan.id) is int
+        and type(plan.node) is int
+        and type(plan.time_s) is float
+        and type(plan.capacity_seats) is int
+        and type(record.revision) is int
+        and type(plan.onboard) is tuple
+        and type(plan.schedule) is tuple
+        and all(type(r) is int for r in plan.onboard)
+    ):
+        return False
+    if leg is not None and not (
+        type(leg) is tuple and len(leg) == 2 and type(leg[0]) is int and type(leg[1]) is float
+    ):
+        return False
+    deadlines = plan.ride_deadline_s
+    if type(deadlines) is not dict or list(deadlines) != sorted(deadlines):
+        return False
+    if not all(type(r) is int and type(t) is float for r, t in deadlines.items()):
+        return False
+    return all(
+        type(s) is Stop and type(s.node) is int and type(s.request_id) is int
+        and type(s.kind) is StopKind
+        for s in plan.schedule
+    )  # fmt: skip
 
 
 class OrderLike(Protocol):
@@ -216,7 +250,7 @@ def orders_to_json(orders: Iterable[OrderLike]) -> str:
 def orders_from_json(text: str | bytes) -> tuple[OrderRecord, ...]:
     return tuple(
         OrderRecord(VehicleId(int(o["vehicle_id"])), NodeId(int(o["target_node"])))
-        for o in json.loads(text)
+        for o in orjson.loads(text)
     )
 
 
@@ -270,7 +304,7 @@ def request_to_json(r: Request) -> str:
 
 
 def request_from_json(text: str | bytes) -> Request:
-    return request_from_obj(json.loads(text))
+    return request_from_obj(orjson.loads(text))
 
 
 def stop_to_json(stop: Stop) -> str:
@@ -278,7 +312,7 @@ def stop_to_json(stop: Stop) -> str:
 
 
 def stop_from_json(text: str | bytes) -> Stop:
-    return stop_from_obj(json.loads(text))
+    return stop_from_obj(orjson.loads(text))
 
 
 def schedule_to_json(schedule: Schedule) -> str:
@@ -286,11 +320,12 @@ def schedule_to_json(schedule: Schedule) -> str:
 
 
 def schedule_from_json(text: str | bytes) -> Schedule:
-    return schedule_from_obj(json.loads(text))
+    return schedule_from_obj(orjson.loads(text))
 
 
 def _dumps(obj: object) -> str:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+    # the callers refuse non-finite floats first (`_float`): orjson would write them as null
+    return orjson.dumps(obj).decode()
 
 
 def _float(name: str, value: float) -> float:

@@ -65,6 +65,13 @@ class DecodeMemo(Generic[R]):
         """The record a write of `text` stores, as a read will return it (and filed for it)."""
         return self(self._as_read(text))
 
+    def keep(self, text: str, record: R) -> R:
+        """File `record` as what a read of `text` decodes to; the caller vouches that it is."""
+        if len(self._records) >= self._max_entries:
+            self._records.clear()
+        self._records[self._as_read(text)] = record
+        return record
+
 
 def text(value: Any) -> str:
     return value.decode() if isinstance(value, bytes) else str(value)

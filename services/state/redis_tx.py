@@ -43,7 +43,13 @@ from services.ids import RequestId, VehicleId
 from services.state import rules
 from services.state.keys import Keys
 from services.state.protocol import StoreError, WriteConflict
-from services.state.records import RequestRecord, RequestStatus, StatusUpdate, VehicleRecord
+from services.state.records import (
+    RequestRecord,
+    RequestStatus,
+    StatusUpdate,
+    VehicleRecord,
+    decodes_to_itself,
+)
 from services.state.redis_codec import DecodeMemo, int_or_none, text, to_int
 
 T = TypeVar("T")
@@ -286,9 +292,16 @@ class Transactions:
                 requests,
                 context=f"{what}: ",
             )
-            vehicle_writes = {keys.vehicle(v.id): v.to_json() for v in plan.vehicles}
+            texts = [v.to_json() for v in plan.vehicles]
+            vehicle_writes = {
+                keys.vehicle(v.id): t for v, t in zip(plan.vehicles, texts, strict=True)
+            }
             new_revisions: dict[Any, Any] = {str(int(v.id)): v.revision for v in plan.vehicles}
-            written = [self._vehicle_memo.written(t) for t in vehicle_writes.values()]
+            memo = self._vehicle_memo  # files each as a read decodes it (no decode if it is that)
+            written = [
+                memo.keep(t, v) if decodes_to_itself(v) else memo.written(t)
+                for v, t in zip(plan.vehicles, texts, strict=True)
+            ]
             request_revisions = dict(zip(request_ids, stored.request_revisions, strict=True))
             request_writes = [
                 request_write(self._request_memo, r, old, request_revisions[r.id])
