@@ -196,12 +196,9 @@ class RedisFleetStore:
         ids = self._r.zrange(self.keys.requests_in(status.value), 0, -1)
         if not ids:
             return []
-        with self._r.pipeline(transaction=True) as p:  # MULTI: one snapshot of the records
-            for rid in ids:
-                p.hget(self.keys.request(to_int(rid)), "json")
-            texts = p.execute()
-        records = [self._request_memo(t) for t in texts if t is not None]
-        # a record that changed status between ZRANGE and EXEC is no longer in `status`
+        # through the request cache: one HMGET of the revisions when none of them changed
+        records = self._request_cache.read([RequestId(to_int(rid)) for rid in ids])
+        # a record that changed status between ZRANGE and the read is no longer in `status`
         return [r for r in records if r.status is status]
 
     @_backend
