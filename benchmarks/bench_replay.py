@@ -1,7 +1,12 @@
 """Benchmark: a peak slice replayed through the services vs the same slice embedded.
 
-    python benchmarks/bench_replay.py [--start 7h] [--end 9h] [--fleet 200]
-        [--repositioning react] [--seed 0] [--redis-url URL]
+    python benchmarks/bench_replay.py [--start 16h] [--end 18h] [--fleet 200]
+        [--repositioning sampling] [--forecast perfect] [--seed 0] [--redis-url URL]
+
+The defaults are the paper's configuration (sampling repositioning, perfect forecast) on the
+day's busiest two hours, 16:00-18:00 (1,822 requests of 2022-05-16; the morning peak 07:00-09:00
+has 1,242). `--repositioning react` or `none` make the embedded run cheap (under a second for two
+hours), so the same services overhead weighs several times more in the ratio.
 
 The services are started by `ridepool up` (a redis-server of its own on a free port unless
 --redis-url is given, `ridepool dispatcher` and `ridepool repositioner`, on a fresh run name);
@@ -12,9 +17,6 @@ object: both wall times, the ratio (target <= 1.3), where the replay's time went
 (client round trips, and the dispatcher's own assignment / repositioning-wait times), and
 whether the deterministic KPIs are equal. `overhead_per_batch_ms` is the replay's extra wall time
 per 60 s batch: what the services add (HTTP, Redis, the lockstep), whatever the algorithms cost.
-
-The day's busiest two hours are 16:00-18:00 (1,822 requests of 2022-05-16); the morning peak
-07:00-09:00 has 1,242. Both are worth a run: `--start 16h --end 18h`.
 """
 
 from __future__ import annotations
@@ -110,11 +112,11 @@ def total_s(step: dict[str, Any]) -> float | None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--start", default="7h")
-    p.add_argument("--end", default="9h")
+    p.add_argument("--start", default="16h")
+    p.add_argument("--end", default="18h")
     p.add_argument("--fleet", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--repositioning", default="react")
+    p.add_argument("--repositioning", default="sampling")
     p.add_argument("--forecast", default="perfect")
     p.add_argument("--redis-url", default=None, help="default: a redis-server of ridepool up's")
     p.add_argument("--log-dir", default="/tmp")
