@@ -114,6 +114,20 @@ def other(redis_client: redis.Redis, prefix: str) -> RedisFleetStore:
     return RedisFleetStore(redis_client, prefix=prefix)
 
 
+Counted = tuple[CountingRedis, RedisFleetStore]
+
+
+@pytest.fixture
+def counted(redis_url: str, prefix: str) -> Iterator[Counted]:
+    """A store on a client that counts its round trips (the client closed after the test)."""
+    client = CountingRedis.from_url(redis_url)
+    assert isinstance(client, CountingRedis)
+    try:
+        yield client, RedisFleetStore(client, prefix=prefix)
+    finally:
+        client.close()
+
+
 def _text(value: object) -> str:
     return value.decode() if isinstance(value, bytes) else str(value)
 
@@ -258,27 +272,23 @@ def test_a_writer_racing_add_requests_aborts_it_and_the_retry_sees_its_write(
     assert [r.client_request_id for r in mine.requests(S.PENDING)] == ["trip-2", "trip-1", "trip-3"]
 
 
-def test_bulk_reads_and_id_reservations_take_one_round_trip(redis_url: str, prefix: str) -> None:
-    client = CountingRedis.from_url(redis_url)
-    try:
-        store = RedisFleetStore(client, prefix=prefix)
-        ids = store.next_request_ids(40)
-        records = [new_record(rid) for rid in ids]
-        store.add_requests(records)
-        client.round_trips = 0
-        assert store.next_request_ids(1000) == list(range(40, 1040))
-        assert client.round_trips == 1  # one INCRBY
-        client.round_trips = 0
-        assert store.get_requests(ids[::-1]) == records[::-1]
-        assert client.round_trips == 1  # one pipeline, not a GET per id
-        client.round_trips = 0
-        store.add_requests([new_record(rid) for rid in store.next_request_ids(1)])
-        one = client.round_trips
-        client.round_trips = 0
-        store.add_requests([new_record(rid) for rid in store.next_request_ids(200)])
-        assert client.round_trips == one  # WATCH, the reads, MULTI/EXEC: not one per record
-    finally:
-        client.close()
+def test_bulk_reads_and_id_reservations_take_one_round_trip(counted: Counted, prefix: str) -> None:
+    client, store = counted
+    ids = store.next_request_ids(40)
+    records = [new_record(rid) for rid in ids]
+    store.add_requests(records)
+    client.round_trips = 0
+    assert store.next_request_ids(1000) == list(range(40, 1040))
+    assert client.round_trips == 1  # one INCRBY
+    client.round_trips = 0
+    assert store.get_requests(ids[::-1]) == records[::-1]
+    assert client.round_trips == 1  # one pipeline, not a GET per id
+    client.round_trips = 0
+    store.add_requests([new_record(rid) for rid in store.next_request_ids(1)])
+    one = client.round_trips
+    client.round_trips = 0
+    store.add_requests([new_record(rid) for rid in store.next_request_ids(200)])
+    assert client.round_trips == one  # WATCH, the reads, MULTI/EXEC: not one per record
 
 
 # -- decode memo ---------------------------------------------------------------------------------
@@ -457,36 +467,31 @@ def test_vehicles_sees_what_another_store_wrote(
 
 
 def test_vehicles_fetches_only_the_records_that_changed(
-    redis_url: str, other: RedisFleetStore, prefix: str
+    counted: Counted, other: RedisFleetStore, prefix: str
 ) -> None:
-    client = CountingRedis.from_url(redis_url)
-    assert isinstance(client, CountingRedis)
-    try:
-        store = RedisFleetStore(client, prefix=prefix)
-        fleet = [store.upsert_vehicle(vehicle(vid)) for vid in range(5)]
-        client.round_trips, client.sent = 0, []
-        assert store.vehicles() == fleet  # its own writes are cached
-        assert (client.round_trips, _mget_keys(client)) == (1, [])  # ZRANGE + HGETALL, one MULTI
-        moved = other.upsert_vehicle(_moved(fleet[3], 8))
-        client.round_trips, client.sent = 0, []
-        assert store.vehicles() == [*fleet[:3], moved, fleet[4]]
-        assert (client.round_trips, _mget_keys(client)) == (2, [[store.keys.vehicle(3)]])
-        # a record read by get_vehicle or written by a commit is cached too
-        other.upsert_vehicle(_moved(fleet[0], 9))
-        got = store.get_vehicle(VehicleId(0))
-        store.commit_updates(vehicles=[_moved(fleet[1], 9)])
-        client.round_trips, client.sent = 0, []
-        now = store.vehicles()
-        assert now[0] is got and now[1].revision == 2
-        assert (client.round_trips, _mget_keys(client)) == (1, [])
-        # a fresh store fetches every record once, then only what changes
-        fresh = RedisFleetStore(client, prefix=prefix)
-        client.round_trips, client.sent = 0, []
-        assert fresh.vehicles() == now and fresh.vehicles() == now
-        assert client.round_trips == 3
-        assert _mget_keys(client) == [[store.keys.vehicle(v) for v in range(5)]]
-    finally:
-        client.close()
+    client, store = counted
+    fleet = [store.upsert_vehicle(vehicle(vid)) for vid in range(5)]
+    client.round_trips, client.sent = 0, []
+    assert store.vehicles() == fleet  # its own writes are cached
+    assert (client.round_trips, _mget_keys(client)) == (1, [])  # ZRANGE + HGETALL, one MULTI
+    moved = other.upsert_vehicle(_moved(fleet[3], 8))
+    client.round_trips, client.sent = 0, []
+    assert store.vehicles() == [*fleet[:3], moved, fleet[4]]
+    assert (client.round_trips, _mget_keys(client)) == (2, [[store.keys.vehicle(3)]])
+    # a record read by get_vehicle or written by a commit is cached too
+    other.upsert_vehicle(_moved(fleet[0], 9))
+    got = store.get_vehicle(VehicleId(0))
+    store.commit_updates(vehicles=[_moved(fleet[1], 9)])
+    client.round_trips, client.sent = 0, []
+    now = store.vehicles()
+    assert now[0] is got and now[1].revision == 2
+    assert (client.round_trips, _mget_keys(client)) == (1, [])
+    # a fresh store fetches every record once, then only what changes
+    fresh = RedisFleetStore(client, prefix=prefix)
+    client.round_trips, client.sent = 0, []
+    assert fresh.vehicles() == now and fresh.vehicles() == now
+    assert client.round_trips == 3
+    assert _mget_keys(client) == [[store.keys.vehicle(v) for v in range(5)]]
 
 
 def test_the_fleet_cache_holds_only_vehicles_in_the_zset(
@@ -616,43 +621,38 @@ def test_get_requests_sees_what_another_store_wrote(
 
 
 def test_get_requests_fetches_only_the_requests_that_changed(
-    redis_url: str, other: RedisFleetStore, prefix: str
+    counted: Counted, other: RedisFleetStore, prefix: str
 ) -> None:
-    client = CountingRedis.from_url(redis_url)
-    assert isinstance(client, CountingRedis)
-    try:
-        store = RedisFleetStore(client, prefix=prefix)
-        store.upsert_vehicle(vehicle(0))
-        records = _added(store, 5)
-        ids = [r.id for r in records]
-        client.forget()
-        assert store.get_requests(ids) == records  # its own writes are cached
-        assert (client.round_trips, client.piped) == (1, [])  # one HMGET of the revisions
-        assert [_text(a) for a in client.sent[0][:3]] == [
-            "HMGET",
-            store.keys.request_revisions,
-            "0",
-        ]
-        assigned = other.set_request_status(assign(3, 0))
-        client.forget()
-        assert store.get_requests(ids[::-1]) == [*records[4:], assigned, *records[2::-1]]
-        assert (client.round_trips, _fetched(client)) == (2, [[store.keys.request(3)]])
-        assert client.piped[0][0] is False  # no MULTI: see _requests_by_revision
-        # a record this store wrote or set is cached too
-        store.commit_updates(requests=[assign(0, 0)])
-        done = store.set_request_status(to(3, S.CANCELLED, 130.0))
-        client.forget()
-        now = store.get_requests(ids)
-        assert now[3] is done and now[0].status is S.ASSIGNED
-        assert (client.round_trips, client.piped) == (1, [])
-        # a fresh store fetches every record once, then only what changes
-        fresh = RedisFleetStore(client, prefix=prefix)
-        client.forget()
-        assert fresh.get_requests(ids) == now and fresh.get_requests(ids) == now
-        assert client.round_trips == 3
-        assert _fetched(client) == [[store.keys.request(r) for r in ids]]
-    finally:
-        client.close()
+    client, store = counted
+    store.upsert_vehicle(vehicle(0))
+    records = _added(store, 5)
+    ids = [r.id for r in records]
+    client.forget()
+    assert store.get_requests(ids) == records  # its own writes are cached
+    assert (client.round_trips, client.piped) == (1, [])  # one HMGET of the revisions
+    assert [_text(a) for a in client.sent[0][:3]] == [
+        "HMGET",
+        store.keys.request_revisions,
+        "0",
+    ]
+    assigned = other.set_request_status(assign(3, 0))
+    client.forget()
+    assert store.get_requests(ids[::-1]) == [*records[4:], assigned, *records[2::-1]]
+    assert (client.round_trips, _fetched(client)) == (2, [[store.keys.request(3)]])
+    assert client.piped[0][0] is False  # no MULTI: see _requests_by_revision
+    # a record this store wrote or set is cached too
+    store.commit_updates(requests=[assign(0, 0)])
+    done = store.set_request_status(to(3, S.CANCELLED, 130.0))
+    client.forget()
+    now = store.get_requests(ids)
+    assert now[3] is done and now[0].status is S.ASSIGNED
+    assert (client.round_trips, client.piped) == (1, [])
+    # a fresh store fetches every record once, then only what changes
+    fresh = RedisFleetStore(client, prefix=prefix)
+    client.forget()
+    assert fresh.get_requests(ids) == now and fresh.get_requests(ids) == now
+    assert client.round_trips == 3
+    assert _fetched(client) == [[store.keys.request(r) for r in ids]]
 
 
 def _race_revision_reads(
@@ -672,76 +672,66 @@ def _race_revision_reads(
 
 
 def test_a_request_write_between_the_two_round_trips_is_not_mixed_in(
-    redis_url: str, other: RedisFleetStore, prefix: str, monkeypatch: pytest.MonkeyPatch
+    counted: Counted, other: RedisFleetStore, prefix: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Request 1 changed (so get_requests fetches it); then, after the revisions were read and
     before the fetch, a commit elsewhere changes requests 0 and 1 together. Taking the fetched
     request 1 with the cached request 0 would give a state that never was; the read starts
     again and gives the requests after the commit."""
-    client = CountingRedis.from_url(redis_url)
-    assert isinstance(client, CountingRedis)
-    try:
-        store = RedisFleetStore(client, prefix=prefix)
-        other.upsert_vehicle(vehicle(0))
-        ids = [r.id for r in _added(store, 3)]
-        other.set_request_status(assign(1, 0))
+    client, store = counted
+    other.upsert_vehicle(vehicle(0))
+    ids = [r.id for r in _added(store, 3)]
+    other.set_request_status(assign(1, 0))
 
-        def commit_both() -> None:
-            other.commit_updates(requests=[assign(0, 0), to(1, S.PICKED_UP, 150.0)])
+    def commit_both() -> None:
+        other.commit_updates(requests=[assign(0, 0), to(1, S.PICKED_UP, 150.0)])
 
-        _race_revision_reads(monkeypatch, client, [commit_both])
-        client.forget()
-        got = store.get_requests(ids)
-        assert got == other.get_requests(ids)
-        assert [r.status for r in got] == [S.ASSIGNED, S.PICKED_UP, S.PENDING]
-        k = store.keys.request
-        assert _fetched(client) == [[k(1)], [k(0)]]  # the retry kept request 1 at its new state
-    finally:
-        client.close()
+    _race_revision_reads(monkeypatch, client, [commit_both])
+    client.forget()
+    got = store.get_requests(ids)
+    assert got == other.get_requests(ids)
+    assert [r.status for r in got] == [S.ASSIGNED, S.PICKED_UP, S.PENDING]
+    k = store.keys.request
+    assert _fetched(client) == [[k(1)], [k(0)]]  # the retry kept request 1 at its new state
 
 
 def test_endless_racing_request_writes_fall_back_to_one_snapshot(
-    redis_url: str, other: RedisFleetStore, prefix: str, monkeypatch: pytest.MonkeyPatch
+    counted: Counted, other: RedisFleetStore, prefix: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A writer changing requests 1 and 2 together after each revisions read: every attempt
     fetches one of them newer than the revisions said (and keeps it, so the next attempt
     fetches the other), until `get_requests` reads every record inside one MULTI."""
-    client = CountingRedis.from_url(redis_url)
-    assert isinstance(client, CountingRedis)
-    try:
-        store = RedisFleetStore(client, prefix=prefix)
-        other.upsert_vehicle(vehicle(0))
-        ids = [r.id for r in _added(store, 3)]
-        other.set_request_status(assign(1, 0))
-        n = REQUEST_READ_ATTEMPTS
+    client, store = counted
+    other.upsert_vehicle(vehicle(0))
+    ids = [r.id for r in _added(store, 3)]
+    other.set_request_status(assign(1, 0))
+    n = REQUEST_READ_ATTEMPTS
 
-        def move_requests_1_and_2(i: int) -> Callable[[], object]:
-            updates = [assign(1, 0, eta_s=300.0 + i), assign(2, 0, eta_s=400.0 + i)]
-            return lambda: other.commit_updates(requests=updates)
+    def move_requests_1_and_2(i: int) -> Callable[[], object]:
+        updates = [assign(1, 0, eta_s=300.0 + i), assign(2, 0, eta_s=400.0 + i)]
+        return lambda: other.commit_updates(requests=updates)
 
-        races = [move_requests_1_and_2(i) for i in range(n)]
-        _race_revision_reads(monkeypatch, client, races)
-        client.forget()
-        got = store.get_requests(ids)
-        k = store.keys.request
-        assert races == []
-        assert _fetched(client) == [*([k(1 + i % 2)] for i in range(n)), [k(0), k(1), k(2)]]
-        assert [multi for multi, _ in client.piped] == [False] * n + [True]
-        assert got == other.get_requests(ids)
-        assert [(r.status, r.pickup_eta_s) for r in got] == [
-            (S.PENDING, None),
-            (S.ASSIGNED, 300.0 + n - 1),
-            (S.ASSIGNED, 400.0 + n - 1),
-        ]
-        client.forget()
-        assert store.get_requests(ids) == got  # all cached by the snapshot: one HMGET
-        assert (client.round_trips, client.piped) == (1, [])
-    finally:
-        client.close()
+    races = [move_requests_1_and_2(i) for i in range(n)]
+    _race_revision_reads(monkeypatch, client, races)
+    client.forget()
+    got = store.get_requests(ids)
+    k = store.keys.request
+    assert races == []
+    assert _fetched(client) == [*([k(1 + i % 2)] for i in range(n)), [k(0), k(1), k(2)]]
+    assert [multi for multi, _ in client.piped] == [False] * n + [True]
+    assert got == other.get_requests(ids)
+    assert [(r.status, r.pickup_eta_s) for r in got] == [
+        (S.PENDING, None),
+        (S.ASSIGNED, 300.0 + n - 1),
+        (S.ASSIGNED, 400.0 + n - 1),
+    ]
+    client.forget()
+    assert store.get_requests(ids) == got  # all cached by the snapshot: one HMGET
+    assert (client.round_trips, client.piped) == (1, [])
 
 
 def test_requests_stored_without_revisions_are_read_but_not_cached(
-    redis_url: str, other: RedisFleetStore, redis_client: redis.Redis, prefix: str
+    counted: Counted, other: RedisFleetStore, redis_client: redis.Redis, prefix: str
 ) -> None:
     """Records written by older code (no revision field, no `{p}:request_revisions`) read as
     before, fetched each time; the first write gives a record revision 1."""
@@ -751,26 +741,21 @@ def test_requests_stored_without_revisions_are_read_but_not_cached(
     for r in records:
         redis_client.hdel(keys.request(r.id), "revision")
     redis_client.delete(keys.request_revisions)
-    client = CountingRedis.from_url(redis_url)
-    assert isinstance(client, CountingRedis)
-    try:
-        store = RedisFleetStore(client, prefix=prefix)
-        ids = [r.id for r in records]
-        client.forget()
-        assert store.get_requests(ids) == records and store.get_requests(ids) == records
-        assert _fetched(client) == [[keys.request(r) for r in ids]] * 2
-        assigned = other.set_request_status(assign(1, 0))
-        assert redis_client.hget(keys.request(1), "revision") == b"1"
-        assert redis_client.hgetall(keys.request_revisions) == {b"1": b"1"}
-        client.forget()
-        assert store.get_requests(ids) == [records[0], assigned, records[2]]
-        assert store.get_requests(ids) == [records[0], assigned, records[2]]
-        assert _fetched(client) == [
-            [keys.request(r) for r in ids],
-            [keys.request(0), keys.request(2)],
-        ]
-    finally:
-        client.close()
+    client, store = counted
+    ids = [r.id for r in records]
+    client.forget()
+    assert store.get_requests(ids) == records and store.get_requests(ids) == records
+    assert _fetched(client) == [[keys.request(r) for r in ids]] * 2
+    assigned = other.set_request_status(assign(1, 0))
+    assert redis_client.hget(keys.request(1), "revision") == b"1"
+    assert redis_client.hgetall(keys.request_revisions) == {b"1": b"1"}
+    client.forget()
+    assert store.get_requests(ids) == [records[0], assigned, records[2]]
+    assert store.get_requests(ids) == [records[0], assigned, records[2]]
+    assert _fetched(client) == [
+        [keys.request(r) for r in ids],
+        [keys.request(0), keys.request(2)],
+    ]
 
 
 def test_the_request_cache_stays_bounded(redis_client: redis.Redis, prefix: str) -> None:
