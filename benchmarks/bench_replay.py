@@ -120,7 +120,7 @@ def main() -> None:
     p.add_argument("--forecast", default="perfect")
     p.add_argument("--redis-url", default=None, help="default: a redis-server of ridepool up's")
     p.add_argument("--log-dir", default="/tmp")
-    p.add_argument("--sequential", action="store_true", help="reports in their own call")
+    p.add_argument("--sequential", action="store_true", help="reports, requests in own calls")
     p.add_argument("--log-level", default="warning", help="dispatcher log level (warning)")
     args = p.parse_args()
     start_s, end_s = parse_time_s(args.start), parse_time_s(args.end)

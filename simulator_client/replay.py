@@ -3,11 +3,12 @@
 It does what the embedded loop (`simulator_client.embedded`) does, in the same order and with the
 same world, except that assignment and repositioning happen in the services. Per batch time
 t = start + 60 k (docs/SERVICES.md):
-  1. `world.advance(t)`; report the vehicles' events since the last report (pick-ups, drop-offs,
-     repositioning ends) and each planning position the dispatcher does not have yet, in one
-     bulk call (a vehicle at rest is not reported again: it is planned as free at t);
-  2. post the requests with time in (t - 60, t] (and before the slice end), in scenario order;
-  3. `POST /clock {now_s: t}`;
+  1. `world.advance(t)`; the vehicles' reports: their events since the last report (pick-ups,
+     drop-offs, repositioning ends) and each planning position the dispatcher does not have
+     yet (a vehicle at rest is not reported again: it is planned as free at t);
+  2. the requests with time in (t - 60, t] (and before the slice end), in scenario order;
+  3. `POST /clock {now_s: t, vehicles: <1>, requests: <2>}` (one call a batch; `--sequential`
+     posts 1 and 2 in their own calls first);
   4. apply the answer: `world.apply_schedules`, then (at a tick) `world.start_repositioning`.
 After the last batch the world drains locally, as embedded (no clock steps), and what it did is
 reported in one last bulk call; the event log, KPIs and tables come from the same `finish_run`.
@@ -72,10 +73,10 @@ def run_replay(
 ) -> RunResult:
     """Play [start_s, end_s) of `scenario` through the dispatcher behind `api`.
 
-    `overlap` (the fast path) makes two calls a batch: the new requests in one `POST
-    /requests/bulk`, then `POST /clock` carrying the vehicles' reports. False makes the three
-    calls SERVICES.md lists, one after the other (`POST /vehicles/events` first). Both give the
-    same store: the reports and the new requests touch different records.
+    `overlap` (the fast path) makes one call a batch: `POST /clock` carrying the vehicles'
+    reports and the new requests. False makes the three calls SERVICES.md lists, one after the
+    other (`POST /vehicles/events`, `POST /requests/bulk`, `POST /clock`). Both give the same
+    store: the reports and the new requests touch different records.
 
     The dispatcher (and its repositioner worker) must run the same scenario, slice and seed; the
     labels (`assignment_config`, `repositioning_*`, `forecast_name`) only go into the KPIs' meta,
@@ -218,16 +219,21 @@ class _Replay:
                 new.append(r)
         self.events.extend(sorted(world_events + [RequestReceived.of(r) for r in new], key=_t))
         reports = self._reports(self.unreported + world_events)
+        items = self._request_items(new)
         if not self.combined:
             self.api.post_events(reports)  # step 1
-        self._post_requests(new)  # step 2 (before or after step 1: other records)
+            self._map_ids(new, self.api.add_requests(items) if items else [])  # step 2
+        t0 = time.perf_counter()
+        # step 3, carrying steps 1 and 2 when combined
+        if self.combined:
+            answer = self.api.advance_clock(now_s, vehicles=reports, requests=items or None)
+            self._map_ids(new, answer.get("requests") or [])
+        else:
+            answer = self.api.advance_clock(now_s)
+        round_trip_s = time.perf_counter() - t0
         new.sort(key=lambda r: r.id)
         table = self.world.active_requests()
         table.update((r.id, r) for r in new)
-        t0 = time.perf_counter()
-        # step 3, carrying step 1's reports when combined
-        answer = self.api.advance_clock(now_s, vehicles=reports if self.combined else None)
-        round_trip_s = time.perf_counter() - t0
         assigned, batch_s, repo_s = self._decode_batches(answer, now_s)
         schedules = self._schedules(answer["schedules"])
         self.assign_s.append(round_trip_s if batch_s is None else batch_s)
@@ -242,21 +248,20 @@ class _Replay:
             self.events.extend(started)
             self.unreported = self.unreported + started
 
-    def _post_requests(self, new: Sequence[Request]) -> None:
-        """Step 2: the new requests, in scenario order, in one bulk call."""
-        if not new:
-            return
-        answers = self.api.add_requests(
-            [
-                {
-                    "client_request_id": str(int(r.id)),
-                    "origin": self.external[r.origin],
-                    "destination": self.external[r.destination],
-                    "time_s": r.time_s,
-                }
-                for r in new
-            ]
-        )
+    def _request_items(self, new: Sequence[Request]) -> list[dict[str, Any]]:
+        """Step 2: the new requests as the wire takes them, in scenario order."""
+        return [
+            {
+                "client_request_id": str(int(r.id)),
+                "origin": self.external[r.origin],
+                "destination": self.external[r.destination],
+                "time_s": r.time_s,
+            }
+            for r in new
+        ]
+
+    def _map_ids(self, new: Sequence[Request], answers: Sequence[Mapping[str, Any]]) -> None:
+        """Remember the dispatcher's id of each new request (they must grow in posting order)."""
         for r, answer in zip(new, answers, strict=True):
             sid = int(answer["id"])
             if sid <= self.last_sid:

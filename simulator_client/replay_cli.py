@@ -43,7 +43,7 @@ def add_replay_parser(sub: Any) -> None:
         "--sequential",
         action="store_true",
         help="send a batch's vehicle reports in a call of their own, then its requests, then the "
-        "clock (default: the reports ride on POST /clock; the result is the same)",
+        "clock (default: reports and requests ride on POST /clock; the result is the same)",
     )
     a = p.add_argument_group("labels")
     a.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")

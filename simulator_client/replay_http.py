@@ -122,6 +122,19 @@ class DispatcherClient:
         """POST `{field: items}` to a bulk endpoint; the `field[:-1]` of each result."""
         answer = self._call("POST", path, json={field: list(items)})
         results = answer.get("results") if isinstance(answer, dict) else None
+        return self._items(path, field, items, results, answer, ok=ok)
+
+    def _items(
+        self,
+        path: str,
+        field: str,
+        items: Sequence[Mapping[str, Any]],
+        results: Any,
+        answer: Any,
+        *,
+        ok: tuple[int, ...],
+    ) -> list[dict[str, Any]]:
+        """The `field[:-1]` of each per-item result; `DispatcherRejected` for the first refused."""
         if not isinstance(results, list) or len(results) != len(items):
             raise DispatcherFailed(
                 f"POST {self.base_url}{path}: expected {len(items)} results, got {answer!r:.200}"
@@ -142,17 +155,29 @@ class DispatcherClient:
         return self._call("POST", "/vehicles/events", json={"vehicles": list(vehicles)})
 
     def advance_clock(
-        self, now_s: float, *, vehicles: Sequence[Mapping[str, Any]] | None = None
+        self,
+        now_s: float,
+        *,
+        vehicles: Sequence[Mapping[str, Any]] | None = None,
+        requests: Sequence[Mapping[str, Any]] | None = None,
     ) -> dict[str, Any]:
-        """`POST /clock`: apply the `vehicles` reports (as `post_events` takes them), then run
-        the batches due up to `now_s`; their decisions and new plans."""
+        """`POST /clock`: store the new `requests` (as `add_requests` takes them) and apply the
+        `vehicles` reports (as `post_events` takes them), then run the batches due up to
+        `now_s`; their decisions and new plans. A refused request raises `DispatcherRejected`
+        (the step ran: the clock moved)."""
         body: dict[str, Any] = {"now_s": float(now_s)}
         if vehicles is not None:
             body["vehicles"] = list(vehicles)
+        if requests is not None:
+            body["requests"] = list(requests)
         answer = self._call("POST", "/clock", json=body, timeout_s=CLOCK_TIMEOUT_S)
         for key in ("batches", "schedules", "orders"):
             if key not in answer:
                 raise DispatcherFailed(f"POST {self.base_url}/clock: answer lacks {key!r}")
+        if requests is not None:
+            answer["requests"] = self._items(
+                "/clock", "requests", requests, answer.get("requests"), answer, ok=(200, 201)
+            )
         return answer  # type: ignore[no-any-return]
 
     # -- plumbing --------------------------------------------------------------------------------

@@ -56,6 +56,7 @@ def assigned_trip(api: httpx.Client) -> dict:
         ],
         "schedules": {},
         "orders": [],
+        "requests": None,
     }  # fmt: skip
     ok(api.post("/vehicles/0/events", json={"events": [position(100, 60.0)]}))
     return step(api, 60.0)

@@ -69,24 +69,34 @@ def test_a_malformed_bulk_body_creates_nothing(api: httpx.Client, store) -> None
     assert store.requests(RequestStatus.PENDING) == []
 
 
-def test_clock_with_reports_equals_events_then_clock(sc) -> None:
+def test_clock_with_reports_and_requests_equals_the_separate_calls(sc) -> None:
     answers = []
     for combined in (True, False):
         with sync_client(app_for(MemoryFleetStore(), sc)) as client:
             ok(client.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
-            ok(client.post("/requests/bulk", json={"requests": [trip()]}))
             step(client, 0.0)
             report = [{"vehicle_id": 0, "events": [position(102, 60.0)]}]
+            items = [trip(time_s=45.0), trip(client_request_id="x", origin=999)]
             if combined:
-                body = {"now_s": 60.0, "vehicles": report}
+                body = {"now_s": 60.0, "vehicles": report, "requests": items}
+                answer = ok(client.post("/clock", json=body))
+                posted = answer["requests"]
             else:
                 ok(client.post("/vehicles/events", json={"vehicles": report}))
-                body = {"now_s": 60.0}
-            answer = ok(client.post("/clock", json=body))
+                posted = ok(client.post("/requests/bulk", json={"requests": items}))["results"]
+                answer = ok(client.post("/clock", json={"now_s": 60.0}))
+                assert answer["requests"] is None
             vehicle = ok(client.get("/vehicles/0"))
-            answers.append((answer["batches"][0]["assigned"], answer["schedules"], vehicle))
+            request = ok(client.get("/requests/0"))
+            answers.append((answer["batches"], answer["schedules"], vehicle, request, posted))
+    for a in answers:
+        a[0][0]["duration_s"] = None  # timing only
     assert answers[0] == answers[1]
-    assert answers[0][0] == {"0": 0} and answers[0][2]["node"] == 102
+    batches, _, vehicle, request, posted = answers[0]
+    assert batches[0]["assigned"] == {"0": 0} and vehicle["node"] == 102
+    assert request["status"] == "assigned" and request["vehicle_id"] == 0
+    assert [p["status_code"] for p in posted] == [201, 422]
+    assert posted[1]["detail"].startswith("origin=999")
 
 
 def test_a_refused_report_on_the_clock_moves_nothing(api: httpx.Client, store) -> None:

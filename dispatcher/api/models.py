@@ -197,6 +197,9 @@ class ClockAdvance(_In):
     vehicles: list[FleetVehicleEvents] | None = None
     """The vehicles' reports of the step, as `POST /vehicles/events` takes them: applied (one
     atomic write) before the batches run."""
+    requests: Annotated[list[RequestCreate], Field(max_length=10_000)] | None = None
+    """New requests of the step, as `POST /requests/bulk` takes them: stored first (each item
+    answered in the answer's `requests`), so the batches plan them."""
 
 
 class ClockPublic(BaseModel):
@@ -233,6 +236,8 @@ class ClockAnswerPublic(BaseModel):
     """The new schedule of every vehicle whose schedule changed."""
     orders: list[OrderPublic]
     """Repositioning orders applied to vehicles still idle."""
+    requests: list[RequestItemAnswer] | None = None
+    """One answer per item of the body's `requests`, in order (null if it had none)."""
 
 
 class Health(BaseModel):

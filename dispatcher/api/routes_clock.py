@@ -7,6 +7,7 @@ from fastapi import APIRouter, Request, Response
 from dispatcher.api import metrics
 from dispatcher.api.deps import CoreDep, WireDep
 from dispatcher.api.models import ClockAdvance, ClockAnswerPublic, ClockPublic, Health
+from dispatcher.api.routes_requests import add_items
 from services.ids import VehicleId
 
 router = APIRouter(tags=["clock"])
@@ -19,16 +20,21 @@ def read_clock(core: CoreDep, wire: WireDep) -> ClockPublic:
 
 @router.post("/clock")
 def advance_clock(body: ClockAdvance, core: CoreDep, wire: WireDep) -> ClockAnswerPublic:
-    """Replay mode: apply the `vehicles` reports (if any), then run every batch due up to
-    `now_s` (waiting for the repositioner at a tick); their decisions, the new schedules and the
-    repositioning orders applied."""
+    """Replay mode: store the new `requests` and apply the `vehicles` reports (if any), then run
+    every batch due up to `now_s` (waiting for the repositioner at a tick); their decisions, the
+    new schedules, the repositioning orders applied and each request's answer."""
     reports = None
     if body.vehicles is not None:
         reports = [
             (VehicleId(v.vehicle_id), wire.events(v.events, f"vehicles[{i}]."))
             for i, v in enumerate(body.vehicles)
         ]
-    return wire.clock_answer(core.advance_clock(body.now_s, reports=reports))
+    # after the reports' own checks of form, before the batches (reports and requests touch
+    # different records; a report refused below leaves the requests stored: repeating is safe)
+    items = None if body.requests is None else add_items(body.requests, core, wire)
+    answer = wire.clock_answer(core.advance_clock(body.now_s, reports=reports))
+    answer.requests = items
+    return answer
 
 
 @router.get("/healthz")

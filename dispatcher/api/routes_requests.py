@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from fastapi import APIRouter, Response, status
 
 from dispatcher.api.convert import Wire
@@ -14,7 +16,7 @@ from dispatcher.api.models import (
     RequestsBulk,
     RequestsBulkAnswer,
 )
-from dispatcher.service import BadInput, Conflict
+from dispatcher.service import BadInput, Conflict, DispatcherCore
 from dispatcher.service.intake import NewRequest, Outcome
 from services.ids import RequestId
 
@@ -44,9 +46,16 @@ def create_request(
 @router.post("/bulk")
 def create_requests(body: RequestsBulk, core: CoreDep, wire: WireDep) -> RequestsBulkAnswer:
     """Many requests in one call, in order; each one answered as `POST /requests` would."""
+    return RequestsBulkAnswer(results=add_items(body.requests, core, wire))
+
+
+def add_items(
+    items: Sequence[RequestCreate], core: DispatcherCore, wire: Wire
+) -> list[RequestItemAnswer]:
+    """Store `items` in order (one store transaction); each answered as `POST /requests` would."""
     outcomes: list[Outcome | None] = []
-    items: list[NewRequest] = []
-    for item in body.requests:
+    new: list[NewRequest] = []
+    for item in items:
         try:
             origin = wire.node_in("origin", item.origin)
             destination = wire.node_in("destination", item.destination)
@@ -54,10 +63,9 @@ def create_requests(body: RequestsBulk, core: CoreDep, wire: WireDep) -> Request
             outcomes.append(exc)
             continue
         outcomes.append(None)
-        items.append(NewRequest(origin, destination, item.time_s, item.client_request_id))
-    stored = iter(core.add_requests(items))
-    results = [_item_answer(o if o is not None else next(stored), wire) for o in outcomes]
-    return RequestsBulkAnswer(results=results)
+        new.append(NewRequest(origin, destination, item.time_s, item.client_request_id))
+    stored = iter(core.add_requests(new))
+    return [_item_answer(o if o is not None else next(stored), wire) for o in outcomes]
 
 
 def _item_answer(outcome: Outcome, wire: Wire) -> RequestItemAnswer:
