@@ -36,6 +36,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dispatcher.types import AssignmentConfig  # noqa: E402
+from services.runtime import tune_gc  # noqa: E402
 from services.scenario_build import ScenarioConfig, build_scenario  # noqa: E402
 from simulator_client.choices import make_forecast_for, make_repositioner_for  # noqa: E402
 from simulator_client.embedded import run_embedded  # noqa: E402
@@ -123,6 +124,7 @@ def main() -> None:
     p.add_argument("--sequential", action="store_true", help="reports, requests in own calls")
     p.add_argument("--log-level", default="warning", help="dispatcher log level (warning)")
     args = p.parse_args()
+    tune_gc()  # as every `ridepool` command does (the services' too)
     start_s, end_s = parse_time_s(args.start), parse_time_s(args.end)
 
     scenario = build_scenario(ScenarioConfig(seed=args.seed))

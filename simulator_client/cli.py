@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from services.runtime import tune_gc
 from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig, build_scenario
 
 EPILOG = """examples:
@@ -148,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    tune_gc()  # every command: long runs of many short-lived objects (services/runtime.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
