@@ -1,6 +1,7 @@
 """The dispatcher service over a `FleetStore`: no FastAPI and no Redis here (see `core`).
 
 core            DispatcherCore: requests, vehicles, events, the clock (the public API)
+intake          new requests: checked one by one, stored in one transaction per call
 lockstep        the batch grid, one batch, one repositioning tick (wait, orders, ack)
 batch_writes    a BatchResult -> the store writes and the decisions answered (pure)
 vehicle_events  the world's reports -> the VehiclePlan kept per vehicle (pure)

@@ -3,9 +3,10 @@
 Glue: it validates, calls the algorithms, writes through the store's atomic commits and answers
 with domain records (dense node ids; `dispatcher.api` converts to and from the wire). The batch
 clock and the repositioning ticks are `dispatcher.service.lockstep`; the vehicle reports are
-`dispatcher.service.vehicle_events`. Every method is safe to call from several threads: the
-writes that read first (events, cancellations, batches) take one lock; `add_request` needs none
-(the store's `add_request` is atomic and idempotent on the client request id).
+`dispatcher.service.vehicle_events`; new requests are `dispatcher.service.intake`. Every method
+is safe to call from several threads: the writes that read first (events, cancellations,
+batches) take one lock; `add_requests` needs none (the store's `add_requests` is atomic and
+idempotent on the client request id).
 """
 
 from __future__ import annotations
