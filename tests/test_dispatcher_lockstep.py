@@ -27,7 +27,7 @@ from dispatcher.service import AckTimeout, DispatcherCore, PositionReport
 from dispatcher.types import AssignmentConfig
 from repositioner.simple import React
 from services.ids import NodeId, VehicleId
-from services.state.protocol import FleetStore
+from services.state.protocol import BackendError, FleetStore
 from services.state.records import RequestStatus
 from simulator_client.embedded import run_embedded
 from simulator_client.kpis import deterministic_kpis
@@ -251,3 +251,44 @@ def test_live_mode_follows_the_wall_clock(store: FleetStore) -> None:
     assert [b.batch_no for b in core.run_live().batches] == [1]
     with pytest.raises(ValueError, match="live mode"):
         core.advance_clock(120.0)
+
+
+class _AckOrdersFailsOnce:
+    """A store whose first `ack_orders` of tick 1 fails after its orders were applied."""
+
+    def __init__(self, store: FleetStore) -> None:
+        self._store, self.failed = store, False
+
+    def ack_orders(self, stream_id: str) -> None:
+        if stream_id == "1-1" and not self.failed:  # tick 1's
+            self.failed = True
+            raise BackendError("ack_orders: Redis failed: connection reset (injected)")
+        self._store.ack_orders(stream_id)
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._store, name)
+
+
+def test_a_tick_retried_after_a_lost_answer_answers_with_its_orders(store: FleetStore) -> None:
+    sc = _one_request_scenario()
+
+    def wait(tick: int, timeout_s: float) -> bool:
+        from repositioner.base import RepositionOrder
+
+        store.push_orders(tick, [RepositionOrder(VehicleId(2), NodeId(5))] if tick == 1 else [])
+        store.ack_tick("repositioner", tick)
+        return True
+
+    flaky = _AckOrdersFailsOnce(store)
+    core = DispatcherCore(
+        flaky, sc, assignment_config=AssignmentConfig(), start_s=0.0, end_s=600.0,
+        repositioning_interval_s=60.0, wait_for_ack=wait,
+    )  # fmt: skip
+    core.register_vehicle(VehicleId(2), NodeId(2), time_s=0.0)
+    core.advance_clock(0.0)
+    with pytest.raises(BackendError, match="injected"):
+        core.advance_clock(60.0)  # the orders were applied, then the ack failed
+    assert store.get_vehicle(VehicleId(2)).repositioning == (5, 60.0 + 300.0)
+    answer = core.advance_clock(60.0)  # the client retries the step
+    assert [(o.vehicle_id, o.target_node) for o in answer.orders] == [(2, 5)]
+    assert store.orders_cursor() == "1-1"

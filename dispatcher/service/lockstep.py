@@ -155,9 +155,7 @@ class Lockstep:
     def advance(self, now_s: float, *, fleet: Sequence[VehicleRecord] | None = None) -> ClockAnswer:
         """Run the batches due up to `now_s`; `fleet` (every vehicle as stored, in id order) is
         what the first of them plans on, instead of reading it again."""
-        current = self.start_s if self.clock_s is None else self.clock_s
-        if now_s < current:
-            raise BadInput(f"now_s={now_s!r}: before the clock {current!r} (it only goes on)")
+        self.check_forward(now_s)
         due = self.due(now_s)
         if not due and self._pending is None and not self._tick_unfinished():
             last = self._last_answer
@@ -177,6 +175,12 @@ class Lockstep:
         self._pending = None
         self._last_answer = acc.finish(now_s)
         return self._last_answer
+
+    def check_forward(self, now_s: float) -> None:
+        """`BadInput` if `now_s` is behind the clock (it only goes on)."""
+        current = self.start_s if self.clock_s is None else self.clock_s
+        if now_s < current:
+            raise BadInput(f"now_s={now_s!r}: before the clock {current!r} (it only goes on)")
 
     def run_live(self, now_s: float) -> ClockAnswer:
         """The batches due by `now_s`, then whatever orders the worker pushed (no waiting)."""
@@ -313,7 +317,11 @@ class Lockstep:
             time.sleep(ACK_POLL_S)
 
     def _apply_orders(self, orders: Sequence[OrderRecord], now_s: float) -> list[OrderRecord]:
-        """Send the vehicles still idle, as `World.start_repositioning`; the orders applied."""
+        """Send the vehicles still idle, as `World.start_repositioning`; the orders applied.
+
+        An order whose vehicle already has exactly that leg (the tick ran before, and its
+        answer was lost with the `ack_orders` that failed after) counts as applied again, so a
+        retried tick answers with its orders and the world still gets them."""
         if not orders:
             return []
         n = self.network.node_count
@@ -328,10 +336,14 @@ class Lockstep:
                     log.warning("order %s names an unknown vehicle or node: skipped", order)
                     continue
                 plan = rec.plan.at(now_s)
+                arrival_s = plan.time_s + self.timing.tt(plan.node, target)
+                leg = (NodeId(target), arrival_s)
+                if rec.id not in writes and rec.repositioning == leg and not plan.schedule:
+                    applied.append(OrderRecord(rec.id, NodeId(target)))  # applied before
+                    continue
                 if not rec.is_idle or target == plan.node:
                     continue  # as the world: idle vehicles only, and never to where they are
-                arrival_s = plan.time_s + self.timing.tt(plan.node, target)
-                writes[rec.id] = replace(rec, repositioning=(NodeId(target), arrival_s))
+                writes[rec.id] = replace(rec, repositioning=leg)
                 applied.append(OrderRecord(rec.id, NodeId(target)))
             try:
                 self.store.commit_updates(vehicles=list(writes.values()))
