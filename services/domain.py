@@ -83,7 +83,10 @@ Schedule = tuple[Stop, ...]
 
 @dataclass(frozen=True, slots=True)
 class VehiclePlan:
-    """What the planner knows of a vehicle: where and when it is free, who is on board."""
+    """What the planner knows of a vehicle: where and when it is free, who is on board.
+
+    Immutable by contract: the stores hand one object to every reader, so `ride_deadline_s` (a
+    dict) is copied before any change, never changed in place."""
 
     id: VehicleId
     node: NodeId

@@ -276,7 +276,7 @@ class _Replay:
     def _reports(self, events: Sequence[Event]) -> list[dict[str, Any]]:
         """Per vehicle: its pick-ups, drop-offs and repositioning ends, then its position.
 
-        Only vehicles with news: a position the dispatcher already has (see `_news`) is left
+        Only vehicles with news: a position the dispatcher already has (see `is_news`) is left
         out, and a vehicle with no events and no new position is not named.
         """
         per_vehicle: dict[int, list[dict[str, Any]]] = {}
@@ -290,22 +290,13 @@ class _Replay:
         for plan in self.world.plans():
             vid = int(plan.id)
             items = per_vehicle.get(vid, [])
-            if self._news(vid, int(plan.node), plan.time_s, now_s):
+            if is_news(self.reported[vid], int(plan.node), plan.time_s, now_s):
                 self.reported[vid] = (int(plan.node), plan.time_s)
                 node = self.external[plan.node]
                 items = [*items, {"kind": "position", "node": node, "time_s": plan.time_s}]
             if items:
                 out.append({"vehicle_id": vid, "events": items})
         return out
-
-    def _news(self, vid: int, node: int, time_s: float, now_s: float) -> bool:
-        """Is (node, time_s) news to the dispatcher? Not if it heard exactly that, nor if the
-        vehicle rests where it was heard of, free since then (it plans such a vehicle as free at
-        the batch time: `VehiclePlan.at`)."""
-        last_node, last_s = self.reported[vid]
-        if node != last_node:
-            return True
-        return not (time_s == last_s or (time_s == now_s and last_s <= now_s))
 
     def _report(self, e: PickedUp | DroppedOff | RepositioningEnded) -> dict[str, Any] | None:
         if isinstance(e, PickedUp):
@@ -406,6 +397,17 @@ class _Replay:
     def status(self, now_s: float) -> str:
         share = f"{100.0 * self.assigned / self.seen:.1f}%" if self.seen else "-"
         return f"{format_hhmm(now_s)} requests={self.seen} served={share}"
+
+
+def is_news(last: tuple[int, float], node: int, time_s: float, now_s: float) -> bool:
+    """Is the planning position (node, time_s) at `now_s` news to a dispatcher that last heard
+    `last` = (node, time)? Not if it heard exactly that, nor if the vehicle rests where it was
+    heard of, free since then: the dispatcher plans such a vehicle as free at the batch time
+    (`VehiclePlan.at`). A world never gives a planning time before now."""
+    last_node, last_s = last
+    if node != last_node:
+        return True
+    return not (time_s == last_s or (time_s == now_s and last_s <= now_s))
 
 
 def _t(event: Event) -> float:

@@ -11,7 +11,6 @@ from asgi_sync import sync_client
 from dispatch_calls import app_for, ok, position, refused, step, trip
 from dispatch_harness import tiny_scenario
 
-from services.ids import RequestId
 from services.state.memory import MemoryFleetStore
 from services.state.protocol import FleetStore
 from services.state.records import RequestStatus
@@ -99,11 +98,61 @@ def test_clock_with_reports_and_requests_equals_the_separate_calls(sc) -> None:
     assert posted[1]["detail"].startswith("origin=999")
 
 
-def test_a_refused_report_on_the_clock_moves_nothing(api: httpx.Client, store) -> None:
+@pytest.mark.parametrize(
+    ("vehicles", "status", "named"),
+    [
+        ([{"vehicle_id": 7, "events": [position(101, 60.0)]}], 422, "vehicle_id=7"),  # unknown
+        ([{"vehicle_id": 0, "events": [position(999, 60.0)]}], 422, "node=999"),  # malformed
+        (  # a pick-up of a request vehicle 0 was never given: the state contradicts it
+            [{"vehicle_id": 0, "events": [
+                {"kind": "picked_up", "request_id": 0, "time_s": 40.0, "departure_s": 70.0}
+            ]}],
+            409,
+            "request_id=0",
+        ),
+    ],
+)  # fmt: skip
+def test_a_refused_report_on_the_clock_stores_nothing_of_the_step(
+    api: httpx.Client, store, vehicles, status, named
+) -> None:
     ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
-    body = {"now_s": 60.0, "vehicles": [{"vehicle_id": 7, "events": [position(101, 60.0)]}]}
-    assert "vehicle_id=7" in refused(api.post("/clock", json=body), 422)
+    ok(api.post("/requests", json=trip(client_request_id="early", time_s=10.0)), 201)  # id 0
+    body = {"now_s": 60.0, "vehicles": vehicles, "requests": [trip(client_request_id="new")]}
+    assert named in refused(api.post("/clock", json=body), status)
     assert ok(api.get("/clock"))["batch_no"] is None
     assert store.get_vehicle(0).plan.node == 0
-    with pytest.raises(KeyError):
-        store.get_request(RequestId(0))
+    assert store.find_request("new") is None  # the step's request was not stored either
+    assert [r.client_request_id for r in store.requests(RequestStatus.PENDING)] == ["early"]
+
+
+def test_a_clock_going_back_or_in_live_mode_stores_nothing(sc, store) -> None:
+    with sync_client(app_for(store, sc)) as api:
+        step(api, 0.0)
+        step(api, 60.0)
+        body = {"now_s": 0.0, "requests": [trip(client_request_id="late", time_s=70.0)]}
+        assert "before the clock" in refused(api.post("/clock", json=body), 422)
+        assert store.find_request("late") is None
+    with sync_client(app_for(MemoryFleetStore(), sc, clock="live")) as live:
+        body = {"now_s": 60.0, "requests": [trip(client_request_id="live")]}
+        assert "live mode" in refused(live.post("/clock", json=body), 409)
+        assert live.get("/requests/0").status_code == 404
+
+
+def test_a_bulk_item_is_answered_as_if_posted_after_the_items_before_it(
+    api: httpx.Client, store
+) -> None:
+    step(api, 0.0)
+    step(api, 60.0)
+    items = [trip(client_request_id="a", time_s=70.0), trip(client_request_id="a", time_s=30.0)]
+    bulk = ok(api.post("/requests/bulk", json={"requests": items}))["results"]
+    # posted one by one: the second names a passed time, but its client id is the first's,
+    # whose time differs: a conflict (409), not a refused time (422)
+    assert [r["status_code"] for r in bulk] == [201, 409]
+    assert "client_request_id='a' was posted before" in bulk[1]["detail"]
+    single = api.post("/requests", json=items[1])
+    assert single.status_code == 409
+
+
+def test_a_client_id_may_not_take_the_automatic_prefix(api: httpx.Client, store) -> None:
+    assert "auto:" in refused(api.post("/requests", json=trip(client_request_id="auto:0")), 422)
+    assert store.requests(RequestStatus.PENDING) == []

@@ -639,7 +639,7 @@ def test_get_requests_fetches_only_the_requests_that_changed(
     client.forget()
     assert store.get_requests(ids[::-1]) == [*records[4:], assigned, *records[2::-1]]
     assert (client.round_trips, _fetched(client)) == (2, [[store.keys.request(3)]])
-    assert client.piped[0][0] is False  # no MULTI: see _requests_by_revision
+    assert client.piped[0][0] is False  # no MULTI: see RequestCache._fetch
     # a record this store wrote or set is cached too
     store.commit_updates(requests=[assign(0, 0)])
     done = store.set_request_status(to(3, S.CANCELLED, 130.0))

@@ -21,7 +21,7 @@ from services.state.memory import MemoryFleetStore
 from services.state.records import RequestStatus
 from simulator_client.embedded import run_embedded
 from simulator_client.kpis import deterministic_kpis
-from simulator_client.replay import run_replay
+from simulator_client.replay import is_news, run_replay
 from simulator_client.replay_http import (
     DispatcherClient,
     DispatcherRejected,
@@ -119,3 +119,89 @@ def test_a_4xx_answer_names_the_field_and_the_value():
         "POST http://d/requests answered 422: body.time_s: before the clock (input 3.0)"
     )
     assert info.value.status_code == 422 and info.value.detail == detail
+
+
+class CountingClient(DispatcherClient):
+    """Counts the position reports the replay sends."""
+
+    positions = 0
+
+    def advance_clock(self, now_s, *, vehicles=None, requests=None):  # type: ignore[no-untyped-def]
+        self.positions += sum(e["kind"] == "position" for v in vehicles or () for e in v["events"])
+        return super().advance_clock(now_s, vehicles=vehicles, requests=requests)
+
+
+def _planned(record: list, assign):  # type: ignore[no-untyped-def]
+    """An assign seam that records what each batch planned on (without request ids: the
+    dispatcher's differ from the scenario's)."""
+
+    def recording(inp, **kw):  # type: ignore[no-untyped-def]
+        record.append(
+            (inp.now_s, [
+                (p.id, p.node, p.time_s, len(p.onboard), sorted(p.ride_deadline_s.values()),
+                 [(s.node, s.kind) for s in p.schedule])
+                for p in sorted(inp.vehicles, key=lambda p: p.id)
+            ])
+        )  # fmt: skip
+        return assign(inp, **kw)
+
+    return recording
+
+
+def test_each_batch_plans_on_the_worlds_view_though_resting_vehicles_are_not_reported():
+    from dispatcher.batch import assign_batch
+
+    sc = tiny_scenario(20, random_trips(200, 20, seed=5, until_s=END_S), zones=3)
+    fleet = 8
+    embedded: list = []
+    run_embedded(
+        sc, fleet_size=fleet, repositioner=React(), forecast=None,
+        assignment_config=AssignmentConfig(), start_s=0.0, end_s=END_S, seed=SEED,
+        repositioning_interval_s=INTERVAL_S, progress=False,
+        assign=_planned(embedded, assign_batch),
+    )  # fmt: skip
+    replayed: list = []
+    store = MemoryFleetStore()
+    worker = RepositionerWorker(
+        store, sc, algorithm=React(), forecast=None, seed=SEED, start_s=0.0, end_s=END_S,
+        interval_s=INTERVAL_S,
+    )  # fmt: skip
+
+    def wait_for_ack(tick: int, timeout_s: float) -> bool:
+        worker.run_once()
+        acked = store.acked_tick("repositioner")
+        return acked is not None and acked >= tick
+
+    settings = DispatcherSettings(
+        start_s=0.0, end_s=END_S, repositioning_interval_s=INTERVAL_S, run="plans-test"
+    )
+    app = create_app(
+        settings, store=store, scenario=sc, wait_for_ack=wait_for_ack,
+        assign=_planned(replayed, assign_batch),
+    )  # fmt: skip
+    with CountingClient("http://dispatcher.test", transport=SyncASGITransport(app)) as api:
+        run_replay(
+            sc, api, fleet_size=fleet, start_s=0.0, end_s=END_S, seed=SEED,
+            repositioning_interval_s=INTERVAL_S, progress=False,
+        )  # fmt: skip
+    assert replayed == embedded and len(embedded) == END_S / 60 + 1  # every batch
+    # a vehicle at rest is not reported again (it is planned as free at t), so fewer positions
+    # than one per vehicle and batch went out
+    assert 0 < api.positions < 0.8 * fleet * len(embedded)
+
+
+@pytest.mark.parametrize(
+    ("last", "now", "expected", "why"),
+    [
+        ((4, 100.0), (4, 100.0), False, "heard exactly that"),
+        ((4, 100.0), (4, 160.0), False, "resting at node 4 since 100 s: planned as free at t"),
+        ((4, 160.0), (4, 160.0), False, "arrived at the batch time"),
+        ((4, 100.0), (5, 160.0), True, "another node"),
+        ((4, 100.0), (4, 190.0), True, "boarding at node 4 until 190 s: not free at t"),
+        ((4, 190.0), (4, 160.0), True, "was busy until 190 s, now free at t: earlier than heard"),
+        ((4, 200.0), (4, 230.0), True, "a later boarding end at the same node"),
+    ],
+)
+def test_a_position_is_news_unless_the_dispatcher_plans_it_the_same(last, now, expected, why):
+    node, time_s = now
+    assert is_news(last, node, time_s, 160.0) is expected, why

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Request, Response
 from dispatcher.api import metrics
 from dispatcher.api.deps import CoreDep, WireDep
 from dispatcher.api.models import ClockAdvance, ClockAnswerPublic, ClockPublic, Health
-from dispatcher.api.routes_requests import add_items
+from dispatcher.api.routes_requests import item_answers, parse_items
 from services.ids import VehicleId
 
 router = APIRouter(tags=["clock"])
@@ -20,20 +20,22 @@ def read_clock(core: CoreDep, wire: WireDep) -> ClockPublic:
 
 @router.post("/clock")
 def advance_clock(body: ClockAdvance, core: CoreDep, wire: WireDep) -> ClockAnswerPublic:
-    """Replay mode: store the new `requests` and apply the `vehicles` reports (if any), then run
+    """Replay mode: apply the `vehicles` reports and store the new `requests` (if any), then run
     every batch due up to `now_s` (waiting for the repositioner at a tick); their decisions, the
-    new schedules, the repositioning orders applied and each request's answer."""
+    new schedules, the repositioning orders applied and each request's answer. A refused call
+    (live mode, a clock going back, a refused report) stores nothing."""
     reports = None
     if body.vehicles is not None:
         reports = [
             (VehicleId(v.vehicle_id), wire.events(v.events, f"vehicles[{i}]."))
             for i, v in enumerate(body.vehicles)
         ]
-    # after the reports' own checks of form, before the batches (reports and requests touch
-    # different records; a report refused below leaves the requests stored: repeating is safe)
-    items = None if body.requests is None else add_items(body.requests, core, wire)
-    answer = wire.clock_answer(core.advance_clock(body.now_s, reports=reports))
-    answer.requests = items
+    items = None if body.requests is None else parse_items(body.requests, wire)
+    step, stored = core.step(
+        body.now_s, reports=reports, requests=[] if items is None else items.new
+    )
+    answer = wire.clock_answer(step)
+    answer.requests = None if items is None else item_answers(items, stored, wire)
     return answer
 
 

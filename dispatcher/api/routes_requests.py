@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from fastapi import APIRouter, Response, status
 
@@ -49,23 +50,43 @@ def create_requests(body: RequestsBulk, core: CoreDep, wire: WireDep) -> Request
     return RequestsBulkAnswer(results=add_items(body.requests, core, wire))
 
 
-def add_items(
-    items: Sequence[RequestCreate], core: DispatcherCore, wire: Wire
-) -> list[RequestItemAnswer]:
-    """Store `items` in order (one store transaction); each answered as `POST /requests` would."""
-    outcomes: list[Outcome | None] = []
+@dataclass(frozen=True, slots=True)
+class Items:
+    """Posted request items, their nodes converted: an error where one was refused."""
+
+    refused: list[Outcome | None]
+    """Per item: the error refusing it, or None (then it is in `new`)."""
+    new: list[NewRequest]
+
+
+def parse_items(items: Sequence[RequestCreate], wire: Wire) -> Items:
+    refused: list[Outcome | None] = []
     new: list[NewRequest] = []
     for item in items:
         try:
             origin = wire.node_in("origin", item.origin)
             destination = wire.node_in("destination", item.destination)
         except BadInput as exc:
-            outcomes.append(exc)
+            refused.append(exc)
             continue
-        outcomes.append(None)
+        refused.append(None)
         new.append(NewRequest(origin, destination, item.time_s, item.client_request_id))
-    stored = iter(core.add_requests(new))
-    return [_item_answer(o if o is not None else next(stored), wire) for o in outcomes]
+    return Items(refused, new)
+
+
+def item_answers(items: Items, stored: Sequence[Outcome], wire: Wire) -> list[RequestItemAnswer]:
+    """Each item's answer, as `POST /requests` would give it; `stored`: the outcomes of
+    `items.new`, in order."""
+    rest = iter(stored)
+    return [_item_answer(o if o is not None else next(rest), wire) for o in items.refused]
+
+
+def add_items(
+    items: Sequence[RequestCreate], core: DispatcherCore, wire: Wire
+) -> list[RequestItemAnswer]:
+    """Store `items` in order (one store transaction); each answered as `POST /requests` would."""
+    parsed = parse_items(items, wire)
+    return item_answers(parsed, core.add_requests(parsed.new), wire)
 
 
 def _item_answer(outcome: Outcome, wire: Wire) -> RequestItemAnswer:

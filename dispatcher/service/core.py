@@ -143,19 +143,37 @@ class DispatcherCore:
         """Replay mode: run every batch (and tick) due up to `now_s`: the `POST /clock` answer.
 
         `reports` (as `apply_events` takes them) are applied first, in their own atomic write;
-        the batch then plans on the fleet that write left, with no second read of it (its
-        commit still checks every vehicle's revision). A repeat of the last call gets its answer
-        again (the reports are safe to repeat). `AckTimeout` if the repositioner does
-        not acknowledge a tick in time: the next call waits again and answers for both calls.
+        the batch then plans on the fleet that write left (when it read the whole fleet: more
+        than one vehicle reported), not reading it again (its commit checks the revision of
+        every vehicle it writes). A repeat of the last call gets its answer again (the reports
+        are safe to repeat). `AckTimeout` if the repositioner does not acknowledge a tick in
+        time: the next call waits again and answers for both calls.
+        """
+        return self.step(now_s, reports=reports)[0]
+
+    def step(
+        self,
+        now_s: float,
+        *,
+        reports: Sequence[tuple[VehicleId, Sequence[VehicleEvent]]] | None = None,
+        requests: Sequence[NewRequest] = (),
+    ) -> tuple[ClockAnswer, list[Outcome]]:
+        """`advance_clock`, storing the step's new `requests` after the reports and before the
+        batches; with each request's outcome (as `add_requests` gives them).
+
+        Nothing is stored if the call is refused: live mode, `now_s` behind the clock, a
+        malformed or refused report (those are checked or applied first).
         """
         if self.clock_mode == "live":
             raise Conflict("now_s: the dispatcher runs in live mode; its clock is the wall clock")
         now = finite_s("now_s", now_s)
+        self.lockstep.check_forward(now)
         if reports is not None:
             self._check_reports(reports, self._labels(reports))
         with self._lock:
             fleet = None if reports is None else self._apply_events_locked(reports)[1]
-            return self.lockstep.advance(now, fleet=fleet)
+            outcomes = self.intake.add(requests) if requests else []
+            return self.lockstep.advance(now, fleet=fleet), outcomes
 
     def run_live(self) -> ClockAnswer:
         """Live mode: the batches due by the wall clock, then any orders the worker pushed."""

@@ -38,6 +38,10 @@ class NewRequest:
     client_request_id: str | None = None
 
 
+AUTO_PREFIX = "auto:"
+"""The client request id of a request posted without one is this + its id (so clients may not
+choose ids with this prefix: they could name another client's request)."""
+
 Outcome = tuple[RequestRecord, bool] | BadInput | Conflict
 """`(stored record, created?)`, or the error that refused the item."""
 
@@ -76,33 +80,41 @@ class Intake:
         """Each item's outcome, in order (see the module docstring)."""
         out: list[Outcome | None] = [None] * len(items)
         trips: list[_Trip] = []
+        refused: list[tuple[int, BadInput]] = []
         for i, item in enumerate(items):
             try:
                 trips.append(self._check(i, item))
             except BadInput as exc:
-                out[i] = self._known_or(exc, item)
+                refused.append((i, exc))
         ids = self.store.next_request_ids(len(trips)) if trips else []
         records = [
             RequestRecord.new(self._request(t, rid), client_request_id=_client_id(t, rid))
             for t, rid in zip(trips, ids, strict=True)
         ]
         stored = self.store.add_requests(records) if records else []
+        by_client: dict[str, RequestRecord] = {}
         for t, (record, created) in zip(trips, stored, strict=True):
+            by_client.setdefault(record.client_request_id, record)
             if created:
                 self.counters.request_entered(RequestStatus.PENDING)
                 out[t.index] = (record, True)
             else:
                 out[t.index] = _same_or_conflict(record, t.item)
+        for i, exc in refused:  # after the call's own requests, as if posted one by one
+            out[i] = self._known_or(exc, items[i], by_client)
         assert all(o is not None for o in out)
         return [o for o in out if o is not None]
 
-    def _known_or(self, exc: BadInput, item: NewRequest) -> Outcome:
+    def _known_or(
+        self, exc: BadInput, item: NewRequest, posted: dict[str, RequestRecord]
+    ) -> Outcome:
         """A refused item whose client id is known (say its time passed since it was first
-        posted) still gets its request; any other refused item gets `exc`."""
+        posted, or an earlier item of the call posted it) still gets its request; any other
+        refused item gets `exc`."""
         cid = item.client_request_id
         if cid is None or not _client_id_ok(cid):
             return exc
-        existing = self.store.find_request(cid)
+        existing = posted.get(cid) or self.store.find_request(cid)
         return exc if existing is None else _same_or_conflict(existing, item)
 
     def _check(self, index: int, item: NewRequest) -> _Trip:
@@ -110,7 +122,8 @@ class Intake:
         cid = item.client_request_id
         if cid is not None and not _client_id_ok(cid):
             raise BadInput(
-                f"client_request_id={cid!r}: must be 1-{rules.MAX_CLIENT_ID_CHARS} characters"
+                f"client_request_id={cid!r}: must be 1-{rules.MAX_CLIENT_ID_CHARS} characters, "
+                f"not starting with {AUTO_PREFIX!r}"
             )
         net = self.network
         o = check_node(net, "origin", item.origin)
@@ -165,11 +178,11 @@ def finite_s(name: str, value: float) -> float:
 
 
 def _client_id(trip: _Trip, request_id: RequestId) -> str:
-    return trip.item.client_request_id or f"auto:{request_id}"
+    return trip.item.client_request_id or f"{AUTO_PREFIX}{request_id}"
 
 
 def _client_id_ok(cid: str) -> bool:
-    return 0 < len(cid) <= rules.MAX_CLIENT_ID_CHARS
+    return 0 < len(cid) <= rules.MAX_CLIENT_ID_CHARS and not cid.startswith(AUTO_PREFIX)
 
 
 def _same_or_conflict(record: RequestRecord, item: NewRequest) -> Outcome:

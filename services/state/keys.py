@@ -15,7 +15,7 @@ refuses a ':' in the run name for that reason. Layout (`{p}` is the prefix):
     {p}:vehicle:{id}            string json (the VehicleRecord, with its revision)
     {p}:vehicles                zset   vehicle ids, score = id (id order)
     {p}:vehicle_revisions       hash   vehicle id -> its revision (written with the vehicle):
-                                       the one key a vehicle write WATCHes and checks, and
+                                       the key every vehicle write WATCHes and checks, and
                                        what vehicles() reads to fetch only changed records
     {p}:batch:{n}               string present once batch n is committed
     {p}:clock                   string simulation clock, float repr
