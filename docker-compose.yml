@@ -21,6 +21,8 @@ services:
   redis:
     image: redis:7-alpine
     command: ["redis-server", "--save", "", "--appendonly", "no"]
+    # keeps nothing on disk: after a restart, start a new run (another RIDEPOOL_RUN)
+    restart: unless-stopped
     healthcheck:
       test: ["CMD", "redis-cli", "ping"]
       interval: 2s

@@ -63,6 +63,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
+    _check_out(args.out)  # before the run: a run cannot be replayed into the same services again
     start_s, end_s = slice_s(args)
     uses_forecast = args.repositioning not in ("none", "react")
     try:
@@ -93,3 +94,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(format_kpi_table(result.kpis))  # noqa: T201
         sys.stderr.write(f"outputs in {args.out}\n")
     return 0
+
+
+def _check_out(out: Path) -> None:
+    """`--out` can take the outputs: a folder (made now if missing) that we may write in."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot make the folder ({exc.strerror})") from None
+    if not os.access(out, os.W_OK):
+        raise ValueError(f"--out {out}: the folder is not writable")

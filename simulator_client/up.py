@@ -52,6 +52,7 @@ def add_up_parser(sub: Any) -> None:
     g.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")
     g.add_argument(
         "--log-level",
+        choices=("critical", "error", "warning", "info", "debug", "trace"),
         default="info",
         help="dispatcher (uvicorn) log level; info logs every request (default info)",
     )
@@ -198,12 +199,27 @@ def redis_answers(url: str) -> bool:
 
 
 def http_ok(url: str) -> bool:
+    """Does `url` answer 200? Straight to it: an HTTP_PROXY of the environment is not used."""
     import httpx
 
     try:
-        return httpx.get(url, timeout=1.0).status_code == 200
+        return httpx.get(url, timeout=1.0, trust_env=False).status_code == 200
     except httpx.HTTPError:
         return False
+
+
+def port_free(host: str, port: int) -> bool:
+    """Can a server bind `host:port` (nobody else listens there)?"""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return False
+    return True
 
 
 def worker_alive(redis_url: str, run: str) -> bool:
@@ -231,6 +247,13 @@ def cmd_up(args: argparse.Namespace) -> int:
     from simulator_client.cli import _stderr
 
     slice_s(args)  # refuse a bad slice before starting anything
+    if not port_free(args.host, args.port):
+        # else the health check could pass on whoever listens there, not our dispatcher
+        _stderr(
+            f"ridepool: error: --host {args.host} --port {args.port}: the port is in use "
+            "(another dispatcher?); choose another --port"
+        )
+        return 1
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:

@@ -155,8 +155,22 @@ def test_settings_from_the_environment_and_the_command_line(monkeypatch) -> None
     with pytest.raises(ValueError, match="run='a:b': a run name may not contain ':'"):
         DispatcherSettings(run="a:b")
     bad = build_parser().parse_args(["dispatcher", "--start", "2h", "--end", "1h"])
-    with pytest.raises(ValueError, match="--end 1h must be after --start 2h"):
+    with pytest.raises(ValueError, match=r"slice end \(3600.0 s, --end .*after its start \(7200.0"):
         settings_from_args(bad)
+
+
+def test_the_dispatcher_falls_back_to_the_workers_variables(monkeypatch) -> None:
+    monkeypatch.setenv("RIDEPOOL_REDIS_URL", "redis://redis:6379/0")
+    monkeypatch.setenv("RIDEPOOL_RUN", "shared")
+    s = settings_from_args(build_parser().parse_args(["dispatcher"]))
+    assert (s.redis_url, s.run) == ("redis://redis:6379/0", "shared")  # as the worker reads
+    monkeypatch.setenv("RIDEPOOL_DISPATCHER_RUN", "own")  # its own variable wins
+    s = settings_from_args(build_parser().parse_args(["dispatcher"]))
+    assert s.run == "own"
+    s = settings_from_args(build_parser().parse_args(["dispatcher", "--run", "flag"]))
+    assert s.run == "flag"  # and the command line over both
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["dispatcher", "--log-level", "verbose"])
 
 
 @pytest.mark.anyio

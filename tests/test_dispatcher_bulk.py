@@ -151,6 +151,10 @@ def test_a_bulk_item_is_answered_as_if_posted_after_the_items_before_it(
     assert "client_request_id='a' was posted before" in bulk[1]["detail"]
     single = api.post("/requests", json=items[1])
     assert single.status_code == 409
+    # the other order: the refused item comes first, when its client id is still unknown
+    later = [trip(client_request_id="b", time_s=30.0), trip(client_request_id="b", time_s=70.0)]
+    bulk = ok(api.post("/requests/bulk", json={"requests": later}))["results"]
+    assert [r["status_code"] for r in bulk] == [422, 201]
 
 
 def test_a_client_id_may_not_take_the_automatic_prefix(api: httpx.Client, store) -> None:

@@ -72,3 +72,17 @@ def test_up_starts_redis_only_for_a_local_url(monkeypatch):
     assert redis_child("redis://redis.example:6379/0") is None
     monkeypatch.setattr("shutil.which", lambda name: None)
     assert redis_child("redis://localhost:6379/0") is None
+
+
+def test_up_refuses_a_port_in_use_before_starting_anything(capsys):
+    import socket
+
+    from simulator_client.cli import main
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        argv = ["up", "--port", str(port), "--redis-url", "redis://127.0.0.1:9/0", "--no-redis"]
+        assert main(argv) == 1
+    assert f"--port {port}: the port is in use" in capsys.readouterr().err

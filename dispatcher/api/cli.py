@@ -1,14 +1,21 @@
 """`ridepool dispatcher`: the dispatcher's REST API under uvicorn, on a Redis fleet store.
 
 Options given on the command line win; the others come from `RIDEPOOL_DISPATCHER_*` (see
-`DispatcherSettings`), then the defaults. The scenario options are `ridepool simulate`'s.
+`DispatcherSettings`), then, for the Redis URL and the run name, from `RIDEPOOL_REDIS_URL` and
+`RIDEPOOL_RUN` (what `ridepool repositioner` and `ridepool replay` read), then the defaults. The
+scenario options are `ridepool simulate`'s.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Any
 
+LOG_LEVELS = ("critical", "error", "warning", "info", "debug", "trace")
+"""uvicorn's log levels."""
+SHARED_ENV = {"redis_url": "RIDEPOOL_REDIS_URL", "run": "RIDEPOOL_RUN"}
+"""Settings the worker reads from these variables too: the dispatcher falls back to them."""
 _SCENARIO_DESTS = ("scenario", "demand", "seed")
 """Scenario options with a parser default; reset to None so the environment can give them."""
 
@@ -28,8 +35,18 @@ def add_dispatcher_parser(sub: Any) -> None:
     g = p.add_argument_group("dispatcher")
     g.add_argument("--host", default="127.0.0.1", help="bind address (127.0.0.1)")
     g.add_argument("--port", type=int, default=8000, help="port (8000)")
-    g.add_argument("--redis-url", default=None, help="Redis server (redis://127.0.0.1:6379/0)")
-    g.add_argument("--run", default=None, help="run name: keys under ridepool:<run> (default)")
+    g.add_argument(
+        "--redis-url",
+        default=None,
+        help="Redis server (default $RIDEPOOL_DISPATCHER_REDIS_URL, $RIDEPOOL_REDIS_URL or "
+        "redis://127.0.0.1:6379/0)",
+    )
+    g.add_argument(
+        "--run",
+        default=None,
+        help="run name: keys under ridepool:<run> (default $RIDEPOOL_DISPATCHER_RUN, "
+        "$RIDEPOOL_RUN or 'default')",
+    )
     g.add_argument("--start", default=None, help="slice start, e.g. 7h (default 0h)")
     g.add_argument("--end", default=None, help="slice end, e.g. 9h (24h; fleetpy-example 2h)")
     g.add_argument("--clock", choices=("replay", "live"), default=None, help="replay (default)")
@@ -49,7 +66,7 @@ def add_dispatcher_parser(sub: Any) -> None:
         default=None,
         help="how long POST /clock waits for the repositioner at a tick (120 s)",
     )
-    g.add_argument("--log-level", default="info", help="uvicorn log level (info)")
+    g.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="uvicorn's (info)")
     p.set_defaults(func=cmd_dispatcher)
 
 
@@ -77,9 +94,16 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "repositioning_interval_s": args.repositioning_interval_s,
         "ack_timeout_s": args.ack_timeout_s,
     }
+    for name, variable in SHARED_ENV.items():
+        own = f"RIDEPOOL_DISPATCHER_{name.upper()}"
+        if given[name] is None and own not in os.environ and variable in os.environ:
+            given[name] = os.environ[variable]
     settings = DispatcherSettings(**{k: v for k, v in given.items() if v is not None})
     if settings.slice_end_s <= settings.start_s:
-        raise ValueError(f"--end {args.end} must be after --start {args.start}")
+        raise ValueError(
+            f"the slice end ({settings.slice_end_s} s, --end or RIDEPOOL_DISPATCHER_END_S) must "
+            f"be after its start ({settings.start_s} s, --start or RIDEPOOL_DISPATCHER_START_S)"
+        )
     return settings
 
 

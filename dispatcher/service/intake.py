@@ -92,30 +92,38 @@ class Intake:
             for t, rid in zip(trips, ids, strict=True)
         ]
         stored = self.store.add_requests(records) if records else []
-        by_client: dict[str, RequestRecord] = {}
+        created_at: dict[str, tuple[int, RequestRecord]] = {}  # client id -> (item, record)
         for t, (record, created) in zip(trips, stored, strict=True):
-            by_client.setdefault(record.client_request_id, record)
             if created:
+                created_at[record.client_request_id] = (t.index, record)
                 self.counters.request_entered(RequestStatus.PENDING)
                 out[t.index] = (record, True)
             else:
                 out[t.index] = _same_or_conflict(record, t.item)
-        for i, exc in refused:  # after the call's own requests, as if posted one by one
-            out[i] = self._known_or(exc, items[i], by_client)
+        for i, error in refused:  # as if posted one by one: after the items before it
+            out[i] = self._known_or(error, items[i], i, created_at)
         assert all(o is not None for o in out)
         return [o for o in out if o is not None]
 
     def _known_or(
-        self, exc: BadInput, item: NewRequest, posted: dict[str, RequestRecord]
+        self,
+        error: BadInput,
+        item: NewRequest,
+        index: int,
+        created_at: dict[str, tuple[int, RequestRecord]],
     ) -> Outcome:
-        """A refused item whose client id is known (say its time passed since it was first
+        """A refused item whose client id is known (its time passed since it was first
         posted, or an earlier item of the call posted it) still gets its request; any other
-        refused item gets `exc`."""
+        refused item gets `error`. A request the call created after this item is unknown to
+        it, as it would be to a post of the item alone."""
         cid = item.client_request_id
         if cid is None or not _client_id_ok(cid):
-            return exc
-        existing = posted.get(cid) or self.store.find_request(cid)
-        return exc if existing is None else _same_or_conflict(existing, item)
+            return error
+        if cid in created_at:
+            first, record = created_at[cid]
+            return _same_or_conflict(record, item) if first < index else error
+        existing = self.store.find_request(cid)
+        return error if existing is None else _same_or_conflict(existing, item)
 
     def _check(self, index: int, item: NewRequest) -> _Trip:
         """The item checked (`BadInput` naming the field refused), still without an id."""
