@@ -8,19 +8,41 @@ same process. httpx errors are re-raised as ours, with the method, URL and the s
      +-- DispatcherUnreachable      no connection or no answer in time (cause: the httpx error)
      +-- DispatcherRejected         4xx: the dispatcher refused what we sent (status, detail)
      +-- DispatcherFailed           5xx, or an answer that is not the JSON we expect
+
+The calls that are safe to repeat are repeated with the same body while the failure is one a
+repeat can outlast, for up to `retry_for_s` in all (one line on stderr per retry):
+
+    POST /clock                     504 (the repositioner's ack timed out: at once, the server
+                                    waited), 503 (Redis) and no connection (a restart): backoff
+    POST /vehicles/bulk, /requests/bulk, /vehicles/events
+                                    503 and no connection, with backoff
+
+Backoff: 0.5 s, doubling, at most 10 s. A 4xx, a 500 and a malformed answer are raised at once.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
-from typing import Any
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, TypeVar
 
 import httpx
 
 DEFAULT_TIMEOUT_S = 30.0
 CLOCK_TIMEOUT_S = 600.0
 """`POST /clock` may wait for a repositioning tick (the sampling algorithm takes a while)."""
+DEFAULT_RETRY_FOR_S = 600.0
+"""How long a failing call that is safe to repeat is repeated, in all (0: never)."""
+RETRY_FIRST_WAIT_S = 0.5
+RETRY_MAX_WAIT_S = 10.0
+BUSY = 503
+"""Redis failed or the dispatcher is still starting: the same call may succeed in a while."""
+ACK_TIMEOUT = 504
+"""`POST /clock` waited for the repositioner in vain; the batch is committed, ask again."""
+
+T = TypeVar("T")
 
 
 class ReplayError(Exception):
@@ -39,11 +61,19 @@ class DispatcherRejected(ReplayError):
 
 
 class DispatcherFailed(ReplayError):
-    pass
+    def __init__(self, message: str, *, status_code: int | None = None) -> None:
+        super().__init__(message)
+        self.status_code = status_code
+        """The HTTP status of an unexpected answer; None for an answer that does not decode."""
 
 
 class DispatcherClient:
-    """Typed calls of the dispatcher API; every answer is checked and decoded."""
+    """Typed calls of the dispatcher API; every answer is checked and decoded.
+
+    `retry_for_s` bounds the repeats of a failing call that is safe to repeat (module
+    docstring; 0 disables them); `sleep`, `monotonic` and `say` (one line per retry, default
+    stderr) are the test seams of the waiting.
+    """
 
     def __init__(
         self,
@@ -51,8 +81,18 @@ class DispatcherClient:
         *,
         transport: httpx.BaseTransport | None = None,
         timeout_s: float = DEFAULT_TIMEOUT_S,
+        retry_for_s: float = DEFAULT_RETRY_FOR_S,
+        sleep: Callable[[float], None] = time.sleep,
+        monotonic: Callable[[], float] = time.monotonic,
+        say: Callable[[str], None] | None = None,
     ) -> None:
+        if not retry_for_s >= 0:
+            raise ValueError(f"retry_for_s={retry_for_s}: must be >= 0")
         self.base_url = base_url.rstrip("/")
+        self.retry_for_s = float(retry_for_s)
+        self._sleep = sleep
+        self._monotonic = monotonic
+        self._say = say or _stderr
         self._http = httpx.Client(
             base_url=self.base_url,
             transport=transport,
@@ -92,9 +132,10 @@ class DispatcherClient:
         """`POST /vehicles/bulk`: each item as `add_vehicle` takes it; the vehicle of each.
 
         A refused item raises `DispatcherRejected` (the first one's status and detail), after the
-        others were registered.
+        others were registered. A repeated call (after a 503 or a lost connection) may find the
+        vehicles its first attempt registered: their 409 says so.
         """
-        return self._bulk("/vehicles/bulk", "vehicles", items, ok=(201,))
+        return self._bulk("/vehicles/bulk", "vehicles", items, ok=(201,), repeat_conflicts=True)
 
     def add_request(
         self, *, client_request_id: str, origin: int, destination: int, time_s: float
@@ -117,12 +158,32 @@ class DispatcherClient:
         return self._bulk("/requests/bulk", "requests", items, ok=(200, 201))
 
     def _bulk(
-        self, path: str, field: str, items: Sequence[Mapping[str, Any]], *, ok: tuple[int, ...]
+        self,
+        path: str,
+        field: str,
+        items: Sequence[Mapping[str, Any]],
+        *,
+        ok: tuple[int, ...],
+        repeat_conflicts: bool = False,
     ) -> list[dict[str, Any]]:
-        """POST `{field: items}` to a bulk endpoint; the `field[:-1]` of each result."""
-        answer = self._call("POST", path, json={field: list(items)})
+        """POST `{field: items}` to a bulk endpoint; the `field[:-1]` of each result.
+
+        `repeat_conflicts`: the endpoint answers a repeated item 409, so a 409 after a repeated
+        call is named as possibly our own first attempt."""
+        body = {field: list(items)}
+        answer, attempts = self._retrying(lambda: self._call("POST", path, json=body))
         results = answer.get("results") if isinstance(answer, dict) else None
-        return self._items(path, field, items, results, answer, ok=ok)
+        try:
+            return self._items(path, field, items, results, answer, ok=ok)
+        except DispatcherRejected as exc:
+            if not (repeat_conflicts and attempts > 1 and exc.status_code == 409):
+                raise
+            raise DispatcherRejected(
+                f"{exc} (the call was made {attempts} times: an earlier attempt whose answer was "
+                "lost may have stored it; start again with another --run)",
+                status_code=exc.status_code,
+                detail=exc.detail,
+            ) from exc
 
     def _items(
         self,
@@ -151,8 +212,11 @@ class DispatcherClient:
         return [item[field[:-1]] for item in results]
 
     def post_events(self, vehicles: Sequence[Mapping[str, Any]]) -> Any:
-        """`POST /vehicles/events` with `{vehicles: [{vehicle_id, events}]}`: one call a batch."""
-        return self._call("POST", "/vehicles/events", json={"vehicles": list(vehicles)})
+        """`POST /vehicles/events` with `{vehicles: [{vehicle_id, events}]}`: one call a batch.
+
+        Repeated on a 503 or a lost connection: every report is safe to repeat."""
+        body = {"vehicles": list(vehicles)}
+        return self._retrying(lambda: self._call("POST", "/vehicles/events", json=body))[0]
 
     def advance_clock(
         self,
@@ -164,13 +228,20 @@ class DispatcherClient:
         """`POST /clock`: store the new `requests` (as `add_requests` takes them) and apply the
         `vehicles` reports (as `post_events` takes them), then run the batches due up to
         `now_s`; their decisions and new plans. A refused request raises `DispatcherRejected`
-        (the step ran: the clock moved)."""
+        (the step ran: the clock moved).
+
+        Repeated with the same body on a 504 (at once), a 503 or a lost connection: the
+        dispatcher answers a repeat of its last step with that step's answer, waits again for
+        a tick that timed out, and stores a repeated request once (its client request id)."""
         body: dict[str, Any] = {"now_s": float(now_s)}
         if vehicles is not None:
             body["vehicles"] = list(vehicles)
         if requests is not None:
             body["requests"] = list(requests)
-        answer = self._call("POST", "/clock", json=body, timeout_s=CLOCK_TIMEOUT_S)
+        answer, _ = self._retrying(
+            lambda: self._call("POST", "/clock", json=body, timeout_s=CLOCK_TIMEOUT_S),
+            on_ack_timeout=True,
+        )
         for key in ("batches", "schedules", "orders"):
             if key not in answer:
                 raise DispatcherFailed(f"POST {self.base_url}/clock: answer lacks {key!r}")
@@ -181,6 +252,30 @@ class DispatcherClient:
         return answer  # type: ignore[no-any-return]
 
     # -- plumbing --------------------------------------------------------------------------------
+
+    def _retrying(self, call: Callable[[], T], *, on_ack_timeout: bool = False) -> tuple[T, int]:
+        """`call()` and the number of attempts it took: repeated while it fails in a way a
+        repeat can outlast (`_retry_wait_s`), for up to `retry_for_s` in all. Past that, the
+        last error again, saying how long it was retried."""
+        started_s = self._monotonic()
+        backoff_s = RETRY_FIRST_WAIT_S
+        attempt = 1
+        while True:
+            try:
+                return call(), attempt
+            except (DispatcherFailed, DispatcherUnreachable) as exc:
+                wait_s = _retry_wait_s(exc, backoff_s, on_ack_timeout=on_ack_timeout)
+                if wait_s is None or self.retry_for_s <= 0:
+                    raise
+                elapsed_s = self._monotonic() - started_s
+                if elapsed_s >= self.retry_for_s:
+                    raise _gave_up(exc, attempt, elapsed_s, self.retry_for_s) from exc
+                wait_s = min(wait_s, self.retry_for_s - elapsed_s)
+                attempt += 1
+                self._say(_retry_line(exc, attempt, wait_s, self.retry_for_s))
+                if wait_s > 0:
+                    self._sleep(wait_s)
+                    backoff_s = min(2.0 * backoff_s, RETRY_MAX_WAIT_S)
 
     def _call(
         self,
@@ -209,13 +304,47 @@ class DispatcherClient:
                 f"{what} answered {code}: {_say(detail)}", status_code=code, detail=detail
             )
         if code not in expect:
-            raise DispatcherFailed(f"{what} answered {code}: {_say(_detail(response))}")
+            raise DispatcherFailed(
+                f"{what} answered {code}: {_say(_detail(response))}", status_code=code
+            )
         try:
             return response.json()
         except ValueError as exc:
             raise DispatcherFailed(
                 f"{what}: the answer is not JSON: {response.text[:200]!r}"
             ) from exc
+
+
+def _retry_wait_s(exc: ReplayError, backoff_s: float, *, on_ack_timeout: bool) -> float | None:
+    """Seconds to wait before repeating the call that raised `exc`; None: do not repeat it."""
+    if isinstance(exc, DispatcherUnreachable):
+        return backoff_s
+    code = getattr(exc, "status_code", None)
+    if code == ACK_TIMEOUT and on_ack_timeout:
+        return 0.0
+    return backoff_s if code == BUSY else None
+
+
+def _retry_line(exc: ReplayError, attempt: int, wait_s: float, retry_for_s: float) -> str:
+    """The stderr line of one retry: what failed, the attempt coming and when."""
+    when = "at once" if wait_s <= 0 else f"in {wait_s:.1f} s"
+    return f"ridepool: {exc}; attempt {attempt} {when} (retrying for up to {retry_for_s:g} s)"
+
+
+def _gave_up(exc: ReplayError, attempts: int, elapsed_s: float, retry_for_s: float) -> ReplayError:
+    """`exc` (same class and status) saying it was still failing after `attempts` attempts."""
+    note = (
+        f"{exc} (still failing after {attempts} attempts over {elapsed_s:.1f} s; "
+        f"retry_for_s={retry_for_s:g})"
+    )
+    if isinstance(exc, DispatcherFailed):
+        return DispatcherFailed(note, status_code=exc.status_code)
+    return type(exc)(note)
+
+
+def _stderr(message: str) -> None:
+    sys.stderr.write(message + "\n")
+    sys.stderr.flush()
 
 
 def _detail(response: httpx.Response) -> Any:
