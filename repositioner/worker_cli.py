@@ -17,6 +17,9 @@ from typing import Any
 DEFAULT_REDIS_URL = "redis://localhost:6379/0"
 REDIS_URL_ENV = "RIDEPOOL_REDIS_URL"
 RUN_ENV = "RIDEPOOL_RUN"
+REDIS_CONNECT_TIMEOUT_S = 5.0
+REDIS_TIMEOUT_S = 30.0
+"""As the dispatcher's (`dispatcher.api.app`): a store call with no answer fails, not hangs."""
 
 
 def add_store_options(p: argparse.ArgumentParser) -> None:
@@ -83,6 +86,12 @@ def add_repositioner_parser(sub: Any) -> None:
     add_store_options(p)
     add_repositioning_options(p)
     w = p.add_argument_group("worker")
+    w.add_argument(
+        "--repositioning-interval-s",
+        type=float,
+        default=900.0,
+        help="seconds between ticks, the dispatcher's --repositioning-interval-s (900)",
+    )
     w.add_argument("--poll-s", type=float, default=0.005, help="store polling period (0.005 s)")
     w.add_argument(
         "--heartbeat-ttl-s", type=float, default=10.0, help="heartbeat key lifetime (10 s)"
@@ -117,23 +126,83 @@ def check_health(redis_url: str, run: str) -> bool:
         client.close()
 
 
-def cmd_repositioner(args: argparse.Namespace) -> int:
+def worker_run_settings(args: argparse.Namespace, start_s: float, end_s: float) -> dict[str, str]:
+    """What the worker claims as the run's settings (`FleetStore.claim_run`): those that decide
+    its ticks and their orders."""
+    from services.state.run_settings import seconds
+
+    return {
+        "start_s": seconds(start_s),
+        "end_s": seconds(end_s),
+        "repositioning_interval_s": seconds(args.repositioning_interval_s),
+        "scenario": args.scenario,
+        "seed": str(args.seed),
+    }
+
+
+def connect(redis_url: str) -> Any:
+    """A Redis client of `redis_url` that answered PING (timeouts as the dispatcher's), or None
+    after one `ridepool: error:` line."""
     import redis
 
-    from repositioner.worker import RepositionerWorker, TickReport
-    from services.scenario_build import build_scenario
+    from simulator_client.cli import _stderr
+
+    client = redis.Redis.from_url(
+        redis_url,
+        socket_connect_timeout=REDIS_CONNECT_TIMEOUT_S,
+        socket_timeout=REDIS_TIMEOUT_S,
+        health_check_interval=30,
+    )
+    try:
+        client.ping()
+    except redis.RedisError as exc:
+        client.close()
+        _stderr(f"ridepool: error: --redis-url {redis_url}: Redis does not answer ({exc})")
+        return None
+    return client
+
+
+def cmd_repositioner(args: argparse.Namespace) -> int:
+    """Check the options, connect (PING), claim the run's settings (`RunMismatch`, one
+    `ridepool: error:` line, if the run has others), build the scenario, run the worker."""
     from services.state.keys import Keys
     from services.state.redis_store import RedisFleetStore
-    from simulator_client.choices import make_forecast_for, make_repositioner_for
-    from simulator_client.cli import _stderr, scenario_config
-    from simulator_client.timefmt import format_hhmm
+    from services.state.run_settings import claim_or_refuse
 
     if args.check_health:
         return 0 if check_health(args.redis_url, args.run) else 1
     start_s, end_s = slice_s(args)
     if not args.poll_s > 0:
         raise ValueError(f"--poll-s {args.poll_s} must be positive")
+    if not args.repositioning_interval_s > 0:
+        raise ValueError(
+            f"--repositioning-interval-s {args.repositioning_interval_s} must be positive"
+        )
     keys = Keys.for_run(args.run)
+    client = connect(args.redis_url)
+    if client is None:
+        return 1
+    try:
+        store = RedisFleetStore(client, prefix=keys.prefix)
+        # before the scenario is built: a worker of another slice is refused at once
+        mine = worker_run_settings(args, start_s, end_s)
+        claim_or_refuse(store, mine, who="this worker", run=args.run)
+        _run_worker(args, store, start_s, end_s, keys.prefix)
+    finally:
+        client.close()
+    return 0
+
+
+def _run_worker(
+    args: argparse.Namespace, store: Any, start_s: float, end_s: float, prefix: str
+) -> None:
+    """Build the scenario and the algorithm, then run the worker until a signal (or done)."""
+    from repositioner.worker import RepositionerWorker, TickReport
+    from services.scenario_build import build_scenario
+    from simulator_client.choices import make_forecast_for, make_repositioner_for
+    from simulator_client.cli import _stderr, scenario_config
+    from simulator_client.timefmt import format_hhmm
+
     scenario = build_scenario(scenario_config(args), progress=_stderr)
     algorithm = make_repositioner_for(args)
     forecast = make_forecast_for(args, scenario)
@@ -144,13 +213,6 @@ def cmd_repositioner(args: argparse.Namespace) -> int:
             f"{r.idle} idle vehicles in {r.step_s:.3f} s (snapshot {r.snapshot_s:.3f} s)"
         )
 
-    client = redis.Redis.from_url(args.redis_url, socket_connect_timeout=5.0)
-    try:
-        client.ping()
-    except redis.RedisError as exc:
-        client.close()
-        _stderr(f"ridepool: error: --redis-url {args.redis_url}: Redis does not answer ({exc})")
-        return 1
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -158,7 +220,6 @@ def cmd_repositioner(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        store = RedisFleetStore(client, prefix=keys.prefix)
         worker = RepositionerWorker(
             store,
             scenario,
@@ -167,18 +228,17 @@ def cmd_repositioner(args: argparse.Namespace) -> int:
             seed=args.seed,
             start_s=start_s,
             end_s=end_s,
+            interval_s=args.repositioning_interval_s,
             heartbeat_ttl_s=args.heartbeat_ttl_s,
             on_tick=report,
         )
         _stderr(
             f"repositioner: {args.repositioning} on {args.redis_url} run {args.run!r} "
-            f"({keys.prefix}), ticks {format_hhmm(start_s)}-{format_hhmm(end_s)}, "
-            f"next tick {worker.next_tick()}"
+            f"({prefix}), ticks {format_hhmm(start_s)}-{format_hhmm(end_s)} every "
+            f"{args.repositioning_interval_s:g} s, next tick {worker.next_tick()}"
         )
         worker.run_forever(args.poll_s, stop=stop, exit_when_done=args.exit_when_done)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-        client.close()
     _stderr("repositioner: stopped")
-    return 0

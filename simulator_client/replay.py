@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 from dispatcher.types import AssignmentConfig
 from services.domain import Request, Schedule, Stop, StopKind
 from services.ids import NodeId, RequestId, VehicleId
+from services.state.rules import settings_mismatch
 from simulator_client.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
 from simulator_client.events import (
     Assigned,
@@ -93,7 +94,7 @@ def run_replay(
         scenario.network, fleet_size=fleet_size, params=params, start_s=start_s, seed=seed
     )
     run = _Replay(scenario, world, api, combined=overlap)
-    run.check_fresh(start_s)
+    run.check_fresh(start_s, end_s, repositioning_interval_s)
     run.register_fleet()
     batches = math.ceil((end_s - start_s) / batch_s) + 1  # the last one collects up to end_s
     bar = _progress_bar(batches, progress)
@@ -178,7 +179,9 @@ class _Replay:
 
     # -- set-up ----------------------------------------------------------------------------------
 
-    def check_fresh(self, start_s: float) -> None:
+    def check_fresh(self, start_s: float, end_s: float, repositioning_interval_s: float) -> None:
+        """The dispatcher runs in replay mode, on this replay's slice and repositioning interval
+        (when its `GET /clock` says them), and has run no batch yet; else `ReplayError`."""
         clock = self.api.get_clock()
         mode, now_s = clock.get("mode"), clock.get("now_s")
         if mode is not None and mode != "replay":
@@ -186,11 +189,32 @@ class _Replay:
                 f"the dispatcher at {self.api.base_url} runs in {mode!r} mode; the replay needs "
                 "a dispatcher in replay mode"
             )
+        mine = {
+            "start_s": start_s,
+            "end_s": end_s,
+            "repositioning_interval_s": repositioning_interval_s,
+        }
+        self._check_same_run(clock, mine)
         if clock.get("batch_no") is not None or (now_s is not None and now_s > start_s):
             raise ReplayError(
                 f"the dispatcher at {self.api.base_url} has already run batches (clock "
                 f"{now_s}, batch_no {clock.get('batch_no')}): replay into a fresh run "
                 "(start the services with another --run)"
+            )
+
+    def _check_same_run(self, clock: Mapping[str, Any], mine: Mapping[str, float]) -> None:
+        """`ReplayError` naming each of `mine` that the dispatcher's clock answers otherwise."""
+        theirs = {k: repr(float(clock[k])) for k in mine if clock.get(k) is not None}
+        differ = settings_mismatch(
+            theirs,
+            {k: repr(float(v)) for k, v in mine.items()},
+            who="this replay",
+            theirs=f"the dispatcher at {self.api.base_url}",
+        )
+        if differ is not None:
+            raise ReplayError(
+                f"{differ}: replay with the dispatcher's --start, --end and "
+                "--repositioning-interval-s (or start the services with the replay's)"
             )
 
     def register_fleet(self) -> None:

@@ -205,6 +205,9 @@ def test_a_lockstep_step_assigns_and_returns_the_schedule(api: httpx.Client) -> 
         "mode": "replay",
         "batch_no": 1,
         "last_batch_s": 60.0,
+        "start_s": 0.0,
+        "end_s": END_S,
+        "repositioning_interval_s": 900.0,
     }
     assert step(api, 60.0) == answer  # a retried step: the same answer, nothing run twice
     after_end = step(api, END_S + 600.0)  # runs the batches up to the last (at end_s)

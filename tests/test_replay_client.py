@@ -91,9 +91,10 @@ def test_a_second_replay_into_the_same_run_is_refused(sc):
     store = MemoryFleetStore()
     api, _ = services(sc, store)
     with api:
-        run_replay(sc, api, fleet_size=FLEET, start_s=0.0, end_s=600.0, seed=SEED, progress=False)
+        same = {"start_s": 0.0, "end_s": END_S, "repositioning_interval_s": INTERVAL_S}
+        run_replay(sc, api, fleet_size=FLEET, seed=SEED, progress=False, **same)
         with pytest.raises(ReplayError, match="has already run batches .* another --run"):
-            run_replay(sc, api, fleet_size=FLEET, start_s=0.0, end_s=600.0, seed=SEED)
+            run_replay(sc, api, fleet_size=FLEET, seed=SEED, **same)
 
 
 def test_an_unreachable_dispatcher_is_named_with_its_url():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import pytest
@@ -21,6 +22,7 @@ from fleet_records import (
 from repositioner.base import RepositionOrder
 from services.domain import Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
+from services.state import rules
 from services.state.memory import MemoryFleetStore
 from services.state.protocol import (
     ClockError,
@@ -572,6 +574,52 @@ def test_orders_stream_refuses_old_ticks_and_unknown_ids(store: FleetStore) -> N
         store.read_orders("latest")
     assert store.orders_cursor() == "0-0"
     assert [b.tick for b in store.read_orders()] == [5]
+
+
+# -- the run's settings ----------------------------------------------------------------------------
+
+RUN = {"start_s": "21600.0", "end_s": "32400.0", "scenario": "chicago", "seed": "0"}
+
+
+def test_the_first_claim_sets_the_run_and_later_claims_get_it(case: StoreCase) -> None:
+    store = case.store
+    assert store.claim_run(RUN) == RUN
+    other = {"start_s": "0.0", "end_s": "32400.0", "repositioning_interval_s": "900.0"}
+    assert store.claim_run(other) == RUN  # unchanged: no key of `other` was added
+    assert case.reopen().claim_run({"seed": "1"}) == RUN
+    assert rules.settings_mismatch(RUN, other, who="this worker") == (
+        "start_s: this worker has 0.0, the run has 21600.0"
+    )
+    assert rules.settings_mismatch(RUN, RUN) is None
+
+
+def test_claims_at_once_all_get_one_claims_settings(case: StoreCase) -> None:
+    stores = [case.reopen() for _ in range(8)]
+    claims = [{**RUN, "seed": str(i)} for i in range(8)]
+    with ThreadPoolExecutor(len(stores)) as pool:
+        got = list(pool.map(lambda sc: sc[0].claim_run(sc[1]), zip(stores, claims, strict=True)))
+    assert got[0] in claims and all(g == got[0] for g in got)
+
+
+def test_a_claim_names_str_settings(store: FleetStore) -> None:
+    with pytest.raises(ValueError, match=r"settings=\{\}"):
+        store.claim_run({})
+    with pytest.raises(ValueError, match="setting 'start_s'=0.0: names and values must be str"):
+        store.claim_run({"start_s": 0.0})  # type: ignore[dict-item]
+    assert store.claim_run(RUN) == RUN  # a refused claim stored nothing
+
+
+def test_settings_mismatch_compares_the_keys_both_name() -> None:
+    stored = {"start_s": "21600.0", "end_s": "32400.0", "batch_interval_s": "60.0"}
+    mine = {"end_s": "36000.0", "start_s": "0.0", "seed": "3"}
+    assert rules.settings_mismatch(stored, mine, who="this worker") == (
+        "end_s: this worker has 36000.0, the run has 32400.0; "
+        "start_s: this worker has 0.0, the run has 21600.0"
+    )
+    assert rules.settings_mismatch(stored, mine, ["seed", "batch_interval_s"]) is None
+    assert rules.settings_mismatch(stored, mine, ["start_s"], theirs="the dispatcher") == (
+        "start_s: this process has 0.0, the dispatcher has 21600.0"
+    )
 
 
 # -- health --------------------------------------------------------------------------------------

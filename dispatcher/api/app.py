@@ -5,6 +5,11 @@ shutdown) and keeps the run's keys under `settings.key_prefix`; without a `scena
 the scenario of the settings (network tables come from the cache: about a second warm). Given
 both, the app is ready at once, also without its lifespan (as `httpx.ASGITransport` runs it).
 In live mode the lifespan runs a task that fires the batches on the wall clock.
+
+Before it serves, the app claims the run's settings in the store (`run_settings`: slice,
+intervals, scenario, seed; `services.state.run_settings`): a run whose stored settings differ
+(a worker started with another slice, an older dispatcher) is refused with `RunMismatch`, its
+message naming each setting and both values.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from dispatcher.api.convert import Wire
 from dispatcher.api.errors import install_error_handlers
 from dispatcher.api.settings import DispatcherSettings
 from dispatcher.service import DispatcherCore
+from services.state.run_settings import RunMismatch, claim_or_refuse, seconds
 
 if TYPE_CHECKING:
     from dispatcher.service import WaitForAck
@@ -47,7 +53,7 @@ def create_app(
     settings = settings or DispatcherSettings()
 
     def install(app: FastAPI, st: FleetStore, sc: Scenario) -> None:
-        app.state.core = DispatcherCore(
+        core = DispatcherCore(
             st,
             sc,
             assignment_config=settings.assignment_config(),
@@ -60,6 +66,8 @@ def create_app(
             wait_for_ack=wait_for_ack,
             assign=assign,
         )
+        claim_or_refuse(st, run_settings(settings, sc), who="this dispatcher", run=settings.run)
+        app.state.core = core
         app.state.wire = Wire(sc.network)
 
     @contextlib.asynccontextmanager
@@ -84,7 +92,13 @@ def create_app(
                 from services.scenario_build import build_scenario
 
                 sc = await asyncio.to_thread(build_scenario, settings.scenario_config())
-            await asyncio.to_thread(install, app, st, sc)
+            try:
+                await asyncio.to_thread(install, app, st, sc)
+            except RunMismatch as exc:
+                log.error("ridepool: error: %s", exc)  # one line, before uvicorn's traceback
+                if client is not None:
+                    client.close()
+                raise
         live = None
         if settings.clock == "live":
             live = asyncio.create_task(_live_loop(app.state.core), name="live-batches")
@@ -110,6 +124,18 @@ def create_app(
     for module in (routes_requests, routes_vehicles, routes_clock):
         app.include_router(module.router)
     return app
+
+
+def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, str]:
+    """What the dispatcher claims as the run's settings (`FleetStore.claim_run`)."""
+    return {
+        "start_s": seconds(settings.start_s),
+        "end_s": seconds(settings.slice_end_s),
+        "batch_interval_s": seconds(scenario.params.batch_interval_s),
+        "repositioning_interval_s": seconds(settings.repositioning_interval_s),
+        "scenario": settings.scenario,
+        "seed": str(settings.seed),
+    }
 
 
 async def _live_loop(core: DispatcherCore) -> None:

@@ -111,6 +111,9 @@ class Wire:
             mode=state.mode,
             batch_no=state.batch_no,
             last_batch_s=state.last_batch_s,
+            start_s=state.start_s,
+            end_s=state.end_s,
+            repositioning_interval_s=state.repositioning_interval_s,
         )
 
     def clock_answer(self, answer: ClockAnswer) -> m.ClockAnswerPublic:

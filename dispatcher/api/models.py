@@ -208,6 +208,11 @@ class ClockPublic(BaseModel):
     batch_no: int | None
     """The last batch committed (k of start + 60 k), null before the first."""
     last_batch_s: float | None
+    start_s: float
+    """The run's slice [start_s, end_s) and repositioning interval: a replay client checks
+    that they are its own."""
+    end_s: float
+    repositioning_interval_s: float
 
 
 class BatchPublic(BaseModel):

@@ -47,6 +47,10 @@ class ClockState:
     batch_no: int | None
     """The last batch committed (k of start_s + k * 60 s), None before the first."""
     last_batch_s: float | None
+    start_s: float = 0.0
+    """The run's slice: [start_s, end_s)."""
+    end_s: float = 0.0
+    repositioning_interval_s: float = 900.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,6 +93,7 @@ class DispatcherCore:
         self.store, self.scenario, self.params = store, scenario, scenario.params
         self.network = scenario.network
         self.start_s, self.end_s = float(start_s), float(end_s)
+        self.repositioning_interval_s = float(repositioning_interval_s)
         self.clock_mode: ClockMode = clock_mode
         self.counters = Counters()
         self.lockstep = Lockstep(
@@ -132,7 +137,15 @@ class DispatcherCore:
     def clock(self) -> ClockState:
         k = self.lockstep.last_batch
         last_s = None if k is None else self.lockstep.batch_time(k)
-        return ClockState(self.now_s(), self.clock_mode, k, last_s)
+        return ClockState(
+            self.now_s(),
+            self.clock_mode,
+            k,
+            last_s,
+            start_s=self.start_s,
+            end_s=self.end_s,
+            repositioning_interval_s=self.repositioning_interval_s,
+        )
 
     def advance_clock(
         self,

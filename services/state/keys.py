@@ -23,6 +23,8 @@ refuses a ':' in the run name for that reason. Layout (`{p}` is the prefix):
     {p}:orders                  stream orders per tick: entry id "{tick}-1", fields tick, orders
     {p}:orders:cursor           string the dispatcher's position in {p}:orders
     {p}:health:{process}        string heartbeat, SET with PX (expires by itself)
+    {p}:run                     hash   the run's settings (name -> str value), written once, whole,
+                                       by the first claim_run (WATCH, MULTI/EXEC), never changed
 """
 
 from __future__ import annotations
@@ -101,6 +103,10 @@ class Keys:
     @property
     def orders_cursor(self) -> str:
         return f"{self.prefix}:orders:cursor"
+
+    @property
+    def run(self) -> str:
+        return f"{self.prefix}:run"
 
     def health(self, process: str) -> str:
         return f"{self.prefix}:health:{process}"

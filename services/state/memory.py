@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
 from services.ids import RequestId, VehicleId
 from services.state import rules
@@ -42,6 +42,7 @@ class MemoryFleetStore:
         self._orders: list[OrderBatch] = []
         self._cursor = rules.START_CURSOR
         self._health: dict[str, float] = {}
+        self._run: dict[str, str] | None = None
 
     # -- requests --------------------------------------------------------------------------------
 
@@ -242,6 +243,15 @@ class MemoryFleetStore:
 
     def orders_cursor(self) -> str:
         return self._cursor
+
+    # -- the run's settings ----------------------------------------------------------------------
+
+    def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
+        mine = rules.check_run_settings(settings)
+        with self._lock:
+            if self._run is None:
+                self._run = mine
+            return dict(self._run)
 
     # -- health ----------------------------------------------------------------------------------
 

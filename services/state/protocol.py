@@ -34,7 +34,7 @@ Malformed arguments (a negative tick, an empty process name, a bad stream id) ra
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Protocol
 
 from services.ids import RequestId, VehicleId
@@ -282,6 +282,18 @@ class FleetStore(Protocol):
 
     def orders_cursor(self) -> str:
         """The persisted consumer position ("0-0" before the first `ack_orders`)."""
+        ...
+
+    # -- the run's settings ----------------------------------------------------------------------
+
+    def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
+        """The run's settings: `settings` if none were stored (they are now, atomically), else
+        the stored ones, unchanged (whatever `settings` holds).
+
+        Every process of a run claims the settings it runs with (slice, intervals, scenario,
+        seed) and compares the answer (`rules.settings_mismatch`): whichever starts first sets
+        them. `ValueError` for an empty mapping or a name or value that is not a str.
+        """
         ...
 
     # -- health ----------------------------------------------------------------------------------

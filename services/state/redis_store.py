@@ -23,7 +23,7 @@ errors are re-raised as `BackendError`.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Concatenate, ParamSpec, TypeVar
 
 import redis
@@ -385,6 +385,24 @@ class RedisFleetStore:
     def orders_cursor(self) -> str:
         value = self._r.get(self.keys.orders_cursor)
         return rules.START_CURSOR if value is None else text(value)
+
+    # -- the run's settings ----------------------------------------------------------------------
+
+    @_backend
+    def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
+        """WATCH the run's hash, read it, and write `settings` in the MULTI/EXEC only if it is
+        empty: of two claims at once one EXEC aborts, and that claim reads again and returns
+        the other's settings (a hash is written once, whole, never mixed)."""
+        mine = rules.check_run_settings(settings)
+        key = self.keys.run
+
+        def body(pipe: Pipeline) -> tuple[dict[str, str], Writer | None]:
+            stored = {text(k): text(v) for k, v in pipe.hgetall(key).items()}
+            if stored:
+                return stored, None
+            return mine, lambda p: p.hset(key, mapping=dict(mine))
+
+        return self._atomic("claim_run", [key], body)
 
     # -- health ----------------------------------------------------------------------------------
 

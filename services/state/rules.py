@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Container, Mapping, Sequence
+from collections.abc import Callable, Container, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 from services.ids import RequestId, VehicleId
@@ -302,3 +302,40 @@ def plan_batch(
         assert stored is not None
         changed.append((stored.status, current[rid]))
     return BatchPlan(new_vehicles, tuple(changed))
+
+
+def settings_mismatch(
+    stored: Mapping[str, str],
+    mine: Mapping[str, str],
+    keys: Iterable[str] | None = None,
+    *,
+    who: str = "this process",
+    theirs: str = "the run",
+) -> str | None:
+    """None if `mine` agrees with the run's `stored` settings, else what differs.
+
+    Only the keys both sides name are compared (of `keys`, default all of `mine`'s, in that
+    order); the message names each differing key with both values, e.g.
+    "start_s: this worker has 0.0, the run has 21600.0" (`who`, `theirs`), several joined by
+    "; ".
+    """
+    names = list(mine) if keys is None else list(keys)
+    differ = [
+        f"{name}: {who} has {mine[name]}, {theirs} has {stored[name]}"
+        for name in names
+        if name in stored and name in mine and stored[name] != mine[name]
+    ]
+    return "; ".join(differ) if differ else None
+
+
+def check_run_settings(settings: Mapping[str, str]) -> dict[str, str]:
+    """`claim_run`'s argument as stored: a non-empty mapping of non-empty str names to str."""
+    if not settings:
+        raise ValueError("claim_run: settings={}: name at least one setting")
+    for name, value in settings.items():
+        if not isinstance(name, str) or not name or not isinstance(value, str):
+            raise ValueError(
+                f"claim_run: setting {name!r}={value!r}: names and values must be str "
+                "(names not empty)"
+            )
+    return dict(settings)
