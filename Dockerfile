@@ -13,17 +13,22 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 
-# the code first (changes rarely invalidate the data layer below, and vice versa)
+# layers from the least to the most often changed: the dependencies (read from pyproject.toml,
+# so a code edit does not reinstall them), the scenario data, then the code itself
 COPY pyproject.toml README.md ./
+RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
+    && pip install -r /tmp/requirements.txt \
+    && mkdir -p /cache /runs
+# (root in the container: ./runs is a bind mount that a fixed uid may not be able to write)
+
+# the scenario data: installed packages find it through RIDEPOOL_DATA_DIR
+COPY data ./data
+
 COPY services ./services
 COPY dispatcher ./dispatcher
 COPY repositioner ./repositioner
 COPY simulator_client ./simulator_client
-# (root in the container: ./runs is a bind mount that a fixed uid may not be able to write)
-RUN pip install . && mkdir -p /cache /runs
-
-# the scenario data: installed packages find it through RIDEPOOL_DATA_DIR
-COPY data ./data
+RUN pip install --no-deps .
 
 VOLUME ["/cache", "/runs"]
 EXPOSE 8000
