@@ -6,9 +6,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from simulator_client.timefmt import parse_time_s
+
+if TYPE_CHECKING:
+    from simulator_client.kpis import RunResult
 
 REPOSITIONING = ("none", "react", "qt", "hor", "sampling")
 FORECASTS = ("perfect", "myopic", "historical")
@@ -86,7 +89,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     from simulator_client.cli import _stderr, scenario_config
     from simulator_client.embedded import run_embedded
-    from simulator_client.kpis import format_kpi_table, write_outputs
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
@@ -112,10 +114,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         repositioning_params=repositioning_params(args),
         forecast_name=args.forecast if forecast is not None else None,
     )
-    write_outputs(result, args.out)
-    if args.json:
+    return write_and_show(result, args.out, as_json=args.json)
+
+
+def write_and_show(result: RunResult, out: Path, *, as_json: bool) -> int:
+    """A run's outputs to `out`, its KPIs to stdout (JSON, or a table and where the files
+    went); the command's exit status."""
+    from simulator_client.kpis import format_kpi_table, write_outputs
+
+    write_outputs(result, out)
+    if as_json:
         print(json.dumps(result.kpis, sort_keys=True, indent=2))  # noqa: T201
     else:
         print(format_kpi_table(result.kpis))  # noqa: T201
-        sys.stderr.write(f"outputs in {args.out}\n")
+        sys.stderr.write(f"outputs in {out}\n")
     return 0

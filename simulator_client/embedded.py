@@ -111,12 +111,9 @@ def run_embedded(
         forecast_name=forecast_name,
         repositioning_interval_s=repositioning_interval_s,
     )
-    meta["unfinished_vehicles"] = world.busy_vehicles()
     return finish_run(
         run.events,
-        fleet_size=fleet_size,
-        capacity_seats=params.capacity_seats,
-        start_s=start_s,
+        world=world,
         final_s=now_s,
         scenario=scenario,
         assignment_step_s=run.assign_s,
@@ -128,29 +125,31 @@ def run_embedded(
 def finish_run(
     events: list[Event],
     *,
-    fleet_size: int,
-    capacity_seats: int,
-    start_s: float,
+    world: World,
     final_s: float,
     scenario: Scenario,
     assignment_step_s: list[float],
     repositioning_step_s: list[float],
     meta: Mapping[str, Any],
 ) -> RunResult:
-    """KPIs and tables of a finished event log (shared with the replay client)."""
+    """KPIs and tables of a finished event log of `world` (shared with the replay client);
+    `meta` gains the count of vehicles the drain left unfinished."""
     zoning = scenario.zoning
     return RunResult(
         events=events,
         kpis=compute_kpis(
             events,
-            fleet_size=fleet_size,
+            fleet_size=world.fleet_size,
             final_s=final_s,
             assignment_step_s=assignment_step_s,
             repositioning_step_s=repositioning_step_s,
-            meta=meta,
+            meta={**meta, "unfinished_vehicles": world.busy_vehicles()},
         ),
         fleet_states=fleet_state_table(
-            events, capacity_seats=capacity_seats, start_s=start_s, final_s=final_s
+            events,
+            capacity_seats=world.params.capacity_seats,
+            start_s=world.start_s,
+            final_s=final_s,
         ),
         zones=zone_table(
             events,

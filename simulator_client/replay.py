@@ -132,12 +132,9 @@ def run_replay(
         forecast_name=forecast_name,
         repositioning_interval_s=repositioning_interval_s,
     )
-    meta["unfinished_vehicles"] = world.busy_vehicles()
     return finish_run(
         run.events,
-        fleet_size=fleet_size,
-        capacity_seats=params.capacity_seats,
-        start_s=start_s,
+        world=world,
         final_s=now_s,
         scenario=scenario,
         assignment_step_s=run.assign_s,

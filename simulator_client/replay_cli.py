@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +55,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from services.scenario_build import build_scenario
     from simulator_client.choices import repositioning_params
     from simulator_client.cli import _stderr, scenario_config
-    from simulator_client.kpis import format_kpi_table, write_outputs
+    from simulator_client.cli_simulate import write_and_show
     from simulator_client.replay import run_replay
     from simulator_client.replay_http import DispatcherClient, ReplayError
 
@@ -87,13 +85,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     except ReplayError as exc:
         _stderr(f"ridepool: error: {exc}")
         return 1
-    write_outputs(result, args.out)
-    if args.json:
-        print(json.dumps(result.kpis, sort_keys=True, indent=2))  # noqa: T201
-    else:
-        print(format_kpi_table(result.kpis))  # noqa: T201
-        sys.stderr.write(f"outputs in {args.out}\n")
-    return 0
+    return write_and_show(result, args.out, as_json=args.json)
 
 
 def _check_out(out: Path) -> None:

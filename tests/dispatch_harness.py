@@ -245,8 +245,8 @@ def play(
         now_s += batch_s
         events.extend(world.advance(now_s))
     return finish_run(
-        events, fleet_size=fleet, capacity_seats=sc.params.capacity_seats, start_s=start_s,
-        final_s=now_s, scenario=sc, assignment_step_s=[], repositioning_step_s=[], meta={},
+        events, world=world, final_s=now_s, scenario=sc, assignment_step_s=[],
+        repositioning_step_s=[], meta={},
     )  # fmt: skip
 
 
