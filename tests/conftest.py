@@ -4,6 +4,9 @@ Redis: if `REDIS_URL` is set, the tests use that server (and delete only the key
 prefixes); otherwise they start `redis-server` on a free port in a temporary directory (no
 persistence) and kill it at the end. Without either, every Redis test fails with a message
 saying what to install; none is skipped. `-m "not redis"` runs the rest without a server.
+
+The Redis store tests (test_redis_store.py, test_redis_cache.py) share the clients and stores
+at the end: `hooked`, `mine`, `other`, `counted` (the clients themselves are in redis_helpers.py).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from pathlib import Path
 
 import pytest
 import redis
+from redis_helpers import Counted, CountingRedis, HookedRedis
 
 from services.state.keys import Keys
 from services.state.memory import MemoryFleetStore
@@ -181,3 +185,38 @@ def case(request: pytest.FixtureRequest) -> StoreCase:
 @pytest.fixture
 def store(case: StoreCase) -> FleetStore:
     return case.store
+
+
+# -- clients and stores of the Redis store tests (test_redis_store.py, test_redis_cache.py) --
+
+
+@pytest.fixture
+def hooked(redis_url: str) -> Iterator[HookedRedis]:
+    client = HookedRedis.from_url(redis_url)
+    assert isinstance(client, HookedRedis)
+    client.hooks = []
+    yield client
+    client.close()
+
+
+@pytest.fixture
+def mine(hooked: HookedRedis, prefix: str) -> RedisFleetStore:
+    """The store under test: a dispatcher whose transactions the hooks interrupt."""
+    return RedisFleetStore(hooked, prefix=prefix)
+
+
+@pytest.fixture
+def other(redis_client: redis.Redis, prefix: str) -> RedisFleetStore:
+    """Another process on the same run, with a client of its own."""
+    return RedisFleetStore(redis_client, prefix=prefix)
+
+
+@pytest.fixture
+def counted(redis_url: str, prefix: str) -> Iterator[Counted]:
+    """A store on a client that counts its round trips (the client closed after the test)."""
+    client = CountingRedis.from_url(redis_url)
+    assert isinstance(client, CountingRedis)
+    try:
+        yield client, RedisFleetStore(client, prefix=prefix)
+    finally:
+        client.close()
