@@ -44,7 +44,9 @@ class ScenarioConfig:
     graphml: Path | None = None
     """Chicago: an osmnx GraphML street graph to use instead of the TNTP network."""
     date: str | None = None
-    """Keep only trips starting on this date (YYYY-MM-DD); default: all."""
+    """Keep only trips starting on this date (YYYY-MM-DD); default: the file must hold one date."""
+    all_dates: bool = False
+    """Chicago: stack the trips of a file of several dates on one day (by time of day)."""
     subsample: float | None = None
     seed: int = 0
     time_factor: float | None = None
@@ -58,6 +60,8 @@ class ScenarioConfig:
             raise ValueError(f"demand {self.demand!r} is unknown; choose one of {FLEETPY_DEMANDS}")
         if self.time_factor is not None and not self.time_factor > 0:
             raise ValueError(f"time factor {self.time_factor} must be positive")
+        if self.date is not None and self.all_dates:
+            raise ValueError("--date and --all-dates exclude each other")
         if self.subsample is not None and not 0 < self.subsample <= 1:
             raise ValueError(f"subsample {self.subsample} must be in (0, 1]")
 
@@ -85,7 +89,12 @@ def _build_chicago(config: ScenarioConfig, say: Progress) -> Scenario:
     trips_path = Path(config.trips) if config.trips else chicago / DEFAULT_TRIPS
     say(f"loading trips {trips_path.name}")
     trips, report = load_trips(
-        trips_path, network, date=config.date, subsample=config.subsample, seed=config.seed
+        trips_path,
+        network,
+        date=config.date,
+        all_dates=config.all_dates,
+        subsample=config.subsample,
+        seed=config.seed,
     )
     factor = config.time_factor
     calibrated = factor is None
@@ -186,6 +195,7 @@ def _assemble(
         "seed": config.seed,
         "subsample": config.subsample,
         "date": config.date,
+        "all_dates": config.all_dates,
     }
     return Scenario(
         name=config.name,

@@ -4,7 +4,15 @@ The paper's rules (§5): drop trips starting or ending outside the city, with a 
 0.1–100 km, a duration outside 60 s–5 h or an average speed outside 5–130 km/h; an origin or
 destination is a random access node in the trip's census tract, else in its community area,
 else the access node nearest to the most specific polygon known; the request time is a random
-whole second of the reported 15-min start interval, counted from midnight of the trip's date.
+whole second of the reported 15-min start interval, counted from midnight of the trip's date
+(Chicago local time; see `services.trips_fields` for the timestamp forms read). A row with
+neither census tract nor community area is placed by its centroid coordinates, if it has them:
+in the tract and community area whose polygons hold that point.
+
+A file whose trips start on several dates is refused unless `date` picks one or `all_dates`
+stacks them on one day; a file of which no row is kept raises `NoTripsError` with the count per
+reason and a few of the dropped lines. Reading (plain, gzip, zip; fast for big files) is
+`services.trips_csv`; parsing `services.trips_fields`; counting `services.trips_report`.
 
 Every row read is either kept or counted under exactly one drop reason, checked in `REASONS`
 order. A malformed row never stops the load: it is counted, and the first few are kept as
@@ -16,31 +24,78 @@ row in file order, so a row's placement depends only on the seed and its positio
 
 from __future__ import annotations
 
-import csv
 import datetime as dt
 from dataclasses import dataclass
-from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from services.geo import Geography, PolygonNodes, default_geography, polygon_nodes
 from services.network.core import RoadNetwork
+from services.trips_csv import (
+    Check,
+    CsvColumns,
+    Names,
+    TripFileError,
+    normalize_column,
+    read_columns,
+    spellings,
+)
+from services.trips_fields import (
+    TIMESTAMP_FORMS,
+    locate_points,
+    parse_numbers,
+    parse_timestamps,
+)
+from services.trips_report import (
+    DropReport,
+    MalformedRow,
+    NoTripsError,
+    drop_report,
+    malformed_examples,
+    mark,
+    require_trips,
+)
 
-TIMESTAMP_FORMATS = ("%m/%d/%Y %I:%M:%S %p", "%Y-%m-%d %H:%M:%S")
-"""Data Portal CSV export (`05/16/2022 4:45:00 PM`) and the ISO form (`2019-10-05 07:45:00`)."""
+__all__ = [
+    "Check",
+    "CsvColumns",
+    "DropReport",
+    "MalformedRow",
+    "NoTripsError",
+    "TripFileError",
+    "TripTable",
+    "drop_report",
+    "load_trips",
+    "malformed_examples",
+    "mark",
+    "normalize_column",
+    "parse_numbers",
+    "parse_timestamps",
+    "place",
+    "read_columns",
+]
 
-PORTAL_COLUMNS = {
-    "start": "Trip Start Timestamp",
-    "seconds": "Trip Seconds",
-    "miles": "Trip Miles",
-    "pickup_tract": "Pickup Census Tract",
-    "dropoff_tract": "Dropoff Census Tract",
-    "pickup_area": "Pickup Community Area",
-    "dropoff_area": "Dropoff Community Area",
+ENDS = ("pickup", "dropoff")
+PORTAL_COLUMNS: dict[str, Names] = {
+    "start": ("Trip Start Timestamp",),
+    "seconds": ("Trip Seconds",),
+    "miles": ("Trip Miles",),
+    **{
+        f"{end}_{key}": (f"{end.title()} {name}",)
+        for end in ENDS
+        for key, name in (("tract", "Census Tract"), ("area", "Community Area"))
+    },
+    **{
+        f"{end}_{key}": (f"{end.title()} Centroid {name}", f"{end}_{name.lower()}")
+        for end in ENDS
+        for key, name in (("lat", "Latitude"), ("lon", "Longitude"))
+    },
 }
-"""Columns needed, in the TNC export's spelling; matched ignoring case, spaces and underscores."""
+"""Columns read, in the Data Portal CSV export's spelling (its API and BigQuery use snake_case,
+`trip_start_timestamp`; BigQuery says `pickup_latitude`); matched ignoring case, spaces, `_`.
+Each end needs its census tract, its community area or its centroid latitude and longitude."""
+PLACE_KEYS = tuple(k for k in PORTAL_COLUMNS if k.endswith(("_tract", "_area", "_lat", "_lon")))
 
 REASONS = (
     "malformed_fields",
@@ -49,6 +104,7 @@ REASONS = (
     "malformed_miles",
     "malformed_tract",
     "malformed_area",
+    "malformed_coordinates",
     "other_date",
     "outside_city",
     "distance",
@@ -65,10 +121,6 @@ M_PER_MILE = 1609.344
 
 
 _TABLE_FIELDS = ("time_s", "origin", "destination", "reported_s", "reported_m", "line")
-
-
-class TripFileError(ValueError):
-    """A trip file that cannot be read at all (no header, missing columns)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,138 +146,6 @@ class TripTable:
             np.array_equal(getattr(self, name), getattr(other, name), equal_nan=True)
             for name in _TABLE_FIELDS
         )
-
-
-@dataclass(frozen=True)
-class MalformedRow:
-    line: int
-    reason: str
-    message: str
-
-
-@dataclass(frozen=True)
-class DropReport:
-    """What happened to the rows of one file: `read == kept + sum(dropped.values())`."""
-
-    source: str
-    read: int
-    kept: int
-    dropped: dict[str, int]  # reason -> count, nonzero only, in check order
-    examples: tuple[MalformedRow, ...]  # the first malformed rows, in file order
-
-    @property
-    def malformed(self) -> int:
-        return sum(n for reason, n in self.dropped.items() if reason.startswith("malformed"))
-
-    def summary(self) -> str:
-        parts = ", ".join(f"{reason} {n}" for reason, n in self.dropped.items()) or "none"
-        return f"{self.source}: read {self.read}, kept {self.kept}, dropped: {parts}"
-
-
-Check = tuple[str, np.ndarray, str, np.ndarray]
-"""(reason, bad-row mask, message template with `{value}`, raw values) of one malformation."""
-
-
-@dataclass(frozen=True, eq=False)
-class CsvColumns:
-    """The wanted columns of a CSV file as arrays of str, one entry per non-blank record."""
-
-    header: dict[str, str]  # key -> the column's name as spelled in the file
-    values: dict[str, np.ndarray]  # key -> object array of str
-    line: np.ndarray  # int64 first line of each record
-    field_count: np.ndarray  # int64 fields of each record (values are "" where it is wrong)
-    width: int  # fields in the header
-
-    def check(self, reason: str, mask: np.ndarray, key: str, problem: str) -> Check:
-        """Rows where `mask` holds are malformed: "<column> '<value>' <problem>"."""
-        return (reason, mask, f"{self.header[key]} {{value}} {problem}", self.values[key])
-
-    def field_check(self) -> Check:
-        """Rows whose number of fields differs from the header's."""
-        template = f"the row has {{value}} fields, the header {self.width}"
-        return ("malformed_fields", self.field_count != self.width, template, self.field_count)
-
-
-def normalize_column(name: str) -> str:
-    return name.strip().lower().replace(" ", "").replace("_", "")
-
-
-def read_columns(path: Path, wanted: dict[str, str]) -> CsvColumns:
-    """Read the `wanted` columns (key -> column name) of a CSV file, tracking line numbers."""
-    path = Path(path)
-    with open(path, newline="", encoding="utf-8-sig", errors="replace") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if not header:
-            raise TripFileError(f"{path}: empty file, no header line")
-        index: dict[str, int] = {}
-        for i, name in enumerate(header):
-            index.setdefault(normalize_column(name), i)
-        missing = [name for name in wanted.values() if normalize_column(name) not in index]
-        if missing:
-            raise TripFileError(
-                f"{path}: missing column(s) {', '.join(map(repr, missing))}; "
-                f"the header has {', '.join(map(repr, header))}"
-            )
-        positions = [index[normalize_column(name)] for name in wanted.values()]
-        width = len(header)
-        blank = [""] * width
-        rows: list[list[str]] = []
-        lines: list[int] = []
-        counts: list[int] = []
-        start = reader.line_num + 1
-        try:
-            for row in reader:
-                if row:  # csv yields [] for a blank line; it is no record
-                    lines.append(start)
-                    counts.append(len(row))
-                    rows.append(row if len(row) == width else blank)
-                start = reader.line_num + 1
-        except csv.Error as exc:
-            raise TripFileError(f"{path}, line {start}: unreadable CSV ({exc})") from exc
-    getter = itemgetter(*positions) if len(positions) > 1 else lambda r: (r[positions[0]],)
-    picked = list(map(getter, rows))
-    table = np.array(picked, dtype=object).reshape(len(rows), len(positions))
-    return CsvColumns(
-        header={key: header[pos] for key, pos in zip(wanted, positions, strict=True)},
-        values={key: table[:, j] for j, key in enumerate(wanted)},
-        line=np.array(lines, dtype=np.int64),
-        field_count=np.array(counts, dtype=np.int64),
-        width=width,
-    )
-
-
-def _stripped(values: np.ndarray) -> pd.Series:
-    return pd.Series(values, dtype=object).astype(str).str.strip()
-
-
-def parse_numbers(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(float64 values, blank mask); NaN where blank or not a finite number."""
-    text = _stripped(values)
-    if text.str.contains(",", regex=False).any():  # thousands separators ("1,234")
-        text = text.str.replace(",", "", regex=False)
-    numbers = pd.to_numeric(text, errors="coerce").to_numpy(
-        dtype=np.float64, na_value=np.nan, copy=True
-    )
-    numbers[~np.isfinite(numbers)] = np.nan
-    return numbers, (text == "").to_numpy()
-
-
-def parse_timestamps(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(datetime64[D] date, float64 seconds of the day); NaT / NaN where no format matches."""
-    text = _stripped(values)
-    stamps = pd.Series(pd.NaT, index=text.index, dtype="datetime64[s]")
-    for fmt in TIMESTAMP_FORMATS:
-        todo = stamps.isna().to_numpy()
-        if not todo.any():
-            break
-        parsed = pd.to_datetime(text[todo], format=fmt, errors="coerce")
-        stamps[todo] = parsed.astype("datetime64[s]")
-    seconds = stamps.to_numpy(dtype="datetime64[s]")
-    day = seconds.astype("datetime64[D]")
-    of_day = (seconds - day).astype("timedelta64[s]").astype(np.float64)
-    of_day[np.isnat(seconds)] = np.nan
-    return day, of_day
 
 
 def _integral(numbers: np.ndarray) -> np.ndarray:
@@ -277,39 +197,16 @@ def _day(value: dt.date | str) -> np.datetime64:
     return np.datetime64(value, "D")
 
 
-def drop_report(
-    source: str,
-    reasons: tuple[str, ...],
-    code: np.ndarray,
-    examples: list[MalformedRow],
-) -> DropReport:
-    """Report for per-row codes: 0 kept, k > 0 dropped for `reasons[k - 1]`."""
-    counts = np.bincount(code, minlength=len(reasons) + 1)
-    return DropReport(
-        source=source,
-        read=int(code.shape[0]),
-        kept=int(counts[0]),
-        dropped={r: int(counts[k + 1]) for k, r in enumerate(reasons) if counts[k + 1]},
-        examples=tuple(examples),
-    )
+@dataclass(frozen=True, eq=False)
+class _Rows:
+    """The parsed columns of a Data Portal file, one entry per record."""
 
-
-def mark(code: np.ndarray, mask: np.ndarray, reason: str, reasons: tuple[str, ...]) -> None:
-    """Give rows not yet dropped the drop reason `reason` where `mask` holds."""
-    code[(code == 0) & mask] = reasons.index(reason) + 1
-
-
-def malformed_examples(checks: list[Check], line: np.ndarray, limit: int) -> list[MalformedRow]:
-    """The first `limit` rows failing a check, in file order, each with its first failure."""
-    bad = np.zeros(line.shape, dtype=bool)
-    for _, mask, _, _ in checks:
-        bad |= mask
-    examples = []
-    for i in np.flatnonzero(bad)[:limit]:
-        reason, _, template, raw = next(c for c in checks if c[1][i])
-        value = raw[i].item() if isinstance(raw[i], np.generic) else raw[i]
-        examples.append(MalformedRow(int(line[i]), reason, template.format(value=repr(value))))
-    return examples
+    day: np.ndarray  # datetime64[D]
+    of_day_s: np.ndarray  # float64, NaN if unparseable
+    seconds: np.ndarray
+    miles: np.ndarray
+    ends: dict[str, tuple[np.ndarray, np.ndarray]]  # end -> (tract index, area index), -1 none
+    checks: list[Check]
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,41 +221,87 @@ class _Rows:
     checks: list[Check]
 
 
+def _require_places(path: Path, data: CsvColumns) -> None:
+    """Each end needs a tract, an area or both centroid coordinates."""
+    missing = []
+    for end in ENDS:
+        has = {key: f"{end}_{key}" in data.header for key in ("tract", "area", "lat", "lon")}
+        if not (has["tract"] or has["area"] or (has["lat"] and has["lon"])):
+            names = [spellings(PORTAL_COLUMNS[f"{end}_{key}"]) for key in ("tract", "area")]
+            lat, lon = (spellings(PORTAL_COLUMNS[f"{end}_{k}"]) for k in ("lat", "lon"))
+            missing.append(f"{' or '.join(names)} or {lat} with {lon}")
+    if missing:
+        raise TripFileError(f"{path}: missing column(s) {'; '.join(missing)}")
+
+
+def _numbers(data: CsvColumns, key: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Parsed column `key`; an absent column reads as blank."""
+    if key not in data.values:
+        return np.full(n, np.nan), np.ones(n, dtype=bool)
+    return parse_numbers(data.values[key])
+
+
+def _parse_end(
+    data: CsvColumns, geo: Geography, end: str, checks: list[Check]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(tract index, area index) of one end, -1 where unknown; appends its checks."""
+    n = len(data.line)
+    tract_num, tract_blank = _numbers(data, f"{end}_tract", n)
+    area_num, area_blank = _numbers(data, f"{end}_area", n)
+    # A well-formed tract number that is not a Chicago tract (a suburb) locates nothing:
+    # without a community area too, that end is outside the city.
+    tract = geo.tracts.index_of(_as_int(tract_num))
+    area = geo.areas.index_of(_as_int(area_num))
+    if f"{end}_tract" in data.values:
+        bad = ~tract_blank & ~_integral(tract_num)
+        problem = "is not a census tract number"
+        checks.append(data.check("malformed_tract", bad, f"{end}_tract", problem))
+    if f"{end}_area" in data.values:
+        bad = ~area_blank & (area < 0)
+        problem = "is not a community area number"
+        checks.append(data.check("malformed_area", bad, f"{end}_area", problem))
+    tract_area = geo.areas.index_of(geo.tract_area[np.where(tract >= 0, tract, 0)])
+    area = np.where((area < 0) & (tract >= 0), tract_area, area)
+    if f"{end}_lat" in data.values and f"{end}_lon" in data.values:
+        # Only rows without tract and area need their coordinates (others are not checked).
+        need = tract_blank & area_blank
+        lat, lat_blank = parse_numbers(data.values[f"{end}_lat"])
+        lon, lon_blank = parse_numbers(data.values[f"{end}_lon"])
+        for key, value, blank in ((f"{end}_lat", lat, lat_blank), (f"{end}_lon", lon, lon_blank)):
+            bad = need & ~blank & np.isnan(value)
+            checks.append(data.check("malformed_coordinates", bad, key, "is not a number"))
+        use = need & np.isfinite(lat) & np.isfinite(lon)
+        if use.any():
+            at_tract, at_area = locate_points(geo, lon[use], lat[use])
+            tract[use], area[use] = at_tract, at_area
+    return tract, area
+
+
 def _parse_rows(data: CsvColumns, geo: Geography) -> _Rows:
     col = data.values
     day, of_day_s = parse_timestamps(col["start"])
     seconds, _ = parse_numbers(col["seconds"])
     miles, _ = parse_numbers(col["miles"])
-    formats = " nor ".join(map(repr, TIMESTAMP_FORMATS))
     checks = [
         data.field_check(),
-        data.check("malformed_time", np.isnan(of_day_s), "start", f"matches neither {formats}"),
+        data.check("malformed_time", np.isnan(of_day_s), "start", f"is not {TIMESTAMP_FORMS}"),
         data.check("malformed_seconds", np.isnan(seconds), "seconds", "is not a number"),
         data.check("malformed_miles", np.isnan(miles), "miles", "is not a number"),
     ]
-    ends = {}
-    for end in ("pickup", "dropoff"):
-        tract_num, tract_blank = parse_numbers(col[f"{end}_tract"])
-        area_num, area_blank = parse_numbers(col[f"{end}_area"])
-        # A well-formed tract number that is not a Chicago tract (a suburb) locates nothing:
-        # without a community area too, that end is outside the city.
-        tract = geo.tracts.index_of(_as_int(tract_num))
-        area = geo.areas.index_of(_as_int(area_num))
-        bad_tract = ~tract_blank & ~_integral(tract_num)
-        checks.append(
-            data.check("malformed_tract", bad_tract, f"{end}_tract", "is not a census tract number")
-        )
-        checks.append(
-            data.check(
-                "malformed_area",
-                ~area_blank & (area < 0),
-                f"{end}_area",
-                "is not a community area number",
-            )
-        )
-        tract_area = geo.areas.index_of(geo.tract_area[np.where(tract >= 0, tract, 0)])
-        ends[end] = (tract, np.where((area < 0) & (tract >= 0), tract_area, area))
+    ends = {end: _parse_end(data, geo, end, checks) for end in ENDS}
     return _Rows(day, of_day_s, seconds, miles, ends, checks)
+
+
+def _check_dates(path: Path, rows: _Rows, code: np.ndarray) -> None:
+    """Refuse trips on several dates (the caller passed neither a date nor all_dates)."""
+    days, counts = np.unique(rows.day[(code == 0) & ~np.isnat(rows.day)], return_counts=True)
+    if len(days) > 1:
+        listed = ", ".join(f"{d} ({n})" for d, n in zip(days[:10], counts[:10], strict=True))
+        more = f" and {len(days) - 10} more" if len(days) > 10 else ""
+        raise TripFileError(
+            f"{path}: the trips start on {len(days)} dates: {listed}{more}; pick one with "
+            "--date YYYY-MM-DD, or stack them on one day with --all-dates"
+        )
 
 
 def _filter(rows: _Rows, code: np.ndarray, date: dt.date | str | None) -> None:
@@ -384,15 +327,21 @@ def load_trips(
     *,
     geography: Geography | None = None,
     date: dt.date | str | None = None,
+    all_dates: bool = False,
     subsample: float | None = None,
     seed: int = 0,
     max_examples: int = 20,
 ) -> tuple[TripTable, DropReport]:
-    """Load, filter and place the trips of a Data Portal taxi or TNC export."""
+    """Load, filter and place the trips of a Data Portal taxi or TNC export (or its API's)."""
     if subsample is not None and not 0.0 < subsample <= 1.0:
         raise ValueError(f"subsample {subsample!r} is not a fraction in (0, 1]")
+    if date is not None and all_dates:
+        raise ValueError("date and all_dates exclude each other: pick one date, or stack all")
+    day = _day(date) if date is not None else None
     geo = default_geography() if geography is None else geography
-    data = read_columns(path, PORTAL_COLUMNS)
+    path = Path(path)
+    data = read_columns(path, PORTAL_COLUMNS, optional=frozenset(PLACE_KEYS))
+    _require_places(path, data)
     n = len(data.line)
     rng_time, rng_origin, rng_dest, rng_sub = (
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)
@@ -402,7 +351,9 @@ def load_trips(
 
     rows = _parse_rows(data, geo)
     code = np.zeros(n, dtype=np.int64)
-    _filter(rows, code, date)
+    _filter(rows, code, day)
+    if day is None and not all_dates:
+        _check_dates(path, rows, code)
     in_tract = polygon_nodes(geo.tracts, network.lon, network.lat, network.access)
     in_area = polygon_nodes(geo.areas, network.lon, network.lat, network.access)
     if in_area.nodes.size == 0:
@@ -429,4 +380,12 @@ def load_trips(
         line=data.line[rows_out],
     )
     examples = malformed_examples(rows.checks, data.line, max_examples)
-    return table, drop_report(str(path), REASONS, code, examples)
+    report = drop_report(str(path), REASONS, code, examples)
+    hint = f"Dates in the file: {_date_counts(rows)}" if "other_date" in report.dropped else ""
+    require_trips(path, report, code, data.line, REASONS, hint=hint)
+    return table, report
+
+
+def _date_counts(rows: _Rows) -> str:
+    days, counts = np.unique(rows.day[~np.isnat(rows.day)], return_counts=True)
+    return ", ".join(f"{d} ({n})" for d, n in zip(days[:10], counts[:10], strict=True))

@@ -51,7 +51,17 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         default="example_400",
         help="fleetpy-example: which demand file (default example_400)",
     )
-    g.add_argument("--date", default=None, help="keep only trips starting on this date YYYY-MM-DD")
+    dates = g.add_mutually_exclusive_group()
+    dates.add_argument(
+        "--date",
+        default=None,
+        help="keep only trips starting on this date YYYY-MM-DD (default: the file must hold one)",
+    )
+    dates.add_argument(
+        "--all-dates",
+        action="store_true",
+        help="a trips file of several dates: stack them all on one day (by time of day)",
+    )
     g.add_argument(
         "--subsample",
         type=float,
@@ -76,6 +86,7 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
         graphml=args.graphml,
         demand=args.demand,
         date=args.date,
+        all_dates=getattr(args, "all_dates", False),
         subsample=args.subsample,
         seed=args.seed,
         time_factor=args.time_factor,

@@ -87,6 +87,8 @@ def scenario_argv(args: argparse.Namespace) -> list[str]:
     ):
         if value is not None:
             out += [flag, str(value)]
+    if getattr(args, "all_dates", False):
+        out.append("--all-dates")
     if args.scenario == "fleetpy-example":
         out += ["--demand", args.demand]
     return out

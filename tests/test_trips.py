@@ -25,7 +25,7 @@ import shapely
 from services.calibration import calibration_factor
 from services.geo import Geography, PolygonLayer, default_geography, inside_city, polygon_nodes
 from services.network.core import RoadNetwork
-from services.trips import TripFileError, TripTable, load_trips
+from services.trips import NoTripsError, TripFileError, TripTable, load_trips
 from services.trips_fleetpy import load_fleetpy_demand
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "chicago"
@@ -204,11 +204,25 @@ def test_malformed_rows_reported_with_line_numbers(
     assert full.examples[-1].message == "the row has 2 fields, the header 8"
 
 
-def test_missing_columns_named(tmp_path: Path, net: RoadNetwork, geo: Geography) -> None:
-    header = [h for h in TNC_HEADER if h not in ("Trip Miles", "Dropoff Community Area")]
+def test_missing_columns_named_in_both_spellings(
+    tmp_path: Path, net: RoadNetwork, geo: Geography
+) -> None:
+    header = [h for h in TNC_HEADER if h not in ("Trip Miles", "Trip Seconds")]
     path = _write(tmp_path / "bad.csv", header, [])
-    with pytest.raises(TripFileError, match="'Trip Miles', 'Dropoff Community Area'"):
+    with pytest.raises(
+        TripFileError, match=r"'Trip Seconds' \(trip_seconds\), 'Trip Miles' \(trip_miles\);"
+    ):
         load_trips(path, net, geography=geo)
+    # An end needs its tract, its area or both centroid coordinates.
+    header = [h for h in TNC_HEADER if not h.startswith("Dropoff")]
+    path = _write(tmp_path / "no_dropoff.csv", header + ["dropoff_latitude"], [])
+    with pytest.raises(TripFileError, match="missing column") as err:
+        load_trips(path, net, geography=geo)
+    message = str(err.value)
+    assert "'Dropoff Census Tract' (dropoff_census_tract)" in message
+    lon = "'Dropoff Centroid Longitude' (dropoff_centroid_longitude or dropoff_longitude)"
+    assert lon in message
+    assert "Pickup" not in message.split("; the header")[0]
     (tmp_path / "empty.csv").write_text("")
     with pytest.raises(TripFileError, match="no header"):
         load_trips(tmp_path / "empty.csv", net, geography=geo)
@@ -216,8 +230,8 @@ def test_missing_columns_named(tmp_path: Path, net: RoadNetwork, geo: Geography)
 
 def test_header_only_and_crlf_bom(tmp_path: Path, net: RoadNetwork, geo: Geography) -> None:
     path = _write(tmp_path / "none.csv", TAXI_HEADER, [])
-    table, report = load_trips(path, net, geography=geo)
-    assert (len(table), report.read, report.dropped) == (0, 0, {})
+    with pytest.raises(NoTripsError, match="none.csv: the file has a header but no trip rows$"):
+        load_trips(path, net, geography=geo)
     text = ",".join(TAXI_HEADER) + "\r\n" + ",".join(_taxi(s="x")) + "\r\n" + ",".join(_taxi())
     (tmp_path / "crlf.csv").write_bytes(b"\xef\xbb\xbf" + text.encode())
     table, report = load_trips(tmp_path / "crlf.csv", net, geography=geo)
@@ -243,7 +257,9 @@ def test_request_time_in_the_15_min_interval(
         _taxi(start="2022-05-17 23:59:59"),  # 5: ISO form, interval 23:45
     ]
     path = _write(tmp_path / "times.csv", TAXI_HEADER, rows)
-    table, report = load_trips(path, net, geography=geo, seed=7)
+    with pytest.raises(TripFileError, match=r"2 dates: 2022-05-16 \(2\), 2022-05-17 \(2\);"):
+        load_trips(path, net, geography=geo, seed=7)
+    table, report = load_trips(path, net, geography=geo, seed=7, all_dates=True)
     assert report.kept == 4
     assert table.line.tolist() == [3, 4, 2, 5]  # sorted by time of day
     start = {2: 60300, 3: 0, 4: 43200, 5: 85500}

@@ -83,6 +83,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "graphml": args.graphml,
         "demand": args.demand,
         "date": args.date,
+        "all_dates": args.all_dates or None,
         "subsample": args.subsample,
         "time_factor": args.time_factor,
         "seed": args.seed,

@@ -28,6 +28,8 @@ class DispatcherSettings(BaseSettings):
     graphml: Path | None = None
     demand: str = "example_400"
     date: str | None = None
+    all_dates: bool = False
+    """A trips file of several dates: stack them on one day (else it must hold one date)."""
     subsample: float | None = None
     time_factor: float | None = None
     seed: int = 0
@@ -70,6 +72,7 @@ class DispatcherSettings(BaseSettings):
             graphml=self.graphml,
             demand=self.demand,
             date=self.date,
+            all_dates=self.all_dates,
             subsample=self.subsample,
             seed=self.seed,
             time_factor=self.time_factor,
