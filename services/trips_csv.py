@@ -103,7 +103,7 @@ def _zip_member(path: Path, archive: zipfile.ZipFile) -> str:
     names = [i.filename for i in archive.infolist() if not i.is_dir()]
     if "[Content_Types].xml" in names:
         raise TripFileError(f"{path}: an Excel (.xlsx) or other Office file, not a CSV file")
-    csvs = [n for n in names if n.lower().endswith((".csv", ".txt"))] or names
+    csvs = [n for n in names if n.lower().endswith(".csv")] or names
     if len(csvs) != 1:
         found = ", ".join(map(repr, names)) or "nothing"
         raise TripFileError(f"{path}: a zip archive needs exactly one CSV file; it holds {found}")
