@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -80,6 +81,7 @@ def add_simulate_parser(sub: Any) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    started_s = time.perf_counter()
     from dispatcher.types import AssignmentConfig
     from services.scenario_build import build_scenario
     from simulator_client.choices import (
@@ -114,15 +116,33 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         repositioning_params=repositioning_params(args),
         forecast_name=args.forecast if forecast is not None else None,
     )
-    return write_and_show(result, args.out, as_json=args.json)
+    return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
 
 
-def write_and_show(result: RunResult, out: Path, *, as_json: bool) -> int:
-    """A run's outputs to `out`, its KPIs to stdout (JSON, or a table and where the files
-    went); the command's exit status."""
+def write_and_show(
+    result: RunResult,
+    out: Path,
+    *,
+    as_json: bool,
+    args: argparse.Namespace | None = None,
+    started_s: float | None = None,
+) -> int:
+    """A run's outputs to `out` (with run.json when `args` are given: the command's arguments
+    and its wall time since `started_s`), its KPIs to stdout (JSON, or a table and where the
+    files went); the command's exit status."""
     from simulator_client.kpis import format_kpi_table, write_outputs
+    from simulator_client.outputs import run_record
 
     write_outputs(result, out)
+    if args is not None:
+        wall_s = time.perf_counter() - (started_s if started_s is not None else time.perf_counter())
+        record = run_record(
+            command=str(getattr(args, "command", "") or ""),
+            argv=sys.argv,
+            arguments=vars(args),
+            wall_s=wall_s,
+        )
+        (Path(out) / "run.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     if as_json:
         print(json.dumps(result.kpis, sort_keys=True, indent=2))  # noqa: T201
     else:

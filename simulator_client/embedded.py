@@ -158,6 +158,7 @@ def finish_run(
             final_s=final_s,
             centroids=getattr(zoning, "centroids", None),
         ),
+        scenario=scenario,
     )
 
 

@@ -218,8 +218,13 @@ _FIELDS: dict[type, tuple[str, ...]] = {
 }
 
 
-def events_frame(events: Sequence[Event]) -> pd.DataFrame:
-    """The log as a table: one row per event in log order, columns `COLUMNS`."""
+NODE_COLUMNS = ("node", "from_node", "to_node", "target_node", "origin", "destination")
+"""Columns holding node numbers: dense indices in the records, external ids in the files."""
+
+
+def events_frame(events: Sequence[Event], *, external_ids: Any = None) -> pd.DataFrame:
+    """The log as a table: one row per event in log order, columns `COLUMNS`; node columns as
+    `external_ids[node]` when given (the network's own node numbers)."""
     data: dict[str, list[Any]] = {name: [None] * len(events) for name in COLUMNS}
     data["seq"] = list(range(len(events)))
     kinds = data["kind"]
@@ -227,14 +232,24 @@ def events_frame(events: Sequence[Event]) -> pd.DataFrame:
         kinds[i] = event.kind
         for name in _FIELDS[type(event)]:
             data[name][i] = getattr(event, name)
+    if external_ids is not None:
+        ids = [int(x) for x in external_ids]
+        for name in NODE_COLUMNS:
+            data[name] = [None if v is None else ids[v] for v in data[name]]
     return pd.DataFrame({name: pd.array(data[name], dtype=dt) for name, dt in COLUMNS.items()})
 
 
-def frame_events(frame: pd.DataFrame) -> list[Event]:
-    """The records back from a table written by `events_frame` (in `seq` order)."""
+def frame_events(frame: pd.DataFrame, *, network: Any = None) -> list[Event]:
+    """The records back from a table written by `events_frame` (in `seq` order); node columns
+    mapped back to dense indices through `network.node_of_external` when given."""
     out: list[Event] = []
     rows = frame.sort_values("seq", kind="stable")
     records = rows.to_dict("records")
+    if network is not None:
+        for row in records:
+            for name in NODE_COLUMNS:
+                if not pd.isna(row[name]):
+                    row[name] = network.node_of_external(int(row[name]))
     for row in records:
         cls = BY_KIND.get(str(row["kind"]))
         if cls is None:
@@ -248,11 +263,14 @@ def _plain(value: Any) -> Any:
     return value.item() if hasattr(value, "item") else value
 
 
-def write_events(events: Sequence[Event], out_dir: Path, *, csv: bool = False) -> list[Path]:
-    """Write `events.parquet` (and `events.csv` when asked) into `out_dir`; the paths written."""
+def write_events(
+    events: Sequence[Event], out_dir: Path, *, csv: bool = False, external_ids: Any = None
+) -> list[Path]:
+    """Write `events.parquet` (and `events.csv` when asked) into `out_dir`; the paths written.
+    Node columns hold `external_ids[node]` when given."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    frame = events_frame(events)
+    frame = events_frame(events, external_ids=external_ids)
     paths = [out_dir / "events.parquet"]
     frame.to_parquet(paths[0], index=False)
     if csv:
@@ -261,8 +279,10 @@ def write_events(events: Sequence[Event], out_dir: Path, *, csv: bool = False) -
     return paths
 
 
-def read_events(path: Path) -> list[Event]:
-    return frame_events(pd.read_parquet(path))
+def read_events(path: Path, *, network: Any = None) -> list[Event]:
+    """The records of an `events.parquet`; with the run's `network`, node columns (external ids
+    in the file) become dense indices again, as the records had them."""
+    return frame_events(pd.read_parquet(path), network=network)
 
 
 def of_kind(events: Iterable[Event], cls: type) -> list[Any]:

@@ -56,13 +56,26 @@ def add_experiment_parsers(sub: Any) -> None:
 
     report = sub.add_parser(
         "report",
-        help="tables and PNG figures from a results folder",
-        description="Rebuild DIR/results.csv and DIR/results.md from DIR/runs/*/kpis.json and "
-        "draw the paper's figures into DIR/figures/ (each one whose runs are there).",
+        help="tables and PNG figures of a run folder or of a grid folder",
+        description="DIR is a run folder (ridepool simulate/replay --out: kpis.json and its "
+        "tables) or a grid folder (ridepool experiment --out: runs/*/kpis.json). Writes "
+        "results.csv and results.md (one row per run) and the figures the runs allow (a run: "
+        "fleet_states.png, waits.png; a grid: the paper's figures in figures/) into --out. "
+        "Nothing is written into DIR unless --in-place.",
     )
-    report.add_argument("dir", type=Path, metavar="DIR", help="a results folder")
+    report.add_argument("dir", type=Path, metavar="DIR", help="a run folder or a grid folder")
+    where = report.add_mutually_exclusive_group()
+    where.add_argument(
+        "--out", type=Path, default=None, help="the folder for the tables and figures"
+    )
+    where.add_argument(
+        "--in-place", action="store_true", help="write into DIR itself (as earlier versions did)"
+    )
     report.add_argument(
-        "--figures", type=Path, default=None, help="where the PNGs go (default DIR/figures)"
+        "--figures",
+        type=Path,
+        default=None,
+        help="grid: where the PNGs go (default OUT/figures)",
     )
     report.add_argument(
         "--base-fleet",
@@ -70,7 +83,7 @@ def add_experiment_parsers(sub: Any) -> None:
         default=None,
         help="fleet of the fleet-state and map figures (default: the grid's middle size)",
     )
-    report.set_defaults(func=cmd_report)
+    report.set_defaults(func=cmd_report, report_parser=report)
 
 
 def _grid_options(p: argparse.ArgumentParser) -> None:
@@ -162,13 +175,30 @@ def _summary(report: GridReport, csv_path: Path, md_path: Path) -> str:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from simulator_client.figures import make_report
+    from simulator_client.report_run import is_run_folder, report_run
     from simulator_client.results_table import write_tables
 
-    if not (args.dir / "runs").is_dir():
-        raise FileNotFoundError(f"{args.dir} has no runs/ folder: not a results folder")
-    csv_path, md_path = write_tables(args.dir)
-    paths = make_report(args.dir, fig_dir=args.figures, base_fleet=args.base_fleet)
-    for p in [csv_path, md_path, *paths]:
+    parser = args.report_parser
+    single, grid = is_run_folder(args.dir), (args.dir / "runs").is_dir()
+    if not single and not grid:
+        parser.error(
+            f"{args.dir} is neither a run folder (no kpis.json) nor a grid folder (no runs/)"
+        )
+    if args.out is None and not args.in_place:
+        parser.error(
+            f"give --out DIR for the tables and figures, or --in-place to write into {args.dir}"
+        )
+    out = args.dir if args.in_place else args.out
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out}: exists and is not a folder")
+    if single:
+        paths = report_run(args.dir, out)
+    else:
+        csv_path, md_path = write_tables(args.dir, dest=out)
+        fig_dir = args.figures if args.figures is not None else out / "figures"
+        paths = [csv_path, md_path]
+        paths += make_report(args.dir, fig_dir=fig_dir, base_fleet=args.base_fleet)
+    for p in paths:
         print(p)  # noqa: T201
     return 0
 

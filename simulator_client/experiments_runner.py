@@ -229,14 +229,14 @@ def warm_scenarios(specs: Sequence[RunSpec]) -> None:
 
 
 def write_zone_geo(scenario: Any, path: Path) -> None:
-    """zone, centroid_node, lon, lat of each zone centroid (for the map figures)."""
+    """zone, centroid_node (external id), lon, lat of each zone centroid (for the map figures)."""
     import pandas as pd
 
     nodes = scenario.zoning.centroids
     frame = pd.DataFrame(
         {
             "zone": range(len(nodes)),
-            "centroid_node": nodes,
+            "centroid_node": scenario.network.external_ids[nodes],
             "lon": scenario.network.lon[nodes],
             "lat": scenario.network.lat[nodes],
         }

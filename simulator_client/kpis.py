@@ -48,6 +48,9 @@ class RunResult:
     kpis: dict[str, Any]
     fleet_states: pd.DataFrame
     zones: pd.DataFrame
+    scenario: Any = None
+    """The run's scenario: its network's external ids name the nodes in the files; with it the
+    folder also gets requests.parquet, vehicles.parquet and zones.geojson."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -277,15 +280,33 @@ def zone_table(
 
 
 def write_outputs(result: RunResult, out_dir: Path, *, events_csv: bool = False) -> list[Path]:
-    """Write kpis.json, events.parquet (+ events.csv), fleet_states.csv and zones.csv."""
+    """Write kpis.json, events.parquet (+ events.csv), fleet_states.csv and zones.csv; with the
+    scenario also requests.parquet, vehicles.parquet and zones.geojson (docs/OUTPUTS.md)."""
+    from simulator_client.outputs import write_user_files
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     kpis_path = out_dir / "kpis.json"
     kpis_path.write_text(json.dumps(result.kpis, sort_keys=True, indent=2, default=_json) + "\n")
-    paths = [kpis_path, *write_events(result.events, out_dir, csv=events_csv)]
-    for name, frame in (("fleet_states.csv", result.fleet_states), ("zones.csv", result.zones)):
+    network = None if result.scenario is None else result.scenario.network
+    ids = None if network is None else network.external_ids
+    paths = [kpis_path, *write_events(result.events, out_dir, csv=events_csv, external_ids=ids)]
+    zones = result.zones
+    if ids is not None and "centroid_node" in zones:
+        node = zones["centroid_node"].to_numpy()
+        external = np.where(node >= 0, np.asarray(ids)[np.maximum(node, 0)], -1)
+        zones = zones.assign(centroid_node=external)
+    for name, frame in (("fleet_states.csv", result.fleet_states), ("zones.csv", zones)):
         frame.to_csv(out_dir / name, index=False)
         paths.append(out_dir / name)
+    if result.scenario is not None:
+        paths += write_user_files(
+            result.events,
+            scenario=result.scenario,
+            zones=result.zones,
+            final_s=float(result.kpis["final_s"]),
+            out_dir=out_dir,
+        )
     return paths
 
 
@@ -323,9 +344,9 @@ _STEP_ROWS = (
 def format_kpi_table(kpis: Mapping[str, Any]) -> str:
     """The headline KPIs as an aligned two-column text table for the terminal."""
     rows: list[tuple[str, str]] = []
-    head = [kpis.get(k) for k in ("scenario", "fleet", "seed", "repositioning")]
-    if any(v is not None for v in head):
-        rows.append(("run", " / ".join(str(v) for v in head if v is not None)))
+    head = [(k, kpis.get(k)) for k in ("scenario", "fleet", "seed", "repositioning")]
+    if any(v is not None for _, v in head):
+        rows.append(("run", ", ".join(f"{k} {v}" for k, v in head if v is not None)))
     for key, label, fmt in _TABLE:
         if key in kpis:
             rows.append((label, _fmt(kpis[key], fmt)))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +51,7 @@ def add_replay_parser(sub: Any) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    started_s = time.perf_counter()
     from dispatcher.types import AssignmentConfig
     from repositioner.worker_cli import slice_s
     from services.scenario_build import build_scenario
@@ -85,7 +87,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     except ReplayError as exc:
         _stderr(f"ridepool: error: {exc}")
         return 1
-    return write_and_show(result, args.out, as_json=args.json)
+    return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
 
 
 def _check_out(out: Path) -> None:

@@ -116,10 +116,13 @@ def _rank(names: tuple[str, ...]) -> dict[str, int]:
     return {n: i for i, n in enumerate(names)}
 
 
-def write_tables(out_dir: Path) -> tuple[Path, Path]:
-    """`results.csv` and `results.md` of every finished run in `out_dir`."""
+def write_tables(out_dir: Path, *, dest: Path | None = None) -> tuple[Path, Path]:
+    """`results.csv` and `results.md` of every finished run in `out_dir`, into `dest`
+    (default `out_dir`)."""
     frame = collect(out_dir)
-    csv_path, md_path = Path(out_dir) / "results.csv", Path(out_dir) / "results.md"
+    dest = Path(out_dir) if dest is None else Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    csv_path, md_path = dest / "results.csv", dest / "results.md"
     frame.to_csv(csv_path, index=False)
     md_path.write_text(markdown(frame))
     return csv_path, md_path

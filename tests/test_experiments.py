@@ -427,6 +427,6 @@ def test_quick_experiments_and_report_on_chicago(tmp_path: Path) -> None:
         folder = tmp_path / "runs" / name
         assert (folder / "kpis.json").exists() and not (folder / "events.parquet").exists()
     assert main(["experiment", "paper", "--quick", "--out", str(tmp_path)]) == 0  # all skipped
-    assert main(["report", str(tmp_path)]) == 0
+    assert main(["report", str(tmp_path), "--in-place"]) == 0
     pngs = sorted((tmp_path / "figures").glob("*.png"))
     assert len(pngs) == 6 and all(p.stat().st_size > 10_000 for p in pngs)

@@ -227,13 +227,16 @@ def test_embedded_single_request_exact(tmp_path):
         "events.parquet",
         "fleet_states.csv",
         "kpis.json",
+        "requests.parquet",
+        "vehicles.parquet",
         "zones.csv",
+        "zones.geojson",
     ]
     text = (tmp_path / "kpis.json").read_text()
     assert json.loads(text) == json.loads(json.dumps(k))
     keys = list(json.loads(text))
     assert keys == sorted(keys)
-    assert read_events(tmp_path / "events.parquet") == result.events
+    assert read_events(tmp_path / "events.parquet", network=sc.network) == result.events
 
 
 def trips(count: int, n: int, seed: int) -> list[tuple[float, int, int]]:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
+import pandas as pd
 import pytest
 import redis
 from conftest import delete_prefix
@@ -211,8 +212,12 @@ def assert_same_run(replayed: Path, embedded: Path) -> None:
         (i for i, (x, y) in enumerate(zip(events_a, events_b, strict=True)) if x != y), None
     )
     assert first is None, f"event {first}: {events_a[first]} != {events_b[first]}"
-    for name in ("fleet_states.csv", "zones.csv"):
+    for name in ("fleet_states.csv", "zones.csv", "zones.geojson"):
         assert (replayed / name).read_text() == (embedded / name).read_text(), name
+    for name in ("requests.parquet", "vehicles.parquet"):
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(replayed / name), pd.read_parquet(embedded / name)
+        )
 
 
 @pytest.mark.parametrize("repositioning", ["react", "qt"])
