@@ -209,18 +209,6 @@ class _Rows:
     checks: list[Check]
 
 
-@dataclass(frozen=True, eq=False)
-class _Rows:
-    """The parsed columns of a Data Portal file, one entry per record."""
-
-    day: np.ndarray  # datetime64[D]
-    of_day_s: np.ndarray  # float64, NaN if unparseable
-    seconds: np.ndarray
-    miles: np.ndarray
-    ends: dict[str, tuple[np.ndarray, np.ndarray]]  # end -> (tract index, area index), -1 none
-    checks: list[Check]
-
-
 def _require_places(path: Path, data: CsvColumns) -> None:
     """Each end needs a tract, an area or both centroid coordinates."""
     missing = []
@@ -304,12 +292,12 @@ def _check_dates(path: Path, rows: _Rows, code: np.ndarray) -> None:
         )
 
 
-def _filter(rows: _Rows, code: np.ndarray, date: dt.date | str | None) -> None:
+def _filter(rows: _Rows, code: np.ndarray, date: np.datetime64 | None) -> None:
     """Mark malformed rows and the paper's filters, in `REASONS` order."""
     for reason, mask, _, _ in rows.checks:
         mark(code, mask, reason, REASONS)
     if date is not None:
-        mark(code, rows.day != _day(date), "other_date", REASONS)
+        mark(code, rows.day != date, "other_date", REASONS)
     (o_tract, o_area), (d_tract, d_area) = rows.ends["pickup"], rows.ends["dropoff"]
     located = ((o_tract >= 0) | (o_area >= 0)) & ((d_tract >= 0) | (d_area >= 0))
     mark(code, ~located, "outside_city", REASONS)

@@ -17,7 +17,7 @@ import csv
 import gzip
 import io
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,7 +156,7 @@ def _header(path: Path) -> tuple[list[str], int]:
 
 
 def _positions(
-    path: Path, header: list[str], wanted: dict[str, Names | str], optional: frozenset[str]
+    path: Path, header: list[str], wanted: Mapping[str, Names | str], optional: frozenset[str]
 ) -> dict[str, int]:
     index: dict[str, int] = {}
     for i, name in enumerate(header):
@@ -249,7 +249,7 @@ def _exact(
 
 
 def read_columns(
-    path: Path, wanted: dict[str, Names | str], *, optional: frozenset[str] = frozenset()
+    path: Path, wanted: Mapping[str, Names | str], *, optional: frozenset[str] = frozenset()
 ) -> CsvColumns:
     """Read the `wanted` columns (key -> spellings) of a CSV file, tracking line numbers.
 

@@ -37,7 +37,7 @@ from simulator_client.kpis import state_intervals
 VERSIONED = ("ridepool", "numpy", "pandas", "pyarrow", "scipy", "ortools", "shapely", "fastapi")
 
 
-def _external(network: Any, nodes: Sequence[int]) -> np.ndarray:
+def _external(network: Any, nodes: Sequence[int] | np.ndarray) -> np.ndarray:
     return np.asarray(network.external_ids, dtype=np.int64)[np.asarray(nodes, dtype=np.int64)]
 
 
@@ -193,7 +193,7 @@ def run_record(
     *, command: str, argv: Sequence[str], arguments: Mapping[str, Any], wall_s: float
 ) -> dict[str, Any]:
     """run.json: how the run was made (command line, arguments, versions, commit, wall time)."""
-    versions = {"python": platform.python_version()}
+    versions: dict[str, str | None] = {"python": platform.python_version()}
     for name in VERSIONED:
         try:
             versions[name] = importlib.metadata.version(name)
