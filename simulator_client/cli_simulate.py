@@ -25,7 +25,8 @@ def add_simulate_parser(sub: Any) -> None:
         "simulate",
         help="run a scenario embedded: dispatcher, repositioner and world in one process",
         description="Run a scenario embedded (one process, in-memory state). Writes kpis.json, "
-        "events.parquet, fleet_states.csv and zones.csv to --out and prints the KPI table.",
+        "events.parquet, requests.parquet, vehicles.parquet, fleet_states.csv, zones.csv, "
+        "zones.geojson and run.json to --out (docs/OUTPUTS.md) and prints the KPI table.",
     )
     add_scenario_options(p)
     g = p.add_argument_group("run")

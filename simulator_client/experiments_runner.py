@@ -1,7 +1,8 @@
 """Running a grid: each `RunSpec` in its own process and folder, resumably.
 
 A run is written to `DIR/runs/.<name>.partial/` and renamed to `DIR/runs/<name>/` when complete
-(kpis.json, fleet_states.csv, zones.csv, zone_geo.csv, run.json; events.parquet if kept), so an
+(kpis.json, requests.parquet, vehicles.parquet, fleet_states.csv, zones.csv, zones.geojson,
+zone_geo.csv, run.json; events.parquet if kept), so an
 interrupted run leaves no kpis.json behind, and a run whose kpis.json exists is not redone.
 """
 

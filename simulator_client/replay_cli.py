@@ -21,7 +21,8 @@ def add_replay_parser(sub: Any) -> None:
         help="play a scenario slice through a running dispatcher (REST, lockstep clock)",
         description="Register the fleet, stream the scenario's requests to the dispatcher's REST "
         "API, play the world and drive the shared clock in lockstep; then write the outputs of "
-        "`ridepool simulate` (kpis.json, events.parquet, fleet_states.csv, zones.csv) to --out. "
+        "`ridepool simulate` (kpis.json, events.parquet, requests.parquet, vehicles.parquet, "
+        "fleet_states.csv, zones.csv, zones.geojson, run.json; docs/OUTPUTS.md) to --out. "
         "The dispatcher and repositioner must run the same scenario, --start/--end and --seed "
         "(as `ridepool up` starts them). The assignment and repositioning options only label "
         "kpis.json: give the ones the services run.",
