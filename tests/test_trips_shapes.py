@@ -271,3 +271,29 @@ def test_the_command_line_shows_one_error_line(
     assert code == 2
     assert err[-1].startswith("ridepool: error: ") and "a Parquet file, not a CSV" in err[-1]
     assert not any("Traceback" in line for line in err)
+
+
+def test_bytes_that_are_not_utf8_are_replaced_not_fatal(
+    tmp_path: Path, net: RoadNetwork, geo: Geography
+) -> None:
+    plain = _portal(tmp_path)
+    expected, _ = load_trips(plain, net, geography=geo, seed=2)
+    latin1 = plain.read_bytes().replace(b"Flash Cab", b"Caf\xe9 Cab")  # a Latin-1 byte
+    (tmp_path / "latin1.csv").write_bytes(latin1)
+    table, report = load_trips(tmp_path / "latin1.csv", net, geography=geo, seed=2)
+    assert report.read == 3 and report.examples == ()
+    _same(expected, table)
+    # In a column that is read, the byte becomes U+FFFD and the row is reported, not fatal.
+    bad = plain.read_bytes().replace(b"4:52:00 PM", b"4:52:00 P\xe9")
+    (tmp_path / "bad_byte.csv").write_bytes(bad)
+    table, report = load_trips(tmp_path / "bad_byte.csv", net, geography=geo, seed=2)
+    assert report.dropped == {"malformed_time": 1} and report.examples[0].line == 2
+    assert "'05/16/2022 4:52:00 P\ufffd'" in report.examples[0].message
+
+
+def test_scenario_config_refuses_a_date_with_all_dates() -> None:
+    from services.scenario_build import ScenarioConfig
+
+    with pytest.raises(ValueError, match="--date and --all-dates exclude each other"):
+        ScenarioConfig(date="2019-10-05", all_dates=True)
+    assert ScenarioConfig(all_dates=True).all_dates
