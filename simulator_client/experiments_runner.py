@@ -1,7 +1,8 @@
 """Running a grid: each `RunSpec` in its own process and folder, resumably.
 
 A run is written to `DIR/runs/.<name>.partial/` and renamed to `DIR/runs/<name>/` when complete
-(kpis.json, fleet_states.csv, zones.csv, zone_geo.csv, run.json; events.parquet if kept), so an
+(kpis.json, requests.parquet, vehicles.parquet, fleet_states.csv, zones.csv, zones.geojson,
+zone_geo.csv, run.json; events.parquet if kept), so an
 interrupted run leaves no kpis.json behind, and a run whose kpis.json exists is not redone.
 """
 
@@ -229,14 +230,14 @@ def warm_scenarios(specs: Sequence[RunSpec]) -> None:
 
 
 def write_zone_geo(scenario: Any, path: Path) -> None:
-    """zone, centroid_node, lon, lat of each zone centroid (for the map figures)."""
+    """zone, centroid_node (external id), lon, lat of each zone centroid (for the map figures)."""
     import pandas as pd
 
     nodes = scenario.zoning.centroids
     frame = pd.DataFrame(
         {
             "zone": range(len(nodes)),
-            "centroid_node": nodes,
+            "centroid_node": scenario.network.external_ids[nodes],
             "lon": scenario.network.lon[nodes],
             "lat": scenario.network.lat[nodes],
         }

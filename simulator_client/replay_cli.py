@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +21,8 @@ def add_replay_parser(sub: Any) -> None:
         help="play a scenario slice through a running dispatcher (REST, lockstep clock)",
         description="Register the fleet, stream the scenario's requests to the dispatcher's REST "
         "API, play the world and drive the shared clock in lockstep; then write the outputs of "
-        "`ridepool simulate` (kpis.json, events.parquet, fleet_states.csv, zones.csv) to --out. "
+        "`ridepool simulate` (kpis.json, events.parquet, requests.parquet, vehicles.parquet, "
+        "fleet_states.csv, zones.csv, zones.geojson, run.json; docs/OUTPUTS.md) to --out. "
         "The dispatcher and repositioner must run the same scenario, --start/--end and --seed "
         "(as `ridepool up` starts them). The assignment and repositioning options only label "
         "kpis.json: give the ones the services run.",
@@ -50,6 +52,7 @@ def add_replay_parser(sub: Any) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    started_s = time.perf_counter()
     from dispatcher.types import AssignmentConfig
     from repositioner.worker_cli import slice_s
     from services.scenario_build import build_scenario
@@ -85,7 +88,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     except ReplayError as exc:
         _stderr(f"ridepool: error: {exc}")
         return 1
-    return write_and_show(result, args.out, as_json=args.json)
+    return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
 
 
 def _check_out(out: Path) -> None:

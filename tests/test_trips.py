@@ -1,15 +1,6 @@
 """Trip loading and placement: Data Portal exports, FleetPy demand, geography, calibration.
 
-The fake world (lon/lat in degrees near 0, 0):
-
-    y=2 +-----------+                      area 3 = [0,2]x[1,2], no access node;
-        |  7   | 301|                      tract 301 = [1,2]x[1,2]
-    y=1 +------+----+-----------+
-        |  1   |  3 |     | 6   |          area 1 = [0,2]x[0,1]: tract 101 = [0,1]x[0,1],
-        |  0   +----+  4  |     |            tract 102 = [1,2]x[0,0.5] (node 2 is no access node)
-        | 101  | 2  | 201 | 5 202|          area 2 = [2,4]x[0,1]: tracts 201, 202
-    y=0 +------+----+-----+-----+
-        x=0    1    2     3     4
+The fake world is drawn in `trip_world`.
 """
 
 from __future__ import annotations
@@ -20,108 +11,34 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import shapely
+from trip_world import (
+    TAXI_HEADER,
+    TNC_HEADER,
+    fake_geography,
+    fake_network,
+    network,
+    taxi_row,
+    write_csv,
+)
 
 from services.calibration import calibration_factor
-from services.geo import Geography, PolygonLayer, default_geography, inside_city, polygon_nodes
+from services.geo import Geography, default_geography, inside_city, polygon_nodes
 from services.network.core import RoadNetwork
-from services.trips import TripFileError, TripTable, load_trips
+from services.trips import NoTripsError, TripFileError, TripTable, load_trips
 from services.trips_fleetpy import load_fleetpy_demand
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "chicago"
-NODES = [
-    (0.5, 0.5, True),  # 0: tract 101
-    (0.5, 0.8, True),  # 1: tract 101
-    (1.5, 0.25, False),  # 2: tract 102, no access
-    (1.5, 0.75, True),  # 3: area 1, in no tract
-    (2.5, 0.5, True),  # 4: tract 201, its only node
-    (3.5, 0.3, True),  # 5: tract 202
-    (3.5, 0.7, True),  # 6: tract 202
-    (0.5, 1.5, False),  # 7: area 3, no access
-]
-TAXI_HEADER = [
-    "TRIP_START_TIMESTAMP",
-    "TRIP_SECONDS",
-    "TRIP_MILES",
-    "PICKUP_CENSUS_TRACT",
-    "DROPOFF_CENSUS_TRACT",
-    "PICKUP_COMMUNITY_AREA",
-    "DROPOFF_COMMUNITY_AREA",
-    "COMPANY",
-]
-TNC_HEADER = [
-    "Trip Start Timestamp",
-    "Trip Seconds",
-    "Trip Miles",
-    "Pickup Census Tract",
-    "Dropoff Census Tract",
-    "Pickup Community Area",
-    "Dropoff Community Area",
-    "split",
-]
-
-
-def _layer(boxes: dict[int, tuple[float, float, float, float]]) -> PolygonLayer:
-    keys = sorted(boxes)
-    geoms = np.array([shapely.box(*boxes[k]) for k in keys], dtype=object)
-    return PolygonLayer(keys=np.array(keys, dtype=np.int64), geometries=geoms)
+_write, _taxi, _network = write_csv, taxi_row, network
 
 
 @pytest.fixture
 def geo() -> Geography:
-    areas = {1: (0, 0, 2, 1), 2: (2, 0, 4, 1), 3: (0, 1, 2, 2)}
-    tracts = {
-        101: (0, 0, 1, 1),
-        102: (1, 0, 2, 0.5),
-        201: (2, 0, 3, 1),
-        202: (3, 0, 4, 1),
-        301: (1, 1, 2, 2),
-    }
-    return Geography(
-        tracts=_layer(tracts),
-        tract_area=np.array([1, 1, 2, 2, 3], dtype=np.int64),
-        areas=_layer(areas),
-        city=shapely.union_all([shapely.box(*b) for b in areas.values()]),
-    )
-
-
-def _network(lon: np.ndarray, lat: np.ndarray, access: np.ndarray, name: str) -> RoadNetwork:
-    n = len(lon)
-    index = np.arange(n)
-    raw = (10.0 * np.abs(index[:, None] - index[None, :])).astype(np.float32)
-    empty = np.zeros(0, dtype=np.int32)
-    return RoadNetwork(
-        external_ids=np.arange(100, 100 + n, dtype=np.int64),
-        lon=np.asarray(lon, dtype=np.float64),
-        lat=np.asarray(lat, dtype=np.float64),
-        edge_from=empty,
-        edge_to=empty,
-        edge_length_m=np.zeros(0),
-        edge_time_s=np.zeros(0),
-        raw_time_s=raw,
-        distance_m=raw * 10.0,
-        predecessor=np.full((n, n), -1, dtype=np.int32),
-        access=np.asarray(access, dtype=bool),
-        name=name,
-    )
+    return fake_geography()
 
 
 @pytest.fixture
 def net() -> RoadNetwork:
-    lon, lat, access = (np.array(col) for col in zip(*NODES, strict=True))
-    return _network(lon, lat, access, "test")
-
-
-def _write(path: Path, header: list[str], rows: list[list[str]]) -> Path:
-    with open(path, "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(header)
-        writer.writerows(rows)
-    return path
-
-
-def _taxi(start="05/16/2022 4:45:00 PM", s="900", mi="3", pt="101", dt_="202", pa="1", da="2"):
-    return [start, s, mi, pt, dt_, pa, da, "Flash Cab"]
+    return fake_network()
 
 
 def test_filters_count_each_reason_once(tmp_path: Path, net: RoadNetwork, geo: Geography) -> None:
@@ -204,11 +121,25 @@ def test_malformed_rows_reported_with_line_numbers(
     assert full.examples[-1].message == "the row has 2 fields, the header 8"
 
 
-def test_missing_columns_named(tmp_path: Path, net: RoadNetwork, geo: Geography) -> None:
-    header = [h for h in TNC_HEADER if h not in ("Trip Miles", "Dropoff Community Area")]
+def test_missing_columns_named_in_both_spellings(
+    tmp_path: Path, net: RoadNetwork, geo: Geography
+) -> None:
+    header = [h for h in TNC_HEADER if h not in ("Trip Miles", "Trip Seconds")]
     path = _write(tmp_path / "bad.csv", header, [])
-    with pytest.raises(TripFileError, match="'Trip Miles', 'Dropoff Community Area'"):
+    with pytest.raises(
+        TripFileError, match=r"'Trip Seconds' \(trip_seconds\), 'Trip Miles' \(trip_miles\);"
+    ):
         load_trips(path, net, geography=geo)
+    # An end needs its tract, its area or both centroid coordinates.
+    header = [h for h in TNC_HEADER if not h.startswith("Dropoff")]
+    path = _write(tmp_path / "no_dropoff.csv", header + ["dropoff_latitude"], [])
+    with pytest.raises(TripFileError, match="missing column") as err:
+        load_trips(path, net, geography=geo)
+    message = str(err.value)
+    assert "'Dropoff Census Tract' (dropoff_census_tract)" in message
+    lon = "'Dropoff Centroid Longitude' (dropoff_centroid_longitude or dropoff_longitude)"
+    assert lon in message
+    assert "Pickup" not in message.split("; the header")[0]
     (tmp_path / "empty.csv").write_text("")
     with pytest.raises(TripFileError, match="no header"):
         load_trips(tmp_path / "empty.csv", net, geography=geo)
@@ -216,8 +147,8 @@ def test_missing_columns_named(tmp_path: Path, net: RoadNetwork, geo: Geography)
 
 def test_header_only_and_crlf_bom(tmp_path: Path, net: RoadNetwork, geo: Geography) -> None:
     path = _write(tmp_path / "none.csv", TAXI_HEADER, [])
-    table, report = load_trips(path, net, geography=geo)
-    assert (len(table), report.read, report.dropped) == (0, 0, {})
+    with pytest.raises(NoTripsError, match="none.csv: the file has a header but no trip rows$"):
+        load_trips(path, net, geography=geo)
     text = ",".join(TAXI_HEADER) + "\r\n" + ",".join(_taxi(s="x")) + "\r\n" + ",".join(_taxi())
     (tmp_path / "crlf.csv").write_bytes(b"\xef\xbb\xbf" + text.encode())
     table, report = load_trips(tmp_path / "crlf.csv", net, geography=geo)
@@ -243,7 +174,9 @@ def test_request_time_in_the_15_min_interval(
         _taxi(start="2022-05-17 23:59:59"),  # 5: ISO form, interval 23:45
     ]
     path = _write(tmp_path / "times.csv", TAXI_HEADER, rows)
-    table, report = load_trips(path, net, geography=geo, seed=7)
+    with pytest.raises(TripFileError, match=r"2 dates: 2022-05-16 \(2\), 2022-05-17 \(2\);"):
+        load_trips(path, net, geography=geo, seed=7)
+    table, report = load_trips(path, net, geography=geo, seed=7, all_dates=True)
     assert report.kept == 4
     assert table.line.tolist() == [3, 4, 2, 5]  # sorted by time of day
     start = {2: 60300, 3: 0, 4: 43200, 5: 85500}
