@@ -55,7 +55,11 @@ def test_post_and_read_a_request(api: httpx.Client) -> None:
         "pickup_eta_s": None,
         "time_s": 30.0,
         "origin": 101,
+        "origin_lat": 0.0,
+        "origin_lon": 1.0,
         "destination": 104,
+        "destination_lat": 0.0,
+        "destination_lon": 4.0,
         "latest_pickup_s": 30.0 + PARAMS.max_wait_s,
         "direct_time_s": DIRECT_S,
         "direct_distance_m": 3000.0,
@@ -156,6 +160,8 @@ def test_register_and_read_vehicles(api: httpx.Client) -> None:
         "vehicle_id": 0,
         "state": "idle",
         "node": 100,
+        "lat": 0.0,
+        "lon": 0.0,
         "time_s": 0.0,
         "capacity_seats": PARAMS.capacity_seats,
         "onboard": [],
@@ -187,8 +193,8 @@ def test_a_lockstep_step_assigns_and_returns_the_schedule(api: httpx.Client) -> 
     ]
     assert answer["schedules"] == {
         "0": [
-            {"node": 101, "request_id": 0, "kind": "pickup"},
-            {"node": 104, "request_id": 0, "kind": "dropoff"},
+            {"node": 101, "lat": 0.0, "lon": 1.0, "request_id": 0, "kind": "pickup"},
+            {"node": 104, "lat": 0.0, "lon": 4.0, "request_id": 0, "kind": "dropoff"},
         ]
     }
     assert answer["orders"] == []
@@ -210,9 +216,13 @@ def test_a_lockstep_step_assigns_and_returns_the_schedule(api: httpx.Client) -> 
         "repositioning_interval_s": 900.0,
     }
     assert step(api, 60.0) == answer  # a retried step: the same answer, nothing run twice
-    after_end = step(api, END_S + 600.0)  # runs the batches up to the last (at end_s)
-    assert after_end["batches"][-1]["batch_no"] == END_S / 60.0
-    assert step(api, END_S + 6000.0)["batches"] == []  # none after the last
+    beyond = api.post("/clock", json={"now_s": END_S + 0.5})  # after the last batch (at end_s)
+    assert refused(beyond, 422) == (
+        f"now_s={END_S + 0.5!r}: after the run's last batch at {END_S!r} s (slice [0.0, {END_S!r}))"
+    )
+    at_end = step(api, END_S)  # runs the batches up to the last
+    assert at_end["batches"][-1]["batch_no"] == END_S / 60.0
+    assert step(api, END_S)["batches"] == at_end["batches"]  # a retried step
 
 
 def test_events_pick_up_and_drop_off(api: httpx.Client, store: FleetStore) -> None:
@@ -224,7 +234,9 @@ def test_events_pick_up_and_drop_off(api: httpx.Client, store: FleetStore) -> No
     vehicle = ok(api.post("/vehicles/0/events", json={"events": events}))
     assert (vehicle["state"], vehicle["onboard"], vehicle["node"]) == ("occupied", [0], 101)
     assert vehicle["ride_deadline_s"] == {"0": 190.0 + MAX_RIDE_S}
-    assert vehicle["schedule"] == [{"node": 104, "request_id": 0, "kind": "dropoff"}]
+    assert vehicle["schedule"] == [
+        {"node": 104, "lat": 0.0, "lon": 4.0, "request_id": 0, "kind": "dropoff"}
+    ]
     assert ok(api.get("/requests/0"))["status"] == "picked_up"
     # a repeated report changes nothing
     assert ok(api.post("/vehicles/0/events", json={"events": events})) == vehicle

@@ -41,6 +41,10 @@ class TinyZoning:
     def zone_count(self) -> int:
         return int(self.centroids.shape[0])
 
+    @property
+    def labels(self) -> np.ndarray:
+        return np.arange(self.zone_count, dtype=np.int64)
+
     def nodes_of_zone(self, z: int) -> np.ndarray:
         return np.flatnonzero(self.zone_of_node == z).astype(np.int32)
 

@@ -21,10 +21,14 @@ from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI
+from fastapi.routing import APIRoute
+from fastapi_offline import FastAPIOffline
 
-from dispatcher.api import routes_clock, routes_requests, routes_vehicles
+from dispatcher.api import routes_clock, routes_network, routes_requests, routes_vehicles
 from dispatcher.api.convert import Wire
 from dispatcher.api.errors import install_error_handlers
+from dispatcher.api.geojson import NetworkGeo
+from dispatcher.api.limits import BodyLimit
 from dispatcher.api.settings import DispatcherSettings
 from dispatcher.service import DispatcherCore
 from services.state.run_settings import RunMismatch, claim_or_refuse, seconds
@@ -39,6 +43,23 @@ log = logging.getLogger(__name__)
 REDIS_CONNECT_TIMEOUT_S = 5.0
 REDIS_TIMEOUT_S = 30.0
 """A store call that gets no answer in this time fails (503) instead of hanging a thread."""
+DESCRIPTION = """Batch assignment of ride-pooling requests (docs/SERVICES.md).
+
+Nodes are the network's external ids; wherever a body takes a node it also takes a WGS84
+point `{"lat": 41.9484, "lon": -87.6553}`, snapped to the nearest access node (refused, 422,
+beyond `--max-snap-m`). Every answer that names a node gives its `lat`/`lon` beside it. Times
+are seconds since the scenario's midnight. Bodies over `--max-body-bytes` (1 MiB; the bulk calls
+and POST /clock: `--max-bulk-body-bytes`, 32 MiB) are refused with 413 unread; NaN, Infinity,
+unknown fields and ints beyond 64 bits with 422."""
+TAGS = [
+    {"name": "requests", "description": "Trip requests: post (by node or lat/lon), read, cancel."},
+    {"name": "vehicles", "description": "Register vehicles, read the fleet, report events."},
+    {"name": "clock", "description": "The clock: read it; in replay mode, step it."},
+    {"name": "network", "description": "The road network and zones (GeoJSON, WGS84)."},
+    {"name": "operations", "description": "Health check and Prometheus metrics."},
+]
+OPERATIONS_PATHS = ("/healthz", "/metrics")
+"""Routes shown under the "operations" tag whatever their router's tag."""
 
 
 def create_app(
@@ -68,7 +89,8 @@ def create_app(
         )
         claim_or_refuse(st, run_settings(settings, sc), who="this dispatcher", run=settings.run)
         app.state.core = core
-        app.state.wire = Wire(sc.network)
+        app.state.wire = Wire(sc.network, max_snap_m=settings.max_snap_m)
+        app.state.geo = NetworkGeo(sc.network, sc.zoning)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -112,18 +134,34 @@ def create_app(
             if client is not None:
                 client.close()
 
-    app = FastAPI(
+    # fastapi-offline: /docs and /redoc with the Swagger UI and ReDoc assets of the package,
+    # served from /static-offline-docs (no CDN)
+    app = FastAPIOffline(
         title="ridepool dispatcher",
-        description="Batch assignment of ride-pooling requests (docs/SERVICES.md).",
+        description=DESCRIPTION,
+        openapi_tags=TAGS,
         lifespan=lifespan,
     )
     app.state.run = settings.key_prefix if store is None else None
     if store is not None and scenario is not None:
         install(app, store, scenario)
     install_error_handlers(app)
-    for module in (routes_requests, routes_vehicles, routes_clock):
+    app.add_middleware(
+        BodyLimit,
+        max_bytes=settings.max_body_bytes,
+        max_bulk_bytes=settings.max_bulk_body_bytes,
+    )
+    for module in (routes_requests, routes_vehicles, routes_clock, routes_network):
         app.include_router(module.router)
+    _tag_operations(app)
     return app
+
+
+def _tag_operations(app: FastAPI) -> None:
+    """Put /healthz and /metrics under their own tag (their router is the clock's)."""
+    for route in app.routes:
+        if isinstance(route, APIRoute) and route.path in OPERATIONS_PATHS:
+            route.tags = ["operations"]
 
 
 def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, str]:

@@ -66,6 +66,25 @@ def add_dispatcher_parser(sub: Any) -> None:
         default=None,
         help="how long POST /clock waits for the repositioner at a tick (120 s)",
     )
+    g.add_argument(
+        "--max-snap-m",
+        type=float,
+        default=None,
+        help="refuse a {lat, lon} farther than this from every access node (500 m)",
+    )
+    g.add_argument(
+        "--max-body-bytes",
+        type=int,
+        default=None,
+        help="answer 413 to a larger body (1048576 = 1 MiB); bulk calls: --max-bulk-body-bytes",
+    )
+    g.add_argument(
+        "--max-bulk-body-bytes",
+        type=int,
+        default=None,
+        help="the limit of POST /requests/bulk, /vehicles/bulk, /vehicles/events and /clock "
+        "(33554432 = 32 MiB)",
+    )
     g.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="uvicorn's (info)")
     p.set_defaults(func=cmd_dispatcher)
 
@@ -93,6 +112,9 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "repositioning": args.repositioning,
         "repositioning_interval_s": args.repositioning_interval_s,
         "ack_timeout_s": args.ack_timeout_s,
+        "max_snap_m": args.max_snap_m,
+        "max_body_bytes": args.max_body_bytes,
+        "max_bulk_body_bytes": args.max_bulk_body_bytes,
     }
     for name, variable in SHARED_ENV.items():
         own = f"RIDEPOOL_DISPATCHER_{name.upper()}"

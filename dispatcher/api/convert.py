@@ -1,4 +1,5 @@
-"""Between the wire and the domain: external node ids <-> dense ones, records -> `*Public`."""
+"""Between the wire and the domain: external node ids and WGS84 points <-> dense node ids,
+records -> `*Public` (each node named with its coordinates)."""
 
 from __future__ import annotations
 
@@ -19,32 +20,74 @@ from dispatcher.service import (
 from services.domain import Schedule
 from services.ids import NodeId, RequestId
 from services.network import RoadNetwork
+from services.network.snap import Snapper
 from services.state.records import RequestRecord, VehicleRecord
 
 VehicleState = Literal["idle", "to_pickup", "occupied", "repositioning"]
+DEFAULT_MAX_SNAP_M = 500.0
 
 
 class Wire:
-    """Converters for one network."""
+    """Converters for one network; a point farther than `max_snap_m` from every access node
+    is refused. On a network without a CRS (`geographic` False) points are refused and the
+    coordinates answered are null."""
 
-    def __init__(self, network: RoadNetwork) -> None:
+    def __init__(self, network: RoadNetwork, *, max_snap_m: float = DEFAULT_MAX_SNAP_M) -> None:
         self.network = network
+        self.max_snap_m = float(max_snap_m)
         self._external = [int(x) for x in network.external_ids]
+        n = network.node_count
+        geo = network.geographic
+        self._lat: list[float | None] = [float(x) for x in network.lat] if geo else [None] * n
+        self._lon: list[float | None] = [float(x) for x in network.lon] if geo else [None] * n
+        self.snapper = (
+            Snapper(network.lat, network.lon, network.access) if network.geographic else None
+        )
+        """The KD-tree of the access nodes (about a millisecond to build for chicago)."""
 
-    def node_in(self, field: str, external: int) -> NodeId:
+    def node_in(self, field: str, value: int | m.LatLon) -> NodeId:
+        """The dense node of an external id, or the access node nearest to a point."""
+        if isinstance(value, m.LatLon):
+            return self.snap(field, value.lat, value.lon)
         try:
-            return self.network.node_of_external(external)
+            return self.network.node_of_external(value)
         except KeyError:
             raise BadInput(
-                f"{field}={external}: unknown node (not in network {self.network.name!r})"
+                f"{field}={value}: unknown node (not in network {self.network.name!r})"
             ) from None
+
+    def snap(self, field: str, lat: float, lon: float) -> NodeId:
+        point = f'{field}={{"lat": {lat!r}, "lon": {lon!r}}}'
+        if self.snapper is None:
+            raise BadInput(
+                f"{point}: network {self.network.name!r} has no CRS (its positions are "
+                "projected x/y); give the node's external id instead"
+            )
+        node, distance_m = self.snapper.nearest(lat, lon)
+        if distance_m > self.max_snap_m:
+            raise BadInput(
+                f"{point}: {distance_m:.0f} m from the nearest access node "
+                f"({self._external[node]}); the limit is {self.max_snap_m:g} m (--max-snap-m)"
+            )
+        return node
 
     def node_out(self, node: int) -> int:
         return self._external[node]
 
+    def lat_lon(self, node: int) -> tuple[float | None, float | None]:
+        """(lat, lon) in degrees of a dense node; (None, None) on a network without a CRS."""
+        return self._lat[node], self._lon[node]
+
     def stops(self, schedule: Schedule) -> list[m.StopPublic]:
+        ext, lat, lon = self._external, self._lat, self._lon
         return [
-            m.StopPublic(node=self._external[s.node], request_id=s.request_id, kind=s.kind.value)
+            m.StopPublic(
+                node=ext[s.node],
+                lat=lat[s.node],
+                lon=lon[s.node],
+                request_id=s.request_id,
+                kind=s.kind.value,
+            )
             for s in schedule
         ]
 
@@ -58,7 +101,11 @@ class Wire:
             pickup_eta_s=record.pickup_eta_s,
             time_s=r.time_s,
             origin=self._external[r.origin],
+            origin_lat=self._lat[r.origin],
+            origin_lon=self._lon[r.origin],
             destination=self._external[r.destination],
+            destination_lat=self._lat[r.destination],
+            destination_lon=self._lon[r.destination],
             latest_pickup_s=r.latest_pickup_s,
             direct_time_s=r.direct_time_s,
             direct_distance_m=r.direct_distance_m,
@@ -75,11 +122,18 @@ class Wire:
         leg = None
         if record.repositioning is not None:
             target, arrival_s = record.repositioning
-            leg = m.RepositioningPublic(target_node=self._external[target], arrival_s=arrival_s)
+            leg = m.RepositioningPublic(
+                target_node=self._external[target],
+                target_lat=self._lat[target],
+                target_lon=self._lon[target],
+                arrival_s=arrival_s,
+            )
         return m.VehiclePublic(
             vehicle_id=plan.id,
             state=vehicle_state(record),
             node=self._external[plan.node],
+            lat=self._lat[plan.node],
+            lon=self._lon[plan.node],
             time_s=plan.time_s,
             capacity_seats=plan.capacity_seats,
             onboard=list(plan.onboard),
@@ -134,7 +188,12 @@ class Wire:
             batches=batches,
             schedules={vid: self.stops(s) for vid, s in answer.schedules.items()},
             orders=[
-                m.OrderPublic(vehicle_id=o.vehicle_id, target_node=self._external[o.target_node])
+                m.OrderPublic(
+                    vehicle_id=o.vehicle_id,
+                    target_node=self._external[o.target_node],
+                    target_lat=self._lat[o.target_node],
+                    target_lon=self._lon[o.target_node],
+                )
                 for o in answer.orders
             ],
         )

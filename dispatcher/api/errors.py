@@ -15,6 +15,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from dispatcher.api.models import LOCATION_TAGS
 from dispatcher.service import AckTimeout, BadInput, Conflict, NotFound
 from services.state.protocol import (
     BackendError,
@@ -98,7 +99,9 @@ def field_name(path: list[Any]) -> str:
             out += f"[{part}]"
             previous_int = True
             continue
-        if not (previous_int and part in _TAGS):
+        if part in LOCATION_TAGS:
+            pass
+        elif not (previous_int and part in _TAGS):
             out += f".{part}" if out else str(part)
         previous_int = False
     return out

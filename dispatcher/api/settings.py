@@ -41,6 +41,13 @@ class DispatcherSettings(BaseSettings):
     repositioning_interval_s: float = Field(default=900.0, gt=0, allow_inf_nan=False)
     ack_timeout_s: float = Field(default=120.0, gt=0, allow_inf_nan=False)
     """How long `POST /clock` waits for the repositioner's acknowledgement of a tick."""
+    max_snap_m: float = Field(default=500.0, gt=0, allow_inf_nan=False)
+    """A {lat, lon} farther than this from every access node is refused (422)."""
+    max_body_bytes: int = Field(default=1 << 20, gt=0)
+    """Largest request body (413 beyond it), but for the bulk calls."""
+    max_bulk_body_bytes: int = Field(default=32 << 20, gt=0)
+    """Largest body of the bulk calls: POST /requests/bulk, /vehicles/bulk, /vehicles/events
+    and /clock (which carries a step's reports and requests)."""
 
     @field_validator("run")
     @classmethod

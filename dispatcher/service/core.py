@@ -181,6 +181,12 @@ class DispatcherCore:
             raise Conflict("now_s: the dispatcher runs in live mode; its clock is the wall clock")
         now = finite_s("now_s", now_s)
         self.lockstep.check_forward(now)
+        last_s = self.lockstep.batch_time(self.lockstep.last_k)
+        if now > last_s:
+            raise BadInput(
+                f"now_s={now!r}: after the run's last batch at {last_s!r} s (slice "
+                f"[{self.start_s!r}, {self.end_s!r}))"
+            )
         if reports is not None:
             self._check_reports(reports, self._labels(reports))
         with self._lock:

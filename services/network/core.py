@@ -36,6 +36,8 @@ class RoadNetwork:
     access: np.ndarray  # bool (n,): nodes where customers may board or alight
     time_factor: float = 1.0
     name: str = "network"
+    geographic: bool = True
+    """`lon`/`lat` are WGS84 degrees; False: projected x/y kept as they were (no CRS known)."""
     time_s: np.ndarray = field(init=False, repr=False)
     tt_flat: memoryview = field(init=False, repr=False)
     dist_flat: memoryview = field(init=False, repr=False)
@@ -73,6 +75,7 @@ class RoadNetwork:
             access=self.access,
             time_factor=float(factor),
             name=self.name,
+            geographic=self.geographic,
         )
 
     def travel_time_s(self, a: NodeId, b: NodeId) -> float:

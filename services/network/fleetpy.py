@@ -184,10 +184,12 @@ def load_fleetpy_network(
         arrays = prune_to_largest_scc(arrays)
     sources = [folder / "nodes.csv", folder / "edges.csv"]
     sources += [folder / "crs.info"] if epsg is not None else []
-    return build_network(
+    network = build_network(
         arrays,
         name=name or _default_name(folder),
         source_files=sources,
         params={"loader": "fleetpy", "scc": largest_scc},
         use_cache=use_cache,
     )
+    network.geographic = epsg is not None  # without crs.info, lon/lat hold projected x/y
+    return network
