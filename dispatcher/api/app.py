@@ -98,17 +98,7 @@ def create_app(
         if getattr(app.state, "core", None) is None:
             st = store
             if st is None:
-                import redis  # only here: the rest of the service takes the store it is given
-
-                from services.state.redis_store import RedisFleetStore
-
-                client = redis.Redis.from_url(
-                    settings.redis_url,
-                    socket_connect_timeout=REDIS_CONNECT_TIMEOUT_S,
-                    socket_timeout=REDIS_TIMEOUT_S,
-                    health_check_interval=30,
-                )
-                st = RedisFleetStore(client, prefix=settings.key_prefix)
+                st, client = open_redis_store(settings)
             sc = scenario
             if sc is None:
                 from services.scenario_build import build_scenario
@@ -162,6 +152,21 @@ def _tag_operations(app: FastAPI) -> None:
     for route in app.routes:
         if isinstance(route, APIRoute) and route.path in OPERATIONS_PATHS:
             route.tags = ["operations"]
+
+
+def open_redis_store(settings: DispatcherSettings) -> tuple[FleetStore, Any]:
+    """The Redis fleet store of the run, and its client (the caller closes it)."""
+    import redis  # only here: the rest of the service takes the store it is given
+
+    from services.state.redis_store import RedisFleetStore
+
+    client = redis.Redis.from_url(
+        settings.redis_url,
+        socket_connect_timeout=REDIS_CONNECT_TIMEOUT_S,
+        socket_timeout=REDIS_TIMEOUT_S,
+        health_check_interval=30,
+    )
+    return RedisFleetStore(client, prefix=settings.key_prefix), client
 
 
 def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, str]:

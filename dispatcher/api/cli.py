@@ -130,10 +130,43 @@ def settings_from_args(args: argparse.Namespace) -> Any:
 
 
 def cmd_dispatcher(args: argparse.Namespace) -> int:
+    """Open the store, load the scenario and claim the run before uvicorn starts, so that a
+    start-up failure (Redis unreachable, `RunMismatch`) is one `ridepool: error:` line and
+    exit code 2 rather than a traceback from uvicorn's lifespan."""
+    import redis
     import uvicorn
 
-    from dispatcher.api.app import create_app
+    from dispatcher.api.app import create_app, open_redis_store
+    from services.scenario_build import build_scenario
 
     settings = settings_from_args(args)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+    store, client = open_redis_store(settings)
+    try:
+        try:
+            client.ping()
+        except redis.RedisError as exc:
+            where = redacted(settings.redis_url)
+            raise StartupError(f"Redis at {where} does not answer: {exc}") from None
+        scenario = build_scenario(settings.scenario_config())
+        app = create_app(settings, store=store, scenario=scenario)  # RunMismatch: a ValueError
+        app.state.run = settings.key_prefix
+        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+    finally:
+        client.close()
     return 0
+
+
+class StartupError(ValueError):
+    """The dispatcher cannot start (`ridepool` prints the message as its error line)."""
+
+
+def redacted(url: str) -> str:
+    """A Redis URL without its password."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    host = parts.hostname or ""
+    netloc = f"{parts.username or ''}:***@{host}" + (f":{parts.port}" if parts.port else "")
+    return urlunsplit(parts._replace(netloc=netloc))

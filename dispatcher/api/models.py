@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+from fastapi import Path
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 INT64_MAX = 2**63 - 1
@@ -29,6 +30,8 @@ Seconds = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite JSON number (an int is fine, a string is not)."""
 Id = Annotated[int, Field(strict=True, ge=0, le=INT64_MAX)]
 ExternalNode = Annotated[int, Field(strict=True, ge=-INT64_MAX - 1, le=INT64_MAX)]
+RequestIdPath = Annotated[int, Path(ge=0, le=INT64_MAX, description="The request's id.")]
+VehicleIdPath = Annotated[int, Path(ge=0, le=INT64_MAX, description="The vehicle's id.")]
 
 
 class _In(BaseModel):

@@ -12,6 +12,7 @@ from dispatcher.api.deps import CoreDep, WireDep
 from dispatcher.api.models import (
     RequestCancelled,
     RequestCreate,
+    RequestIdPath,
     RequestItemAnswer,
     RequestPublic,
     RequestsBulk,
@@ -100,12 +101,12 @@ def _item_answer(outcome: Outcome, wire: Wire) -> RequestItemAnswer:
 
 
 @router.get("/{request_id}")
-def read_request(request_id: int, core: CoreDep, wire: WireDep) -> RequestPublic:
+def read_request(request_id: RequestIdPath, core: CoreDep, wire: WireDep) -> RequestPublic:
     return wire.request(core.get_request(RequestId(request_id)))
 
 
 @router.delete("/{request_id}")
-def cancel_request(request_id: int, core: CoreDep, wire: WireDep) -> RequestCancelled:
+def cancel_request(request_id: RequestIdPath, core: CoreDep, wire: WireDep) -> RequestCancelled:
     """Cancel before pick-up; the answer holds the vehicle's new schedule. After: 409."""
     done = core.cancel_request(RequestId(request_id))
     return wire.cancelled(done.request, done.vehicle)

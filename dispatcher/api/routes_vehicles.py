@@ -10,6 +10,7 @@ from dispatcher.api.models import (
     FleetEventsApplied,
     VehicleCreate,
     VehicleEvents,
+    VehicleIdPath,
     VehicleItemAnswer,
     VehiclePublic,
     VehiclesBulk,
@@ -75,13 +76,13 @@ def report_fleet_events(body: FleetEvents, core: CoreDep, wire: WireDep) -> Flee
 
 
 @router.get("/{vehicle_id}")
-def read_vehicle(vehicle_id: int, core: CoreDep, wire: WireDep) -> VehiclePublic:
+def read_vehicle(vehicle_id: VehicleIdPath, core: CoreDep, wire: WireDep) -> VehiclePublic:
     return wire.vehicle(core.get_vehicle(VehicleId(vehicle_id)))
 
 
 @router.post("/{vehicle_id}/events")
 def report_vehicle_events(
-    vehicle_id: int, body: VehicleEvents, core: CoreDep, wire: WireDep
+    vehicle_id: VehicleIdPath, body: VehicleEvents, core: CoreDep, wire: WireDep
 ) -> VehiclePublic:
     """One vehicle's events, in order; the answer is its state after them."""
     vid = VehicleId(vehicle_id)
