@@ -21,7 +21,6 @@ from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI
-from fastapi.routing import APIRoute
 from fastapi_offline import FastAPIOffline
 
 from dispatcher.api import routes_clock, routes_network, routes_requests, routes_vehicles
@@ -148,10 +147,18 @@ def create_app(
 
 
 def _tag_operations(app: FastAPI) -> None:
-    """Put /healthz and /metrics under their own tag (their router is the clock's)."""
-    for route in app.routes:
-        if isinstance(route, APIRoute) and route.path in OPERATIONS_PATHS:
-            route.tags = ["operations"]
+    """Show /healthz and /metrics under their own tag (their router is the clock's): the
+    generated schema is edited ("extending OpenAPI" in FastAPI's docs), the routes are not."""
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        schema = generate()  # cached by FastAPI: the edit below is made once and kept
+        for path in OPERATIONS_PATHS:
+            for operation in schema["paths"].get(path, {}).values():
+                operation["tags"] = ["operations"]
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def open_redis_store(settings: DispatcherSettings) -> tuple[FleetStore, Any]:

@@ -23,7 +23,9 @@ MAX_SEATS = 20
 
 EXAMPLE_NODE = 2775
 """A chicago access node (the Loop, at 41.87834 N, 87.62981 W)."""
-EXAMPLE_POINT = {"lat": 41.9484, "lon": -87.6553}
+EXAMPLE_POINT = {"lat": 41.8827, "lon": -87.6233}
+"""A point in chicago (Millennium Park), 143 m from access node 4374."""
+EXAMPLE_DESTINATION = {"lat": 41.9484, "lon": -87.6553}
 """A point in chicago (Wrigley Field), 163 m from access node 5839."""
 
 Seconds = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -45,7 +47,7 @@ class _Out(BaseModel):
 class LatLon(_In):
     """A WGS84 point; snapped to the nearest access node (422 if farther than --max-snap-m)."""
 
-    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_POINT]})
+    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_DESTINATION]})
 
     lat: Annotated[float, Field(strict=True, ge=-90.0, le=90.0)]
     """Latitude, degrees north (WGS84)."""
@@ -77,7 +79,7 @@ class RequestCreate(_In):
                 {
                     "client_request_id": "rider-42-trip-1",
                     "origin": EXAMPLE_NODE,
-                    "destination": EXAMPLE_POINT,
+                    "destination": EXAMPLE_DESTINATION,
                     "time_s": 30.0,
                 }
             ]
