@@ -1,7 +1,7 @@
 """Latency of `POST /requests` at a steady rate against a real dispatcher on a real Redis.
 
     python benchmarks/bench_requests_api.py [--rate 50] [--count 1000] [--warmup 50]
-        [--scenario chicago] [--redis-url URL]
+        [--scenario chicago] [--redis-url URL] [--by-coordinates]
 
 Starts `redis-server` (unless --redis-url is given) and `ridepool dispatcher` (uvicorn, replay
 mode, no repositioning) as child processes on free loopback ports, waits for `/healthz`, then posts
@@ -10,6 +10,10 @@ keep-alive client, paced on a fixed schedule. Latency is send -> answer; `late` 
 left more than 5 ms after their slot (the schedule slipped). First, the same pacing on
 `GET /clock` (no store call) gives a baseline of what the machine allows. Prints one JSON object
 and stops the children. Target: p99 <= 20 ms at 50 requests/s.
+
+`--by-coordinates` posts each trip's origin and destination as `{"lat", "lon"}` instead (the
+node's position moved by up to 50 m in a random direction, seeded), so each call also snaps
+two points to access nodes. Target: p99 <= 10 ms (issue 10).
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 TARGET_P99_MS = 20.0
+TARGET_P99_BY_COORDINATES_MS = 10.0
+JITTER_M = 50.0
+METRES_PER_DEGREE = 111_195.0
 
 
 def free_port() -> int:
@@ -97,16 +104,29 @@ def start_dispatcher(
     return proc, base
 
 
-def trips(scenario: str, count: int) -> list[dict]:
+def trips(scenario: str, count: int, *, by_coordinates: bool = False) -> list[dict]:
+    import numpy as np
+
     from services.scenario_build import ScenarioConfig, build_scenario
 
     sc = build_scenario(ScenarioConfig(name=scenario))
-    ext = sc.network.external_ids
+    net = sc.network
+    ext = net.external_ids
+    rng = np.random.default_rng(0)
+
+    def where(node: int) -> int | dict:
+        if not by_coordinates:
+            return int(ext[node])
+        r_m, angle = rng.uniform(0.0, JITTER_M), rng.uniform(0.0, 2 * np.pi)
+        lat = float(net.lat[node]) + r_m * np.sin(angle) / METRES_PER_DEGREE
+        d_lon = r_m * np.cos(angle) / (METRES_PER_DEGREE * np.cos(np.radians(lat)))
+        return {"lat": lat, "lon": float(net.lon[node]) + float(d_lon)}
+
     return [
         {
             "client_request_id": f"bench-{i}",
-            "origin": int(ext[r.origin]),
-            "destination": int(ext[r.destination]),
+            "origin": where(r.origin),
+            "destination": where(r.destination),
             "time_s": r.time_s,
         }
         for i, r in enumerate(sc.requests[:count])
@@ -170,10 +190,15 @@ def main() -> int:
     p.add_argument("--scenario", default="chicago", choices=("chicago", "fleetpy-example"))
     p.add_argument("--redis-url", default=None, help="use this server instead of starting one")
     p.add_argument("--startup-timeout-s", type=float, default=600.0)
+    p.add_argument(
+        "--by-coordinates",
+        action="store_true",
+        help="post origins and destinations as {lat, lon} (snapped by the server)",
+    )
     args = p.parse_args()
     if args.rate <= 0 or args.count < 1 or args.warmup < 0:
         raise SystemExit("--rate must be > 0, --count >= 1, --warmup >= 0")
-    bodies = trips(args.scenario, args.count + args.warmup)
+    bodies = trips(args.scenario, args.count + args.warmup, by_coordinates=args.by_coordinates)
     if len(bodies) < args.count + args.warmup:
         raise SystemExit(f"the scenario has only {len(bodies)} requests")
     children: list[subprocess.Popen] = []
@@ -207,13 +232,14 @@ def main() -> int:
                 if keys:
                     client.delete(*keys)
                 client.close()
+    target_ms = TARGET_P99_BY_COORDINATES_MS if args.by_coordinates else TARGET_P99_MS
     result = {
-        "benchmark": "POST /requests",
+        "benchmark": "POST /requests" + (" by coordinates" if args.by_coordinates else ""),
         "scenario": args.scenario,
         "rate_per_s": args.rate,
-        "target_p99_ms": TARGET_P99_MS,
+        "target_p99_ms": target_ms,
         **result,
-        "meets_target": result["p99_ms"] <= TARGET_P99_MS and not result["errors"],
+        "meets_target": result["p99_ms"] <= target_ms and not result["errors"],
         "baseline_get_clock": {k: baseline[k] for k in ("p50_ms", "p99_ms", "max_ms")},
         "python": sys.version.split()[0],
         "cpus": os.cpu_count(),

@@ -9,6 +9,7 @@ distance reported is the great-circle one, in metres.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,16 @@ class Snapper:
         return Snapped(nodes=nodes, distance_m=np.asarray(distance, dtype=np.float64))
 
     def nearest(self, lat_deg: float, lon_deg: float) -> tuple[NodeId, float]:
-        """The nearest access node of one point and its distance in metres."""
-        snapped = self.nearest_many(np.array([lat_deg]), np.array([lon_deg]))
-        return NodeId(int(snapped.nodes[0])), float(snapped.distance_m[0])
+        """The nearest access node of one point and its distance in metres (scalar math: a
+        one-point call of `nearest_many` spends most of its time building arrays)."""
+        lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+        cos_lat = math.cos(lat)
+        _, pos = self._tree.query((cos_lat * math.cos(lon), cos_lat * math.sin(lon), math.sin(lat)))
+        node = int(self._access[pos])
+        lat2, lon2 = math.radians(self._lat[node]), math.radians(self._lon[node])
+        a = (
+            math.sin((lat2 - lat) / 2) ** 2
+            + cos_lat * math.cos(lat2) * math.sin((lon2 - lon) / 2) ** 2
+        )
+        distance_m = 2 * EARTH_RADIUS_M * math.asin(math.sqrt(min(1.0, max(0.0, a))))
+        return NodeId(node), distance_m
