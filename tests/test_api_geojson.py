@@ -71,8 +71,8 @@ def test_nodes_as_points_filtered_by_bbox(api: httpx.Client) -> None:
     for f in inside:
         lon, lat = f["geometry"]["coordinates"]
         assert 0.5 <= lon <= 3 and -1 <= lat <= 1
-    empty = feature_collection(api.get("/network/nodes", params={"bbox": "10,10,11,11"}), "Point")
-    assert empty == []
+    for box in ("10,-1,11,1", "0,0.5,5,1", "0,-1,5,-0.5"):  # beside it: east, north, south
+        assert feature_collection(api.get("/network/nodes", params={"bbox": box}), "Point") == []
 
 
 def test_edges_as_lines_with_an_end_in_the_bbox(api: httpx.Client) -> None:

@@ -46,34 +46,38 @@ def strict_json(response: httpx.Response) -> dict:
 
 # -- NaN, Infinity -------------------------------------------------------------------------------
 
+FINITE = ": Input should be a finite number"
+INTEGER = ": Input should be a valid integer"
 NON_FINITE = [
-    ("POST", "/clock", '{"now_s": NaN}', "now_s=NaN: Input should be a finite number"),
-    ("POST", "/clock", '{"now_s": Infinity}', "now_s=Infinity: Input should be a finite"),
-    ("POST", "/clock", '{"now_s": -Infinity}', "now_s=-Infinity: Input should be a finite"),
-    ("POST", "/clock", '{"now_s": 1e999}', "now_s=Infinity: Input should be a finite"),
-    ("POST", "/requests", '{"origin": 100, "destination": 101, "time_s": NaN}', "time_s=NaN"),
+    ("POST", "/clock", '{"now_s": NaN}', "now_s=NaN" + FINITE),
+    ("POST", "/clock", '{"now_s": Infinity}', "now_s=Infinity" + FINITE),
+    ("POST", "/clock", '{"now_s": -Infinity}', "now_s=-Infinity" + FINITE),
+    ("POST", "/clock", '{"now_s": 1e999}', "now_s=Infinity" + FINITE),
+    ("POST", "/requests", '{"origin": 100, "destination": 101, "time_s": NaN}',
+     "time_s=NaN" + FINITE),
     ("POST", "/requests", '{"origin": {"lat": NaN, "lon": 1.0}, "destination": 101}',
-     "origin.lat=NaN"),
+     "origin.lat=NaN" + FINITE),
     ("POST", "/requests", '{"origin": {"lat": 0.0, "lon": Infinity}, "destination": 101}',
-     "origin.lon=Infinity"),
-    ("POST", "/requests", '{"origin": NaN, "destination": 101}', "origin=NaN"),
+     "origin.lon=Infinity" + FINITE),
+    ("POST", "/requests", '{"origin": NaN, "destination": 101}', "origin=NaN" + INTEGER),
     ("POST", "/requests", '{"client_request_id": NaN, "origin": 100, "destination": 101}',
-     "client_request_id=NaN"),
+     "client_request_id=NaN: Input should be a valid string"),
     ("POST", "/requests/bulk", '{"requests": [{"origin": 100, "destination": 101, '
-     '"time_s": -Infinity}]}', "requests[0].time_s=-Infinity"),
-    ("POST", "/vehicles", '{"vehicle_id": NaN, "node": 100}', "vehicle_id=NaN"),
-    ("POST", "/vehicles", '{"vehicle_id": 1, "node": 100, "time_s": NaN}', "time_s=NaN"),
+     '"time_s": -Infinity}]}', "requests[0].time_s=-Infinity" + FINITE),
+    ("POST", "/vehicles", '{"vehicle_id": NaN, "node": 100}', "vehicle_id=NaN" + INTEGER),
+    ("POST", "/vehicles", '{"vehicle_id": 1, "node": 100, "time_s": NaN}', "time_s=NaN" + FINITE),
     ("POST", "/vehicles", '{"vehicle_id": 1, "node": 100, "capacity_seats": Infinity}',
-     "capacity_seats=Infinity"),
-    ("POST", "/vehicles", '{"vehicle_id": 1, "node": 100, "extra": NaN}', "extra=NaN"),
+     "capacity_seats=Infinity" + INTEGER),
+    ("POST", "/vehicles", '{"vehicle_id": 1, "node": 100, "extra": NaN}',
+     "extra=NaN: Extra inputs are not permitted"),
     ("POST", "/vehicles/0/events", '{"events": [{"kind": "position", "node": 101, '
-     '"time_s": NaN}]}', "events[0].time_s=NaN"),
+     '"time_s": NaN}]}', "events[0].time_s=NaN" + FINITE),
     ("POST", "/vehicles/events", '{"vehicles": [{"vehicle_id": 0, "events": [{"kind": '
      '"picked_up", "request_id": 0, "time_s": 1.0, "departure_s": Infinity}]}]}',
-     "vehicles[0].events[0].departure_s=Infinity"),
+     "vehicles[0].events[0].departure_s=Infinity" + FINITE),
     ("POST", "/clock", '{"now_s": 60.0, "vehicles": [{"vehicle_id": 0, "events": [{"kind": '
      '"position", "node": {"lat": NaN, "lon": 0.0}, "time_s": 60.0}]}]}',
-     "vehicles[0].events[0].node.lat=NaN"),
+     "vehicles[0].events[0].node.lat=NaN" + FINITE),
 ]  # fmt: skip
 
 
