@@ -12,7 +12,8 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import Path
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, JsonValue, Tag
+from pydantic.config import JsonDict
 
 INT64_MAX = 2**63 - 1
 DAY_S = 86400.0
@@ -23,9 +24,9 @@ MAX_SEATS = 20
 
 EXAMPLE_NODE = 2775
 """A chicago access node (the Loop, at 41.87834 N, 87.62981 W)."""
-EXAMPLE_POINT = {"lat": 41.8827, "lon": -87.6233}
+EXAMPLE_POINT: JsonDict = {"lat": 41.8827, "lon": -87.6233}
 """A point in chicago (Millennium Park), 143 m from access node 4374."""
-EXAMPLE_DESTINATION = {"lat": 41.9484, "lon": -87.6553}
+EXAMPLE_DESTINATION: JsonDict = {"lat": 41.9484, "lon": -87.6553}
 """A point in chicago (Wrigley Field), 163 m from access node 5839."""
 
 Seconds = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -309,7 +310,7 @@ VehicleEventReport = Annotated[
     Field(discriminator="kind"),
 ]
 
-_EXAMPLE_EVENTS: list[dict[str, Any]] = [
+_EXAMPLE_EVENTS: list[JsonValue] = [
     {"kind": "position", "node": EXAMPLE_POINT, "time_s": 60.0},
 ]
 
