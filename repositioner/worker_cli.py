@@ -137,7 +137,15 @@ def worker_run_settings(args: argparse.Namespace, start_s: float, end_s: float) 
         "repositioning_interval_s": seconds(args.repositioning_interval_s),
         "scenario": args.scenario,
         "seed": str(args.seed),
+        # what kpis.json is labelled with: a replay of other labels is refused
+        "repositioning": args.repositioning,
+        "forecast": forecast_label(args.repositioning, args.forecast),
     }
+
+
+def forecast_label(repositioning: str, forecast: str) -> str:
+    """The forecast a run's algorithm uses: "none" for one that uses none (none, react)."""
+    return forecast if repositioning not in ("none", "react") else "none"
 
 
 def connect(redis_url: str) -> Any:
@@ -145,6 +153,7 @@ def connect(redis_url: str) -> Any:
     after one `ridepool: error:` line."""
     import redis
 
+    from services.state.redis_url import redacted
     from simulator_client.cli import _stderr
 
     client = redis.Redis.from_url(
@@ -157,7 +166,9 @@ def connect(redis_url: str) -> Any:
         client.ping()
     except redis.RedisError as exc:
         client.close()
-        _stderr(f"ridepool: error: --redis-url {redis_url}: Redis does not answer ({exc})")
+        _stderr(
+            f"ridepool: error: --redis-url {redacted(redis_url)}: Redis does not answer ({exc})"
+        )
         return None
     return client
 
@@ -201,6 +212,7 @@ def _run_worker(
     from services.scenario_build import build_scenario
     from simulator_client.choices import make_forecast_for, make_repositioner_for
     from simulator_client.cli import _stderr, scenario_config
+    from services.state.redis_url import redacted
     from simulator_client.timefmt import format_hhmm
 
     scenario = build_scenario(scenario_config(args), progress=_stderr)
@@ -233,7 +245,7 @@ def _run_worker(
             on_tick=report,
         )
         _stderr(
-            f"repositioner: {args.repositioning} on {args.redis_url} run {args.run!r} "
+            f"repositioner: {args.repositioning} on {redacted(args.redis_url)} run {args.run!r} "
             f"({prefix}), ticks {format_hhmm(start_s)}-{format_hhmm(end_s)} every "
             f"{args.repositioning_interval_s:g} s, next tick {worker.next_tick()}"
         )

@@ -142,6 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     from simulator_client.up import add_up_parser
 
     add_up_parser(sub)
+    from simulator_client.admin_cli import add_admin_parsers
+
+    add_admin_parsers(sub)
     from simulator_client.experiments_cli import add_experiment_parsers
 
     add_experiment_parsers(sub)

@@ -196,7 +196,7 @@ class _Replay:
             raise ReplayError(
                 f"the dispatcher at {self.api.base_url} has already run batches (clock "
                 f"{now_s}, batch_no {clock.get('batch_no')}): replay into a fresh run "
-                "(start the services with another --run)"
+                "(start the services with another --run, or `ridepool up --fresh`)"
             )
 
     def _check_same_run(self, clock: Mapping[str, Any], mine: Mapping[str, float]) -> None:

@@ -22,13 +22,26 @@ def add_replay_parser(sub: Any) -> None:
         "API, play the world and drive the shared clock in lockstep; then write the outputs of "
         "`ridepool simulate` (kpis.json, events.parquet, fleet_states.csv, zones.csv) to --out. "
         "The dispatcher and repositioner must run the same scenario, --start/--end and --seed "
-        "(as `ridepool up` starts them). The assignment and repositioning options only label "
-        "kpis.json: give the ones the services run.",
+        "(as `ridepool up` starts them). The assignment, repositioning and forecast options "
+        "label kpis.json: a replay whose labels differ from the services' run settings is "
+        "refused. The token: --token, else $RIDEPOOL_TOKEN, else the file `ridepool up` wrote "
+        "for the --dispatcher URL.",
     )
     p.add_argument(
         "--dispatcher",
         default=os.environ.get(DISPATCHER_URL_ENV, DEFAULT_DISPATCHER_URL),
         help=f"dispatcher base URL (default ${DISPATCHER_URL_ENV} or {DEFAULT_DISPATCHER_URL})",
+    )
+    p.add_argument(
+        "--token",
+        default=None,
+        help="an operator token (default $RIDEPOOL_TOKEN, then the file of `ridepool up` for "
+        "the --dispatcher URL; none: no header, for a --no-auth dispatcher)",
+    )
+    p.add_argument(
+        "--run",
+        default=os.environ.get("RIDEPOOL_RUN"),
+        help="refuse a dispatcher that serves another run (default $RIDEPOOL_RUN; none: any)",
     )
     add_scenario_options(p)
     add_slice_options(p)
@@ -58,15 +71,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from simulator_client.cli_simulate import write_and_show
     from simulator_client.replay import run_replay
     from simulator_client.replay_http import DispatcherClient, ReplayError
+    from simulator_client.tokenfile import find_token
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
     _check_out(args.out)  # before the run: a run cannot be replayed into the same services again
     start_s, end_s = slice_s(args)
     uses_forecast = args.repositioning not in ("none", "react")
+    token = find_token(args.dispatcher, args.token)
     try:
-        with DispatcherClient(args.dispatcher) as api:
+        with DispatcherClient(args.dispatcher, token=token) as api:
             api.health()  # before the scenario build: fail fast
+            check_run(api, args)
             scenario = build_scenario(scenario_config(args), progress=_stderr)
             result = run_replay(
                 scenario,
@@ -86,6 +102,35 @@ def cmd_replay(args: argparse.Namespace) -> int:
         _stderr(f"ridepool: error: {exc}")
         return 1
     return write_and_show(result, args.out, as_json=args.json)
+
+
+def check_run(api: Any, args: argparse.Namespace) -> None:
+    """`ReplayError` if the services run another run (`--run`) or other labels than ours (the
+    assignment, repositioning and forecast of `GET /run`'s settings), naming each difference."""
+    from repositioner.worker_cli import forecast_label
+    from services.state.rules import settings_mismatch
+    from simulator_client.replay_http import ReplayError
+
+    run = api.get_run()
+    if run is None:  # a dispatcher older than GET /run: nothing to compare
+        return
+    if args.run is not None and run.get("run") != args.run:
+        raise ReplayError(
+            f"--run {args.run}: the dispatcher at {api.base_url} serves run {run.get('run')!r}"
+        )
+    mine = {
+        "assignment": args.assignment,
+        "repositioning": args.repositioning,
+        "forecast": forecast_label(args.repositioning, args.forecast),
+    }
+    differ = settings_mismatch(
+        run.get("settings", {}), mine, who="this replay", theirs=f"run {run.get('run')!r}"
+    )
+    if differ is not None:
+        raise ReplayError(
+            f"{differ}: replay with the services' options (`ridepool runs show "
+            f"{run.get('run')}`), or start the services with the replay's"
+        )
 
 
 def _check_out(out: Path) -> None:

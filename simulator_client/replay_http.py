@@ -72,7 +72,8 @@ class DispatcherClient:
 
     `retry_for_s` bounds the repeats of a failing call that is safe to repeat (module
     docstring; 0 disables them); `sleep`, `monotonic` and `say` (one line per retry, default
-    stderr) are the test seams of the waiting.
+    stderr) are the test seams of the waiting. `token` goes in every call's
+    `Authorization: Bearer` header (None: no header, for a `--no-auth` dispatcher).
     """
 
     def __init__(
@@ -85,6 +86,7 @@ class DispatcherClient:
         sleep: Callable[[float], None] = time.sleep,
         monotonic: Callable[[], float] = time.monotonic,
         say: Callable[[str], None] | None = None,
+        token: str | None = None,
     ) -> None:
         if not retry_for_s >= 0:
             raise ValueError(f"retry_for_s={retry_for_s}: must be >= 0")
@@ -98,6 +100,7 @@ class DispatcherClient:
             transport=transport,
             timeout=httpx.Timeout(timeout_s),
             limits=httpx.Limits(max_keepalive_connections=4, keepalive_expiry=60.0),
+            headers={} if token is None else {"Authorization": f"Bearer {token}"},
         )
 
     def close(self) -> None:
@@ -116,6 +119,15 @@ class DispatcherClient:
 
     def get_clock(self) -> dict[str, Any]:
         return self._call("GET", "/clock")  # type: ignore[no-any-return]
+
+    def get_run(self) -> dict[str, Any] | None:
+        """`GET /run` (the run's settings); None from a dispatcher that lacks it (404)."""
+        try:
+            return self._call("GET", "/run")  # type: ignore[no-any-return]
+        except DispatcherRejected as exc:
+            if exc.status_code == 404:
+                return None
+            raise
 
     def add_vehicle(
         self, vehicle_id: int, *, node: int, time_s: float, capacity_seats: int

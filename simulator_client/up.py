@@ -1,16 +1,27 @@
-"""`ridepool up`: Redis, the dispatcher and the repositioner worker as child processes.
+"""`ridepool up` / `ridepool down`: Redis, the dispatcher and the repositioner worker.
 
-Starts `redis-server` when one is on PATH and nothing answers at --redis-url (a local URL), then
-`ridepool dispatcher` (uvicorn) and `ridepool repositioner` with the same scenario, slice, seed
-and run; waits until each is healthy (Redis PING, the dispatcher's `/healthz`, the worker's
-heartbeat key), prints where they are and keeps them running. Ctrl-C or SIGTERM stops them all
-(SIGTERM, then SIGKILL after a grace period), and so does any child exiting by itself. The child
-command lines are the ones `docker-compose.yml` runs (`service_argv`).
+`up` starts `redis-server` when one is on PATH and nothing answers at --redis-url (a local URL;
+with the URL's password as its `requirepass`), deletes the run's keys if --fresh, makes an
+operator token for the run and writes it where `ridepool replay` finds it
+(`simulator_client.tokenfile`), then starts `ridepool dispatcher` (uvicorn) and `ridepool
+repositioner` with the same scenario, slice, seed and run, and waits until each is healthy
+(Redis PING, the dispatcher's `/healthz`, the worker's heartbeat key).
+
+By default it then **returns** (exit 0), leaving the services running in the background (their
+own session, logs in the services folder): so `ridepool up ... && ridepool replay ...`, or the
+two lines pasted one after the other, work with no `&` and no race. `ridepool down` stops them
+(SIGTERM, then SIGKILL after a grace period) from the pid file and revokes the token. With
+`--foreground` it stays, prefixes the children's output with their names, and Ctrl-C / SIGTERM
+(or any child exiting) stops them all. A start that fails stops whatever it started. The child
+command lines are the ones `docker-compose.yml` runs (`service_argv`); a Redis password goes to
+them in `RIDEPOOL_REDIS_URL`, not on a command line `ps` shows.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import shutil
 import signal
 import subprocess
@@ -19,9 +30,12 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 from urllib.parse import urlparse
+
+from services.state.redis_url import password_of, redacted
 
 STOP_GRACE_S = 10.0
 LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1", "")

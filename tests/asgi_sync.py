@@ -10,6 +10,7 @@ from typing import Any
 
 import anyio.from_thread
 import httpx
+from auth_helpers import bearer, operator_token
 
 
 class SyncASGITransport(httpx.BaseTransport):
@@ -30,6 +31,16 @@ class SyncASGITransport(httpx.BaseTransport):
         self._portal_cm.__exit__(None, None, None)
 
 
-def sync_client(app: Any) -> httpx.Client:
-    """A client of `app` (its lifespan is not run: give `create_app` a store and a scenario)."""
-    return httpx.Client(transport=SyncASGITransport(app), base_url="http://dispatcher.test")
+OPERATOR = "operator"
+
+
+def sync_client(app: Any, token: str | None = OPERATOR) -> httpx.Client:
+    """A client of `app` (its lifespan is not run: give `create_app` a store and a scenario),
+    sending `token`: by default a new operator token of the app's store (`auth_helpers`);
+    None sends none."""
+    if token == OPERATOR:
+        token = operator_token(app)
+    headers = {} if token is None else bearer(token)
+    return httpx.Client(
+        transport=SyncASGITransport(app), base_url="http://dispatcher.test", headers=headers
+    )

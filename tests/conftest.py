@@ -20,6 +20,7 @@ import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 import redis
@@ -31,6 +32,15 @@ from services.state.protocol import FleetStore
 from services.state.redis_store import RedisFleetStore
 
 REDIS_START_TIMEOUT_S = 10.0
+
+
+@pytest.fixture
+def operator_token() -> Callable[[Any], str]:
+    """`operator_token(app)`: a new operator token in the store of an in-process app (or of a
+    store, or at a Redis URL); see auth_helpers.py. `sync_client(app)` sends one by itself."""
+    from auth_helpers import operator_token as make
+
+    return make
 
 
 def _free_port() -> int:

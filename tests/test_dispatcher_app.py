@@ -11,6 +11,7 @@ import httpx
 import pytest
 import redis
 from asgi_sync import sync_client
+from auth_helpers import bearer, operator_token
 from conftest import delete_prefix
 from dispatch_calls import END_S, app_for, assigned_trip, ok, position, refused, trip
 from dispatch_harness import tiny_scenario
@@ -111,7 +112,10 @@ async def test_lifespan_opens_redis_and_async_client(redis_url: str, sc) -> None
     try:
         async with app.router.lifespan_context(app):
             transport = httpx.ASGITransport(app=app)
-            async with httpx.AsyncClient(transport=transport, base_url="http://test") as client:
+            headers = bearer(operator_token(app))
+            async with httpx.AsyncClient(
+                transport=transport, base_url="http://test", headers=headers
+            ) as client:
                 health = (await client.get("/healthz")).json()
                 assert health == {
                     "status": "ok",

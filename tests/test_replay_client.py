@@ -10,6 +10,7 @@ from __future__ import annotations
 import httpx
 import pytest
 from asgi_sync import SyncASGITransport
+from auth_helpers import operator_token
 from dispatch_harness import random_trips, tiny_scenario
 
 from dispatcher.api.app import create_app
@@ -56,7 +57,9 @@ def services(sc, store: MemoryFleetStore) -> tuple[DispatcherClient, Repositione
         start_s=0.0, end_s=END_S, repositioning_interval_s=INTERVAL_S, run="replay-test"
     )
     app = create_app(settings, store=store, scenario=sc, wait_for_ack=wait_for_ack)
-    return DispatcherClient("http://dispatcher.test", transport=SyncASGITransport(app)), worker
+    return DispatcherClient(
+        "http://dispatcher.test", transport=SyncASGITransport(app), token=operator_token(app)
+    ), worker
 
 
 @pytest.mark.parametrize("overlap", [True, False])
@@ -180,7 +183,9 @@ def test_each_batch_plans_on_the_worlds_view_though_resting_vehicles_are_not_rep
         settings, store=store, scenario=sc, wait_for_ack=wait_for_ack,
         assign=_planned(replayed, assign_batch),
     )  # fmt: skip
-    with CountingClient("http://dispatcher.test", transport=SyncASGITransport(app)) as api:
+    with CountingClient(
+        "http://dispatcher.test", transport=SyncASGITransport(app), token=operator_token(app)
+    ) as api:
         run_replay(
             sc, api, fleet_size=fleet, start_s=0.0, end_s=END_S, seed=SEED,
             repositioning_interval_s=INTERVAL_S, progress=False,

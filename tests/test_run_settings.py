@@ -9,6 +9,7 @@ import logging
 import pytest
 import redis
 from asgi_sync import SyncASGITransport, sync_client
+from auth_helpers import operator_token
 from dispatch_harness import random_trips, tiny_scenario
 
 from dispatcher.api.app import create_app
@@ -30,7 +31,12 @@ DISPATCHER_RUN = {
     "repositioning_interval_s": "300.0",
     "scenario": "fleetpy-example",
     "seed": "7",
+    "assignment": "v2rb",
 }
+NO_WORKER = {"repositioning": "none"}
+"""What a dispatcher without repositioning claims besides (a worker is then refused)."""
+WORKER = {"repositioning": "none", "forecast": "none"}
+"""What the worker claims besides the slice (its algorithm: kpis.json's labels)."""
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +69,7 @@ def worker_args(*options: str) -> object:
 def test_the_dispatcher_claims_its_settings_and_restarts_on_them(sc) -> None:
     store = MemoryFleetStore()
     create_app(settings(), store=store, scenario=sc)
-    assert store.claim_run({"start_s": "-1.0"}) == DISPATCHER_RUN
+    assert store.claim_run({"start_s": "-1.0"}) == {**DISPATCHER_RUN, **NO_WORKER}
     create_app(settings(), store=store, scenario=sc)  # a restarted dispatcher: the same run
 
 
@@ -123,21 +129,37 @@ def test_a_worker_of_another_slice_is_refused_whoever_starts_first(sc) -> None:
     mine = worker_run_settings(
         worker_args("--seed", "7", "--repositioning-interval-s", "300"), 0.0, END_S
     )
-    assert mine == {k: v for k, v in DISPATCHER_RUN.items() if k != "batch_interval_s"}
+    dispatchers = ("batch_interval_s", "assignment")
+    assert mine == {
+        **{k: v for k, v in DISPATCHER_RUN.items() if k not in dispatchers},
+        **WORKER,
+    }
     store = MemoryFleetStore()
-    create_app(settings(), store=store, scenario=sc)  # the dispatcher first
-    assert claim_or_refuse(store, mine, who="this worker") == DISPATCHER_RUN
+    create_app(settings(repositioning=True), store=store, scenario=sc)  # the dispatcher first
+    assert claim_or_refuse(store, mine, who="this worker") == {**DISPATCHER_RUN, **WORKER}
     with pytest.raises(RunMismatch, match=r"^start_s: this worker has 21600\.0, the run has 0\.0"):
         claim_or_refuse(store, theirs, who="this worker")
     store = MemoryFleetStore()
     claim_or_refuse(store, theirs, who="this worker")  # the worker first
     with pytest.raises(RunMismatch, match=r"start_s: this dispatcher has 0\.0, the run has 216"):
-        create_app(settings(), store=store, scenario=sc)
+        create_app(settings(repositioning=True), store=store, scenario=sc)
+
+
+def test_a_worker_for_a_dispatcher_without_repositioning_is_refused(sc) -> None:
+    store = MemoryFleetStore()
+    create_app(settings(), store=store, scenario=sc)  # --no-repositioning
+    mine = worker_run_settings(
+        worker_args("--seed", "7", "--repositioning-interval-s", "300"), 0.0, END_S
+    )
+    with pytest.raises(
+        RunMismatch, match="^repositioning: this worker has react, the run has none"
+    ):
+        claim_or_refuse(store, mine, who="this worker")
 
 
 def test_a_worker_without_the_dispatchers_interval_is_refused(sc) -> None:
     store = MemoryFleetStore()
-    create_app(settings(), store=store, scenario=sc)
+    create_app(settings(repositioning=True), store=store, scenario=sc)
     mine = worker_run_settings(worker_args("--seed", "7"), 0.0, END_S)  # 900 s by default
     with pytest.raises(
         RunMismatch,
@@ -170,7 +192,9 @@ def test_the_worker_command_refuses_another_run_in_one_line(
 
 def replay_against(sc, **kw: object) -> None:
     app = create_app(settings(**kw), store=MemoryFleetStore(), scenario=sc)
-    with DispatcherClient("http://dispatcher.test", transport=SyncASGITransport(app)) as api:
+    with DispatcherClient(
+        "http://dispatcher.test", transport=SyncASGITransport(app), token=operator_token(app)
+    ) as api:
         run_replay(
             sc, api, fleet_size=3, start_s=0.0, end_s=END_S, seed=SEED,
             repositioning_interval_s=INTERVAL_S, progress=False,

@@ -584,9 +584,15 @@ RUN = {"start_s": "21600.0", "end_s": "32400.0", "scenario": "chicago", "seed": 
 def test_the_first_claim_sets_the_run_and_later_claims_get_it(case: StoreCase) -> None:
     store = case.store
     assert store.claim_run(RUN) == RUN
-    other = {"start_s": "0.0", "end_s": "32400.0", "repositioning_interval_s": "900.0"}
-    assert store.claim_run(other) == RUN  # unchanged: no key of `other` was added
+    other = {"start_s": "0.0", "end_s": "32400.0"}
+    assert store.claim_run(other) == RUN  # unchanged: `other` names no new key
     assert case.reopen().claim_run({"seed": "1"}) == RUN
+    # a name not stored yet is added (the worker's algorithm after the dispatcher's claim); the
+    # stored values stay
+    more = {**RUN, "repositioning": "qt"}
+    assert store.claim_run({"seed": "2", "repositioning": "qt"}) == more
+    assert case.reopen().claim_run(RUN) == more
+    assert store.claim_run({"repositioning": "react"}) == more
     assert rules.settings_mismatch(RUN, other, who="this worker") == (
         "start_s: this worker has 0.0, the run has 21600.0"
     )

@@ -16,13 +16,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI
 
-from dispatcher.api import routes_clock, routes_requests, routes_vehicles
+from dispatcher.api import routes_clock, routes_requests, routes_run, routes_vehicles
+from dispatcher.api.auth import install_auth
 from dispatcher.api.convert import Wire
 from dispatcher.api.errors import install_error_handlers
 from dispatcher.api.settings import DispatcherSettings
@@ -66,7 +68,10 @@ def create_app(
             wait_for_ack=wait_for_ack,
             assign=assign,
         )
-        claim_or_refuse(st, run_settings(settings, sc), who="this dispatcher", run=settings.run)
+        mine = run_settings(settings, sc)
+        claim_or_refuse(st, mine, who="this dispatcher", run=settings.run)
+        app.state.run_settings = mine
+        app.state.run_name = settings.run
         app.state.core = core
         app.state.wire = Wire(sc.network)
 
@@ -79,6 +84,7 @@ def create_app(
                 import redis  # only here: the rest of the service takes the store it is given
 
                 from services.state.redis_store import RedisFleetStore
+                from services.state.runs import expire_run
 
                 client = redis.Redis.from_url(
                     settings.redis_url,
@@ -87,6 +93,9 @@ def create_app(
                     health_check_interval=30,
                 )
                 st = RedisFleetStore(client, prefix=settings.key_prefix)
+                app.state.on_finished = functools.partial(
+                    expire_run, client, settings.run, settings.keep_s
+                )
             sc = scenario
             if sc is None:
                 from services.scenario_build import build_scenario
@@ -118,10 +127,13 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.run = settings.key_prefix if store is None else None
+    app.state.on_finished = None
+    """Called once after the run's last batch (the Redis store: its keys expire after keep_s)."""
     if store is not None and scenario is not None:
         install(app, store, scenario)
     install_error_handlers(app)
-    for module in (routes_requests, routes_vehicles, routes_clock):
+    install_auth(app, enabled=settings.auth)  # before the routes: each one gets the check
+    for module in (routes_requests, routes_vehicles, routes_clock, routes_run):
         app.include_router(module.router)
     return app
 
@@ -135,6 +147,9 @@ def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, 
         "repositioning_interval_s": seconds(settings.repositioning_interval_s),
         "scenario": settings.scenario,
         "seed": str(settings.seed),
+        "assignment": settings.assignment,
+        # without a worker the run has no repositioning: a worker claiming one is refused
+        **({} if settings.repositioning else {"repositioning": "none"}),
     }
 
 

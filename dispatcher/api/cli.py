@@ -66,7 +66,27 @@ def add_dispatcher_parser(sub: Any) -> None:
         default=None,
         help="how long POST /clock waits for the repositioner at a tick (120 s)",
     )
+    g.add_argument(
+        "--keep-s",
+        type=float,
+        default=None,
+        help="keep a finished run's keys this long, then Redis drops them (604800: 7 days)",
+    )
     g.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="uvicorn's (info)")
+    g.add_argument(
+        "--access-log",
+        action="store_true",
+        help="log every request (uvicorn's access log; off by default)",
+    )
+    g.add_argument(
+        "--no-auth",
+        dest="auth",
+        action="store_const",
+        const=False,
+        default=None,
+        help="serve without tokens, every caller an operator: only with a loopback --host "
+        "(127.0.0.1, ::1, localhost)",
+    )
     p.set_defaults(func=cmd_dispatcher)
 
 
@@ -93,6 +113,8 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "repositioning": args.repositioning,
         "repositioning_interval_s": args.repositioning_interval_s,
         "ack_timeout_s": args.ack_timeout_s,
+        "auth": getattr(args, "auth", None),
+        "keep_s": getattr(args, "keep_s", None),
     }
     for name, variable in SHARED_ENV.items():
         own = f"RIDEPOOL_DISPATCHER_{name.upper()}"
@@ -107,11 +129,34 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     return settings
 
 
+def is_loopback(host: str) -> bool:
+    """Does binding `host` keep the port on this machine?"""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
 def cmd_dispatcher(args: argparse.Namespace) -> int:
     import uvicorn
 
     from dispatcher.api.app import create_app
 
     settings = settings_from_args(args)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+    if not settings.auth and not is_loopback(args.host):
+        raise ValueError(
+            f"--no-auth with --host {args.host}: serving without tokens is allowed only on a "
+            "loopback address (127.0.0.1, ::1, localhost)"
+        )
+    uvicorn.run(
+        create_app(settings),
+        host=args.host,
+        port=args.port,
+        log_level=args.log_level,
+        access_log=args.access_log,
+    )
     return 0

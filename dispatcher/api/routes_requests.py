@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from fastapi import APIRouter, Response, status
 
+from dispatcher.api.auth import PrincipalDep
 from dispatcher.api.convert import Wire
 from dispatcher.api.deps import CoreDep, WireDep
 from dispatcher.api.models import (
@@ -30,14 +31,16 @@ router = APIRouter(prefix="/requests", tags=["requests"])
     responses={200: {"model": RequestPublic, "description": "Posted before: the same request"}},
 )
 def create_request(
-    body: RequestCreate, core: CoreDep, wire: WireDep, response: Response
+    body: RequestCreate, core: CoreDep, wire: WireDep, response: Response, who: PrincipalDep
 ) -> RequestPublic:
-    """A new pending request (201); the same `client_request_id` again: that request (200)."""
+    """A new pending request (201); the same `client_request_id` again (from the same token):
+    that request (200)."""
     record, created = core.add_request(
         origin=wire.node_in("origin", body.origin),
         destination=wire.node_in("destination", body.destination),
         time_s=body.time_s,
         client_request_id=body.client_request_id,
+        owner=who.token_id,
     )
     if not created:
         response.status_code = status.HTTP_200_OK
@@ -45,9 +48,11 @@ def create_request(
 
 
 @router.post("/bulk")
-def create_requests(body: RequestsBulk, core: CoreDep, wire: WireDep) -> RequestsBulkAnswer:
+def create_requests(
+    body: RequestsBulk, core: CoreDep, wire: WireDep, who: PrincipalDep
+) -> RequestsBulkAnswer:
     """Many requests in one call, in order; each one answered as `POST /requests` would."""
-    return RequestsBulkAnswer(results=add_items(body.requests, core, wire))
+    return RequestsBulkAnswer(results=add_items(body.requests, core, wire, owner=who.token_id))
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,7 +64,8 @@ class Items:
     new: list[NewRequest]
 
 
-def parse_items(items: Sequence[RequestCreate], wire: Wire) -> Items:
+def parse_items(items: Sequence[RequestCreate], wire: Wire, *, owner: str | None) -> Items:
+    """`owner`: the posting token's id (stored on each request)."""
     refused: list[Outcome | None] = []
     new: list[NewRequest] = []
     for item in items:
@@ -70,7 +76,7 @@ def parse_items(items: Sequence[RequestCreate], wire: Wire) -> Items:
             refused.append(exc)
             continue
         refused.append(None)
-        new.append(NewRequest(origin, destination, item.time_s, item.client_request_id))
+        new.append(NewRequest(origin, destination, item.time_s, item.client_request_id, owner))
     return Items(refused, new)
 
 
@@ -82,10 +88,10 @@ def item_answers(items: Items, stored: Sequence[Outcome], wire: Wire) -> list[Re
 
 
 def add_items(
-    items: Sequence[RequestCreate], core: DispatcherCore, wire: Wire
+    items: Sequence[RequestCreate], core: DispatcherCore, wire: Wire, *, owner: str | None
 ) -> list[RequestItemAnswer]:
     """Store `items` in order (one store transaction); each answered as `POST /requests` would."""
-    parsed = parse_items(items, wire)
+    parsed = parse_items(items, wire, owner=owner)
     return item_answers(parsed, core.add_requests(parsed.new), wire)
 
 
@@ -101,11 +107,13 @@ def _item_answer(outcome: Outcome, wire: Wire) -> RequestItemAnswer:
 
 @router.get("/{request_id}")
 def read_request(request_id: int, core: CoreDep, wire: WireDep) -> RequestPublic:
+    """A request (a rider: only one it posted; `dispatcher.api.auth` checks)."""
     return wire.request(core.get_request(RequestId(request_id)))
 
 
 @router.delete("/{request_id}")
 def cancel_request(request_id: int, core: CoreDep, wire: WireDep) -> RequestCancelled:
-    """Cancel before pick-up; the answer holds the vehicle's new schedule. After: 409."""
+    """Cancel before pick-up; the answer holds the vehicle's new schedule. After: 409.
+    A rider may cancel only a request it posted (`dispatcher.api.auth` checks)."""
     done = core.cancel_request(RequestId(request_id))
     return wire.cancelled(done.request, done.vehicle)

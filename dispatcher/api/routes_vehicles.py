@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, status
 
+from dispatcher.api.auth import PrincipalDep, forbidden
 from dispatcher.api.deps import CoreDep, WireDep
 from dispatcher.api.models import (
     FleetEvents,
@@ -62,8 +63,13 @@ def list_vehicles(core: CoreDep, wire: WireDep) -> list[VehiclePublic]:
 
 
 @router.post("/events")
-def report_fleet_events(body: FleetEvents, core: CoreDep, wire: WireDep) -> FleetEventsApplied:
-    """Every vehicle's events since the last report, in one call and one atomic write."""
+def report_fleet_events(
+    body: FleetEvents, core: CoreDep, wire: WireDep, who: PrincipalDep
+) -> FleetEventsApplied:
+    """Every vehicle's events since the last report, in one call and one atomic write (a
+    vehicle token: only its own)."""
+    if any(not who.may_use_vehicle(v.vehicle_id) for v in body.vehicles):
+        raise forbidden("a vehicle token may use only its own vehicle")
     reports = [
         (VehicleId(v.vehicle_id), wire.events(v.events, f"vehicles[{i}]."))
         for i, v in enumerate(body.vehicles)

@@ -39,6 +39,11 @@ class DispatcherSettings(BaseSettings):
     repositioning: bool = True
     """Wait for the repositioner at every tick; False runs without repositioning."""
     repositioning_interval_s: float = Field(default=900.0, gt=0, allow_inf_nan=False)
+    keep_s: float = Field(default=7 * 24 * 3600.0, gt=0, allow_inf_nan=False)
+    """How long the keys of a finished run (its last batch committed) are kept (7 days)."""
+    auth: bool = True
+    """Require a token on every endpoint but /healthz (`dispatcher.api.auth`); False only on a
+    loopback address (`ridepool dispatcher --no-auth` checks)."""
     ack_timeout_s: float = Field(default=120.0, gt=0, allow_inf_nan=False)
     """How long `POST /clock` waits for the repositioner's acknowledgement of a tick."""
 

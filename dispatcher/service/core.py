@@ -210,10 +210,12 @@ class DispatcherCore:
         destination: NodeId,
         time_s: float | None = None,
         client_request_id: str | None = None,
+        owner: str | None = None,
     ) -> tuple[RequestRecord, bool]:
         """A new pending request, `(record, True)`; for a known client id, the stored one and
         False (`Conflict` if the repeat names another origin, destination or time)."""
-        (outcome,) = self.add_requests([NewRequest(origin, destination, time_s, client_request_id)])
+        item = NewRequest(origin, destination, time_s, client_request_id, owner)
+        (outcome,) = self.add_requests([item])
         if isinstance(outcome, DispatcherError):
             raise outcome
         return outcome

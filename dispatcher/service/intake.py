@@ -36,6 +36,8 @@ class NewRequest:
     destination: NodeId
     time_s: float | None = None
     client_request_id: str | None = None
+    owner: str | None = None
+    """The posting token's id (stored on the request: a rider reads only its own)."""
 
 
 AUTO_PREFIX = "auto:"
@@ -88,7 +90,9 @@ class Intake:
                 refused.append((i, exc))
         ids = self.store.next_request_ids(len(trips)) if trips else []
         records = [
-            RequestRecord.new(self._request(t, rid), client_request_id=_client_id(t, rid))
+            RequestRecord.new(
+                self._request(t, rid), client_request_id=_client_id(t, rid), owner=t.item.owner
+            )
             for t, rid in zip(trips, ids, strict=True)
         ]
         stored = self.store.add_requests(records) if records else []
@@ -194,7 +198,13 @@ def _client_id_ok(cid: str) -> bool:
 
 
 def _same_or_conflict(record: RequestRecord, item: NewRequest) -> Outcome:
-    """A repeated client request id must repeat its request, not name another one."""
+    """A repeated client request id must repeat its request, not name another one, and come
+    from the token that posted it (client ids are per token: another's is not shown)."""
+    if item.owner is not None and record.owner != item.owner:
+        return Conflict(
+            f"client_request_id={item.client_request_id!r}: taken by another client; choose "
+            "another (a UUID)"
+        )
     r = record.request
     given = {"origin": item.origin, "destination": item.destination, "time_s": item.time_s}
     stored = {"origin": r.origin, "destination": r.destination, "time_s": r.time_s}

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 _PREFIX = re.compile(r"[A-Za-z0-9_.:{}-]+")
 DEFAULT_PREFIX = "ridepool:default"
+RESERVED_RUNS = frozenset({"tokens"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +52,8 @@ class Keys:
     def for_run(run: str) -> Keys:
         if ":" in run:
             raise ValueError(f"run={run!r}: a run name may not contain ':'")
+        if run in RESERVED_RUNS:  # ridepool:tokens holds the API tokens (services.state.tokens)
+            raise ValueError(f"run={run!r}: the name is reserved; choose another")
         return Keys(f"ridepool:{run}")
 
     @property

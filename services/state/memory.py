@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from services.ids import RequestId, VehicleId
 from services.state import rules
 from services.state.protocol import UnknownRequest, UnknownVehicle
+from services.state.tokens import MemoryTokenStore
 from services.state.records import (
     OrderBatch,
     OrderLike,
@@ -43,6 +44,7 @@ class MemoryFleetStore:
         self._cursor = rules.START_CURSOR
         self._health: dict[str, float] = {}
         self._run: dict[str, str] | None = None
+        self.tokens = MemoryTokenStore()
 
     # -- requests --------------------------------------------------------------------------------
 
@@ -249,8 +251,8 @@ class MemoryFleetStore:
     def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
         mine = rules.check_run_settings(settings)
         with self._lock:
-            if self._run is None:
-                self._run = mine
+            # a name claimed first by another process (the worker's algorithm) is added
+            self._run = {**mine, **(self._run or {})}
             return dict(self._run)
 
     # -- health ----------------------------------------------------------------------------------

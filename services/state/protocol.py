@@ -46,6 +46,7 @@ from services.state.records import (
     StatusUpdate,
     VehicleRecord,
 )
+from services.state.tokens import TokenStore
 
 
 class StoreError(Exception):
@@ -121,6 +122,9 @@ class BackendError(StoreError):
 
 class FleetStore(Protocol):
     """Shared fleet state. Times are simulation seconds; ids are ints."""
+
+    tokens: TokenStore
+    """The API tokens (`services.state.tokens`): on the same backend, not under the run's prefix."""
 
     # -- requests --------------------------------------------------------------------------------
 
@@ -287,8 +291,8 @@ class FleetStore(Protocol):
     # -- the run's settings ----------------------------------------------------------------------
 
     def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
-        """The run's settings: `settings` if none were stored (they are now, atomically), else
-        the stored ones, unchanged (whatever `settings` holds).
+        """The run's settings after the claim: each name of `settings` not stored yet is added
+        (atomically); a stored value never changes (whatever `settings` holds for it).
 
         Every process of a run claims the settings it runs with (slice, intervals, scenario,
         seed) and compares the answer (`rules.settings_mismatch`): whichever starts first sets

@@ -71,10 +71,16 @@ class RequestRecord:
     pickup_eta_s: float | None = None
     history: tuple[tuple[RequestStatus, float], ...] = ()
     """Every status the request entered, with the simulation time, oldest first."""
+    owner: str | None = None
+    """The id of the API token that posted it (`services.state.tokens`); None without auth."""
 
     @staticmethod
     def new(
-        request: Request, *, client_request_id: str, at_s: float | None = None
+        request: Request,
+        *,
+        client_request_id: str,
+        at_s: float | None = None,
+        owner: str | None = None,
     ) -> RequestRecord:
         """A pending record; `at_s` (the time it was received) defaults to the request time."""
         received_s = request.time_s if at_s is None else float(at_s)
@@ -82,6 +88,7 @@ class RequestRecord:
             request=request,
             client_request_id=client_request_id,
             history=((RequestStatus.PENDING, received_s),),
+            owner=owner,
         )
 
     @property
@@ -104,6 +111,8 @@ class RequestRecord:
                 "vehicle_id": _opt_int(self.vehicle_id),
                 "pickup_eta_s": _opt_float("pickup_eta_s", self.pickup_eta_s),
                 "history": [[s.value, _float("history.at_s", t)] for s, t in self.history],
+                # only when set: a record without an owner encodes as before
+                **({} if self.owner is None else {"owner": self.owner}),
             }
         )
 
@@ -119,6 +128,7 @@ class RequestRecord:
             vehicle_id=None if vehicle_id is None else VehicleId(int(vehicle_id)),
             pickup_eta_s=None if eta is None else float(eta),
             history=tuple((RequestStatus(s), float(t)) for s, t in obj["history"]),
+            owner=obj.get("owner"),
         )
 
 

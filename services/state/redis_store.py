@@ -46,6 +46,7 @@ from services.state.records import (
 )
 from services.state.redis_cache import DEFAULT_REQUEST_CACHE_ENTRIES, FleetCache, RequestCache
 from services.state.redis_codec import DEFAULT_MEMO_ENTRIES, DecodeMemo, int_or_none, text, to_int
+from services.state.tokens import RedisTokenStore
 from services.state.redis_tx import (
     REQUEST_FIELDS,
     Body,
@@ -107,6 +108,7 @@ class RedisFleetStore:
         self._request_cache = RequestCache(
             client, self.keys, self._request_memo, request_cache_entries
         )
+        self.tokens = RedisTokenStore(client)
         self._tx = Transactions(
             client, self.keys, (self._vehicle_memo, self._request_memo), max_attempts
         )
@@ -390,17 +392,18 @@ class RedisFleetStore:
 
     @_backend
     def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
-        """WATCH the run's hash, read it, and write `settings` in the MULTI/EXEC only if it is
-        empty: of two claims at once one EXEC aborts, and that claim reads again and returns
-        the other's settings (a hash is written once, whole, never mixed)."""
+        """WATCH the run's hash, read it, and write the names of `settings` it lacks in the
+        MULTI/EXEC: of two claims at once one EXEC aborts, and that claim reads again (so a
+        stored value is never overwritten, and a claim's names are added together or not)."""
         mine = rules.check_run_settings(settings)
         key = self.keys.run
 
         def body(pipe: Pipeline) -> tuple[dict[str, str], Writer | None]:
             stored = {text(k): text(v) for k, v in pipe.hgetall(key).items()}
-            if stored:
+            new = {k: v for k, v in mine.items() if k not in stored}
+            if not new:
                 return stored, None
-            return mine, lambda p: p.hset(key, mapping=dict(mine))
+            return {**new, **stored}, lambda p: p.hset(key, mapping=new)
 
         return self._atomic("claim_run", [key], body)
 
