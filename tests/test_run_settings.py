@@ -149,11 +149,11 @@ def test_a_worker_for_a_dispatcher_without_repositioning_is_refused(sc) -> None:
     store = MemoryFleetStore()
     create_app(settings(), store=store, scenario=sc)  # --no-repositioning
     mine = worker_run_settings(
-        worker_args("--seed", "7", "--repositioning-interval-s", "300"), 0.0, END_S
+        worker_args("--seed", "7", "--repositioning-interval-s", "300", "--repositioning", "qt"),
+        0.0,
+        END_S,
     )
-    with pytest.raises(
-        RunMismatch, match="^repositioning: this worker has react, the run has none"
-    ):
+    with pytest.raises(RunMismatch, match="^repositioning: this worker has qt, the run has none"):
         claim_or_refuse(store, mine, who="this worker")
 
 
