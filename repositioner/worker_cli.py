@@ -210,9 +210,9 @@ def _run_worker(
     """Build the scenario and the algorithm, then run the worker until a signal (or done)."""
     from repositioner.worker import RepositionerWorker, TickReport
     from services.scenario_build import build_scenario
+    from services.state.redis_url import redacted
     from simulator_client.choices import make_forecast_for, make_repositioner_for
     from simulator_client.cli import _stderr, scenario_config
-    from services.state.redis_url import redacted
     from simulator_client.timefmt import format_hhmm
 
     scenario = build_scenario(scenario_config(args), progress=_stderr)

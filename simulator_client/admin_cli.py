@@ -145,7 +145,8 @@ def cmd_tokens_list(args: argparse.Namespace) -> int:
         _out(f"{'ID':<14}{'ROLE':<10}{'VEHICLE':<9}{'CREATED':<27}LABEL")
         for r in records:
             vid = "" if r["vehicle_id"] is None else str(r["vehicle_id"])
-            _out(f"{r['token_id']:<14}{r['role']:<10}{vid:<9}{r['created_at']:<27}{r['label'] or ''}")
+            label = r["label"] or ""
+            _out(f"{r['token_id']:<14}{r['role']:<10}{vid:<9}{r['created_at']:<27}{label}")
         return 0
 
     return _with_redis(args.redis_url, body)

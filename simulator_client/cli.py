@@ -139,9 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
     from simulator_client.replay_cli import add_replay_parser
 
     add_replay_parser(sub)
-    from simulator_client.up import add_up_parser
+    from simulator_client.up import add_down_parser, add_up_parser
 
     add_up_parser(sub)
+    add_down_parser(sub)
     from simulator_client.admin_cli import add_admin_parsers
 
     add_admin_parsers(sub)

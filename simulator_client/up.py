@@ -20,25 +20,30 @@ them in `RIDEPOOL_REDIS_URL`, not on a command line `ps` shows.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import shutil
 import signal
-import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import IO, Any
-from urllib.parse import urlparse
+from typing import Any
 
 from services.state.redis_url import password_of, redacted
+from simulator_client.up_children import (
+    Child,
+    http_ok,
+    ours,
+    port_free,
+    read_state,
+    redis_answers,
+    redis_child,
+    stop_pid,
+    wait_until,
+    worker_alive,
+    write_state,
+)
 
-STOP_GRACE_S = 10.0
-LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1", "")
+__all__ = ["add_down_parser", "add_up_parser", "redis_child", "service_argv"]
 
 
 def add_up_parser(sub: Any) -> None:
@@ -51,11 +56,13 @@ def add_up_parser(sub: Any) -> None:
 
     p = sub.add_parser(
         "up",
-        help="start Redis, the dispatcher and the repositioner worker; stop them on Ctrl-C",
-        description="Start the services of a replay run as child processes (Redis if needed, "
-        "`ridepool dispatcher`, `ridepool repositioner`), wait for their health and keep them "
-        "running until Ctrl-C / SIGTERM. Then play a slice with `ridepool replay --dispatcher "
-        "URL` using the same scenario options, --start/--end and --seed.",
+        help="start Redis, the dispatcher and the repositioner worker; return once they answer",
+        description="Start the services of a replay run (Redis if needed, `ridepool "
+        "dispatcher`, `ridepool repositioner`), make an operator token for the run (written "
+        "where `ridepool replay` finds it), wait until every service is healthy, then return "
+        "and leave them running in the background: stop them with `ridepool down` (same --host "
+        "and --port). --foreground keeps them in this terminal until Ctrl-C. Then play a slice "
+        "with `ridepool replay` using the same scenario options, --start/--end and --seed.",
     )
     add_scenario_options(p)
     add_slice_options(p)
@@ -68,12 +75,29 @@ def add_up_parser(sub: Any) -> None:
         "--log-level",
         choices=("critical", "error", "warning", "info", "debug", "trace"),
         default="info",
-        help="dispatcher (uvicorn) log level; info logs every request (default info)",
+        help="dispatcher (uvicorn) log level (default info)",
+    )
+    g.add_argument("--access-log", action="store_true", help="log every request (off)")
+    g.add_argument(
+        "--keep-s",
+        type=float,
+        default=None,
+        help="keep a finished run's keys this long (default the dispatcher's: 7 days)",
     )
     add_repositioning_options(p)
     u = p.add_argument_group("up")
     u.add_argument(
         "--no-redis", action="store_true", help="never start redis-server (use --redis-url's)"
+    )
+    u.add_argument(
+        "--fresh",
+        action="store_true",
+        help="delete the run's keys first (a run replayed before can be replayed again)",
+    )
+    u.add_argument(
+        "--foreground",
+        action="store_true",
+        help="stay and show the services' output; Ctrl-C stops them (default: return)",
     )
     u.add_argument(
         "--startup-timeout-s",
@@ -82,6 +106,19 @@ def add_up_parser(sub: Any) -> None:
         help="how long each service may take to become healthy (300 s: a cold scenario build)",
     )
     p.set_defaults(func=cmd_up)
+
+
+def add_down_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "down",
+        help="stop the services `ridepool up` left running, and revoke its token",
+        description="Stop the services that `ridepool up` started in the background for the "
+        "dispatcher at --host/--port (SIGTERM, then SIGKILL after 10 s), revoke the operator "
+        "token it made and delete its token file. The run's keys stay in Redis.",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="as given to `ridepool up` (127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="as given to `ridepool up` (8000)")
+    p.set_defaults(func=cmd_down)
 
 
 # -- the child command lines (also docker-compose.yml's) ------------------------------------------
@@ -119,13 +156,18 @@ def repositioning_argv(args: argparse.Namespace) -> list[str]:
 
 
 def service_argv(args: argparse.Namespace, service: str) -> list[str]:
-    """`ridepool <service> ...` words (without the program) for "dispatcher" or "repositioner"."""
-    store = ["--redis-url", args.redis_url, "--run", args.run]
+    """`ridepool <service> ...` words (without the program) for "dispatcher" or "repositioner".
+
+    A Redis URL with a password is left out (`service_env` gives it: `ps` shows command lines)."""
+    url = [] if password_of(args.redis_url) else ["--redis-url", args.redis_url]
+    store = [*url, "--run", args.run]
     if service == "dispatcher":
         return [
             "dispatcher", *scenario_argv(args), *store,
             "--host", args.host, "--port", str(args.port), "--assignment", args.assignment,
             *([] if args.log_level == "info" else ["--log-level", args.log_level]),
+            *(["--access-log"] if args.access_log else []),
+            *([] if args.keep_s is None else ["--keep-s", str(args.keep_s)]),
         ]  # fmt: skip
     if service == "repositioner":
         return ["repositioner", *scenario_argv(args), *store, *repositioning_argv(args)]
@@ -137,137 +179,39 @@ def ridepool_command() -> list[str]:
     return [sys.executable, "-m", "simulator_client.cli"]
 
 
-# -- children -------------------------------------------------------------------------------------
+def service_env(args: argparse.Namespace) -> dict[str, str] | None:
+    """The children's extra variables: the Redis URL when it holds a password."""
+    return {"RIDEPOOL_REDIS_URL": args.redis_url} if password_of(args.redis_url) else None
 
 
-@dataclass
-class Child:
-    name: str
-    argv: list[str]
-    proc: subprocess.Popen[bytes] | None = None
-    pump: threading.Thread | None = field(default=None, repr=False)
+# -- the commands ---------------------------------------------------------------------------------
 
-    def start(self, out: IO[str]) -> None:
-        self.proc = subprocess.Popen(
-            self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-        )
-        self.pump = threading.Thread(target=_pump, args=(self, out), daemon=True)
-        self.pump.start()
-
-    def exited(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
-
-    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+MARKERS = {"redis": "redis-server", "dispatcher": "simulator_client.cli",
+           "repositioner": "simulator_client.cli"}  # fmt: skip
+"""What a child's command line holds (`down` signals only processes that still match)."""
 
 
-def _pump(child: Child, out: IO[str]) -> None:
-    """Copy a child's output line by line, each line prefixed with its name."""
-    assert child.proc is not None and child.proc.stdout is not None
-    for raw in child.proc.stdout:
-        out.write(f"[{child.name}] {raw.decode(errors='replace').rstrip()}\n")
-        out.flush()
-
-
-def wait_until(
-    what: str,
-    healthy: Callable[[], bool],
-    *,
-    children: Sequence[Child],
-    timeout_s: float,
-    stop: threading.Event,
-    poll_s: float = 0.1,
-) -> None:
-    """Poll `healthy` until it holds; RuntimeError if a child exits or time runs out."""
-    deadline = time.monotonic() + timeout_s
-    while not stop.is_set():
-        for c in children:
-            code = c.exited()
-            if code is not None:
-                raise RuntimeError(f"{c.name} exited with code {code} while waiting for {what}")
-        if healthy():
-            return
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"{what} not healthy after {timeout_s:.0f} s")
-        stop.wait(poll_s)
-    raise KeyboardInterrupt
-
-
-def redis_answers(url: str) -> bool:
-    import redis
-
-    client = redis.Redis.from_url(url, socket_connect_timeout=0.5, socket_timeout=0.5)
-    try:
-        return bool(client.ping())
-    except redis.RedisError:
-        return False
-    finally:
-        client.close()
-
-
-def http_ok(url: str) -> bool:
-    """Does `url` answer 200? Straight to it: an HTTP_PROXY of the environment is not used."""
-    import httpx
-
-    try:
-        return httpx.get(url, timeout=1.0, trust_env=False).status_code == 200
-    except httpx.HTTPError:
-        return False
-
-
-def port_free(host: str, port: int) -> bool:
-    """Can a server bind `host:port` (nobody else listens there)?"""
-    import socket
-
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as sock:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            sock.bind((host, port))
-        except OSError:
-            return False
-    return True
-
-
-def worker_alive(redis_url: str, run: str) -> bool:
-    from repositioner.worker_cli import check_health
-
-    return check_health(redis_url, run)
-
-
-def redis_child(url: str) -> Child | None:
-    """A `redis-server` child for a local `url`, or None (remote URL / no binary)."""
-    parsed = urlparse(url)
-    exe = shutil.which("redis-server")
-    if exe is None or parsed.scheme != "redis" or (parsed.hostname or "") not in LOCAL_HOSTS:
-        return None
-    port = parsed.port or 6379
-    argv = [exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
-    return Child("redis", argv)
-
-
-# -- the command ----------------------------------------------------------------------------------
+def dispatcher_url(host: str, port: int) -> str:
+    return f"http://{_url_host(host)}:{port}"
 
 
 def cmd_up(args: argparse.Namespace) -> int:
     from repositioner.worker_cli import slice_s
     from simulator_client.cli import _stderr
+    from simulator_client.tokenfile import services_dir
 
     slice_s(args)  # refuse a bad slice before starting anything
     if not port_free(args.host, args.port):
         # else the health check could pass on whoever listens there, not our dispatcher
         _stderr(
             f"ridepool: error: --host {args.host} --port {args.port}: the port is in use "
-            "(another dispatcher?); choose another --port"
+            "(another dispatcher? `ridepool down`); choose another --port"
         )
         return 1
+    url = dispatcher_url(args.host, args.port)
+    folder = services_dir(url)
+    folder.mkdir(parents=True, exist_ok=True)
+    os.chmod(folder, 0o700)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -275,38 +219,16 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[Child] = []
-    out = sys.stderr
+    token_id: str | None = None
+    started = False
     try:
-        if not redis_answers(args.redis_url):
-            server = None if args.no_redis else redis_child(args.redis_url)
-            if server is None:
-                _stderr(
-                    f"ridepool: error: no Redis answers at {args.redis_url} and none can be "
-                    "started here (redis-server not on PATH, a remote URL, or --no-redis)"
-                )
-                return 1
-            server.start(out)
-            children.append(server)
-            wait_until("redis", lambda: redis_answers(args.redis_url), children=children,
-                       timeout_s=10.0, stop=stop)  # fmt: skip
-        base = ridepool_command()
-        dispatcher = Child("dispatcher", [*base, *service_argv(args, "dispatcher")])
-        worker = Child("repositioner", [*base, *service_argv(args, "repositioner")])
-        health_url = f"http://{_url_host(args.host)}:{args.port}/healthz"
-        for child in (dispatcher, worker):
-            child.start(out)
-            children.append(child)
-        wait_until(health_url, lambda: http_ok(health_url), children=children,
-                   timeout_s=args.startup_timeout_s, stop=stop)  # fmt: skip
-        wait_until("the repositioner heartbeat", lambda: worker_alive(args.redis_url, args.run),
-                   children=children, timeout_s=args.startup_timeout_s, stop=stop)  # fmt: skip
-        _stderr(
-            f"ridepool up: redis {args.redis_url} (run {args.run!r}), dispatcher "
-            f"http://{_url_host(args.host)}:{args.port} (docs at /docs), repositioner "
-            f"{args.repositioning}; pids "
-            + ", ".join(f"{c.name} {c.proc.pid}" for c in children if c.proc is not None)
-            + ". Ctrl-C stops them."
-        )
+        token_id = _start(args, url, folder, children, stop)
+        started = True
+        if not args.foreground:
+            _stderr(f"ridepool up: stop them with `ridepool down --host {args.host} --port "
+                    f"{args.port}`; logs in {folder}")  # fmt: skip
+            return 0
+        _stderr("ridepool up: Ctrl-C stops them.")
         while not stop.is_set():
             for c in children:
                 code = c.exited()
@@ -317,16 +239,139 @@ def cmd_up(args: argparse.Namespace) -> int:
         return 0
     except KeyboardInterrupt:
         return 0
+    except _NoRedis as exc:
+        _stderr(f"ridepool: error: {exc}")
+        return 1
     except RuntimeError as exc:
         _stderr(f"ridepool: error: {exc}")
         return 1
     finally:
-        for c in reversed(children):  # the worker first, Redis last
-            c.stop()
+        if args.foreground or not started:
+            for c in reversed(children):  # the worker first, Redis last
+                c.stop()
+            if token_id is not None:
+                _forget_token(args.redis_url, url, token_id, folder)
+            if children:
+                _stderr("ridepool up: stopped " + ", ".join(c.name for c in reversed(children)))
         for s, handler in previous.items():
             signal.signal(s, handler)
-        if children:
-            _stderr("ridepool up: stopped " + ", ".join(c.name for c in reversed(children)))
+
+
+class _NoRedis(Exception):
+    pass
+
+
+def _start(
+    args: argparse.Namespace, url: str, folder: Path, children: list[Child], stop: threading.Event
+) -> str:
+    """Start every service (appended to `children`) and wait for their health; the id of the
+    run's operator token."""
+    from services.state.tokens import Role, new_token
+    from simulator_client.cli import _stderr
+    from simulator_client.tokenfile import write_token
+
+    out = sys.stderr
+    log = None if args.foreground else folder
+    if not redis_answers(args.redis_url):
+        server = None if args.no_redis else redis_child(args.redis_url, config_dir=folder)
+        if server is None:
+            raise _NoRedis(
+                f"no Redis answers at {redacted(args.redis_url)} and none can be started here "
+                "(redis-server not on PATH, a remote URL, or --no-redis)"
+            )
+        server.log = None if log is None else log / "redis.log"
+        server.start(out)
+        children.append(server)
+        wait_until("redis", lambda: redis_answers(args.redis_url), children=children,
+                   timeout_s=10.0, stop=stop)  # fmt: skip
+    client = _redis(args.redis_url)
+    try:
+        if args.fresh:
+            from services.state.runs import delete_run
+
+            count = delete_run(client, args.run)
+            _stderr(f"ridepool up: --fresh: deleted run {args.run!r} ({count} keys)")
+        token, record = new_token(Role.OPERATOR, label=f"ridepool up {url} run {args.run}")
+        from services.state.tokens import RedisTokenStore
+
+        RedisTokenStore(client).add_token(record)
+    finally:
+        client.close()
+    token_file = write_token(url, token)
+    base = ridepool_command()
+    env = service_env(args)
+    for name in ("dispatcher", "repositioner"):
+        child = Child(name, [*base, *service_argv(args, name)], env=env)
+        child.log = None if log is None else log / f"{name}.log"
+        child.start(out)
+        children.append(child)
+    health_url = f"{url}/healthz"
+    wait_until(health_url, lambda: http_ok(health_url), children=children,
+               timeout_s=args.startup_timeout_s, stop=stop)  # fmt: skip
+    wait_until("the repositioner heartbeat", lambda: worker_alive(args.redis_url, args.run),
+               children=children, timeout_s=args.startup_timeout_s, stop=stop)  # fmt: skip
+    if log is not None:
+        write_state(folder, {
+            "redis_url": args.redis_url, "run": args.run, "dispatcher": url,
+            "token_id": record.token_id,
+            "pids": {c.name: c.proc.pid for c in children if c.proc is not None},
+        })  # fmt: skip
+    _stderr(
+        f"ridepool up: redis {redacted(args.redis_url)} (run {args.run!r}), dispatcher {url} "
+        f"(docs at /docs), repositioner {args.repositioning}; pids "
+        + ", ".join(f"{c.name} {c.proc.pid}" for c in children if c.proc is not None)
+        + f"; operator token {record.token_id} in {token_file} (`ridepool replay` reads it)."
+    )
+    return record.token_id
+
+
+def _redis(url: str) -> Any:
+    import redis
+
+    return redis.Redis.from_url(url, socket_connect_timeout=2.0, socket_timeout=10.0)
+
+
+def _forget_token(redis_url: str, url: str, token_id: str, folder: Path) -> None:
+    """Revoke the run's token and delete its file (Redis gone: the file at least)."""
+    import redis
+
+    from services.state.protocol import BackendError
+    from services.state.tokens import RedisTokenStore
+    from simulator_client.tokenfile import remove_token
+
+    remove_token(url)
+    client = _redis(redis_url)
+    try:
+        RedisTokenStore(client).revoke_token(token_id)
+    except (BackendError, redis.RedisError):
+        pass
+    finally:
+        client.close()
+
+
+def cmd_down(args: argparse.Namespace) -> int:
+    from simulator_client.cli import _stderr
+    from simulator_client.tokenfile import services_dir
+
+    url = dispatcher_url(args.host, args.port)
+    folder = services_dir(url)
+    state = read_state(folder)
+    if state is None:
+        _stderr(f"ridepool: error: no services of `ridepool up` for {url} (no {folder}/"
+                "services.json)")  # fmt: skip
+        return 1
+    pids: dict[str, int] = state.get("pids", {})
+    stopped = []
+    for name in ("repositioner", "dispatcher", "redis"):  # Redis last: the others use it
+        pid = pids.get(name)
+        if pid is not None and ours(int(pid), MARKERS[name]):
+            stop_pid(int(pid), MARKERS[name])
+            stopped.append(f"{name} {pid}")
+    if state.get("token_id"):
+        _forget_token(state["redis_url"], url, state["token_id"], folder)
+    (folder / "services.json").unlink(missing_ok=True)
+    _stderr("ridepool down: stopped " + (", ".join(stopped) or "nothing (none was running)"))
+    return 0
 
 
 def _url_host(host: str) -> str:

@@ -14,7 +14,6 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from services.ids import RequestId, VehicleId
 from services.state import rules
 from services.state.protocol import UnknownRequest, UnknownVehicle
-from services.state.tokens import MemoryTokenStore
 from services.state.records import (
     OrderBatch,
     OrderLike,
@@ -25,6 +24,7 @@ from services.state.records import (
     orders_from_json,
     orders_to_json,
 )
+from services.state.tokens import MemoryTokenStore
 
 
 class MemoryFleetStore:

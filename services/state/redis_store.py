@@ -46,7 +46,6 @@ from services.state.records import (
 )
 from services.state.redis_cache import DEFAULT_REQUEST_CACHE_ENTRIES, FleetCache, RequestCache
 from services.state.redis_codec import DEFAULT_MEMO_ENTRIES, DecodeMemo, int_or_none, text, to_int
-from services.state.tokens import RedisTokenStore
 from services.state.redis_tx import (
     REQUEST_FIELDS,
     Body,
@@ -57,6 +56,7 @@ from services.state.redis_tx import (
     queue_requests,
     request_write,
 )
+from services.state.tokens import RedisTokenStore
 
 T = TypeVar("T")
 P = ParamSpec("P")

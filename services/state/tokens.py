@@ -15,12 +15,13 @@ has one as its `tokens` attribute.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import hashlib
 import hmac
 import secrets
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Protocol
@@ -214,19 +215,14 @@ class RedisTokenStore:
         return False
 
 
-class _backend:
+@contextlib.contextmanager
+def _backend(what: str) -> Iterator[None]:
     """Re-raise a Redis error as the store's `BackendError`, naming the call."""
+    from redis.exceptions import RedisError
 
-    def __init__(self, what: str) -> None:
-        self.what = what
+    from services.state.protocol import BackendError
 
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
-        from redis.exceptions import RedisError
-
-        from services.state.protocol import BackendError
-
-        if exc is not None and isinstance(exc, RedisError):
-            raise BackendError(f"{self.what}: Redis failed: {exc}") from exc
+    try:
+        yield
+    except RedisError as exc:
+        raise BackendError(f"{what}: Redis failed: {exc}") from exc
