@@ -22,6 +22,7 @@ from pathlib import Path
 import httpx
 import pytest
 import redis
+from auth_helpers import operator_token
 from conftest import delete_prefix
 
 from services.state.keys import Keys
@@ -115,6 +116,7 @@ class Services:
 
     def replay(self, out: Path, *extra: str) -> Proc:
         argv = [*RIDEPOOL, "replay", "--dispatcher", self.url, *SLICE, "--fleet", FLEET]
+        argv += ["--token", operator_token(self.redis_url), "--run", self.run]
         argv += ["--repositioning", self.repositioning, "--out", str(out), "--no-progress"]
         return self._start("replay", [*argv, *extra])
 

@@ -22,12 +22,14 @@ Without auth (`--no-auth`, loopback only) every caller is an operator.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, HTTPException, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.routing import compile_path
 
 from dispatcher.api.errors import NotReady
 from services.ids import RequestId, VehicleId
@@ -113,8 +115,7 @@ def authorize(
     """The caller of this route, if its token allows it; else 401 / 403 (module docstring).
 
     A plain `def`: the token lookup is a store round trip, run in the thread pool."""
-    route = request.scope.get("route")
-    path = getattr(route, "path", request.url.path)
+    path = _path(request)
     if (request.method, path) in OPEN:
         return NO_AUTH
     core = getattr(request.app.state, "core", None)
@@ -129,15 +130,44 @@ def authorize(
     principal = Principal.of(record)
     if principal.is_operator:
         return principal
-    if principal.role not in POLICY.get((request.method, path), frozenset()):
-        raise forbidden(f"a {principal.role.value} token may not call {request.method} {path}")
     params = request.path_params
+    if principal.role not in _roles(request.method, path, params):
+        raise forbidden(f"a {principal.role.value} token may not call {request.method} {path}")
     if "vehicle_id" in params and not _same_int(params["vehicle_id"], principal.vehicle_id):
         raise forbidden("a vehicle token may use only its own vehicle")
     if "request_id" in params:
         if not principal.may_use_request(_request_or_none(core, params["request_id"])):
             raise forbidden("this token may use only the requests it created")
     return principal
+
+
+def _int_params(path: str) -> str:
+    return re.sub(r"\{(\w+)\}", r"{\1:int}", path)
+
+
+_COMPILED = [
+    (method, compile_path(_int_params(path))[0], frozenset(compile_path(path)[2]), roles)
+    for (method, path), roles in POLICY.items()
+]
+"""The policy's paths as regexes; ids as ints, so `/vehicles/{vehicle_id}` does not take
+`/vehicles/nearby` (a route added later stays the operator's)."""
+
+
+def _roles(method: str, path: str, params: Mapping[str, Any]) -> frozenset[Role]:
+    """The roles `POLICY` lets call this route: the one whose method and path match the call
+    and whose parameters are the route's (else it is another route: nobody's but the
+    operator's)."""
+    for m, regex, names, roles in _COMPILED:
+        if m == method and regex.match(path) and names == set(params):
+            return roles
+    return frozenset()
+
+
+def _path(request: Request) -> str:
+    """The called path, without the app's root path (behind a proxy)."""
+    path = request.url.path
+    root = request.scope.get("root_path", "")
+    return path[len(root) :] if root and path.startswith(root) else path
 
 
 def _token_of(request: Request, credentials: HTTPAuthorizationCredentials | None) -> str:
