@@ -153,7 +153,7 @@ def connect(redis_url: str) -> Any:
     after one `ridepool: error:` line."""
     import redis
 
-    from services.state.redis_url import redacted
+    from services.state.redis_url import redacted, why_refused
     from simulator_client.cli import _stderr
 
     client = redis.Redis.from_url(
@@ -166,9 +166,7 @@ def connect(redis_url: str) -> Any:
         client.ping()
     except redis.RedisError as exc:
         client.close()
-        _stderr(
-            f"ridepool: error: --redis-url {redacted(redis_url)}: Redis does not answer ({exc})"
-        )
+        _stderr(f"ridepool: error: --redis-url {redacted(redis_url)}: {why_refused(exc)}")
         return None
     return client
 

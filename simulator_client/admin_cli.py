@@ -14,7 +14,7 @@ import os
 import sys
 from typing import Any
 
-from services.state.redis_url import DEFAULT_REDIS_URL, REDIS_URL_ENV, redacted
+from services.state.redis_url import DEFAULT_REDIS_URL, REDIS_URL_ENV, redacted, why_refused
 
 
 def add_redis_option(p: argparse.ArgumentParser) -> None:
@@ -90,9 +90,7 @@ def open_redis(url: str) -> Any:
         client.ping()
     except redis.RedisError as exc:
         client.close()
-        raise RedisUnavailable(
-            f"--redis-url {redacted(url)}: Redis does not answer ({exc})"
-        ) from None
+        raise RedisUnavailable(f"--redis-url {redacted(url)}: {why_refused(exc)}") from None
     return client
 
 

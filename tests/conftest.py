@@ -49,14 +49,19 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _start_redis(exe: str, workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
+def _start_redis(
+    exe: str, workdir: Path, *, config: Path | None = None, password: str | None = None
+) -> tuple[subprocess.Popen[bytes], str]:
+    """A redis-server on a free port (`config`: a config file first, e.g. with `requirepass`;
+    then `password` is what the PING waiting for it sends); its URL, without the password."""
     port = _free_port()
     log = workdir / "redis.log"
-    args = [exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
+    args = [exe, *([] if config is None else [str(config)])]
+    args += ["--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
     args += ["--dir", str(workdir), "--logfile", str(log)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     url = f"redis://127.0.0.1:{port}/0"
-    client = redis.Redis.from_url(url, socket_connect_timeout=0.5)
+    client = redis.Redis.from_url(url, socket_connect_timeout=0.5, password=password)
     deadline = time.monotonic() + REDIS_START_TIMEOUT_S  # a bound on start-up, not a test
     try:
         while True:

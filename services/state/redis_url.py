@@ -27,3 +27,13 @@ def redacted(url: str) -> str:
 
 def password_of(url: str) -> str | None:
     return urlsplit(url).password
+
+
+def why_refused(exc: Exception) -> str:
+    """A Redis connection error in a few words; a password problem said as one."""
+    text = str(exc)
+    if type(exc).__name__ == "AuthenticationError" or any(
+        marker in text for marker in ("NOAUTH", "HELLO must be called", "Authentication required")
+    ):
+        return "Redis refused the password, or wants one: give redis://:PASSWORD@host:port/db"
+    return f"Redis does not answer ({text})"
