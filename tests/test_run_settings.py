@@ -3,6 +3,7 @@ of other settings; the replay refuses a dispatcher of another slice or repositio
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import logging
 
@@ -21,6 +22,7 @@ from services.state.redis_store import RedisFleetStore
 from services.state.run_settings import RunMismatch, claim_or_refuse
 from simulator_client.cli import build_parser, main
 from simulator_client.replay import run_replay
+from simulator_client.replay_cli import check_run
 from simulator_client.replay_http import DispatcherClient, ReplayError
 
 END_S, INTERVAL_S, SEED = 1800.0, 300.0, 7
@@ -225,3 +227,39 @@ def test_a_replay_of_another_end_or_interval_is_refused(sc, given, named) -> Non
 
 def test_a_replay_of_the_dispatchers_settings_runs(sc) -> None:
     replay_against(sc)
+
+
+# -- the replay's labels against the services' run settings --------------------------------------
+
+
+def labels(**kw: object) -> argparse.Namespace:
+    given = {"run": None, "assignment": "v2rb", "repositioning": "react", "forecast": "perfect"}
+    return argparse.Namespace(**{**given, **kw})
+
+
+def test_a_replay_of_other_labels_is_refused_naming_each(sc) -> None:
+    store = MemoryFleetStore()
+    app = create_app(settings(repositioning=True), store=store, scenario=sc)
+    worker = worker_args("--seed", "7", "--repositioning-interval-s", "300",
+                         "--repositioning", "sampling", "--forecast", "myopic")  # fmt: skip
+    claim_or_refuse(store, worker_run_settings(worker, 0.0, END_S), who="this worker")
+    with DispatcherClient(
+        "http://dispatcher.test", transport=SyncASGITransport(app), token=operator_token(app)
+    ) as api:
+        assert api.get_run() == {
+            "run": "settings-test",
+            "settings": {**DISPATCHER_RUN, "repositioning": "sampling", "forecast": "myopic"},
+        }
+        with pytest.raises(ReplayError) as refused:
+            check_run(api, labels(assignment="insertion"))
+        assert str(refused.value) == (
+            "assignment: this replay has insertion, run 'settings-test' has v2rb; "
+            "repositioning: this replay has react, run 'settings-test' has sampling; "
+            "forecast: this replay has none, run 'settings-test' has myopic: replay with the "
+            "services' options (`ridepool runs show settings-test`), or start the services "
+            "with the replay's"
+        )
+        with pytest.raises(ReplayError, match="^--run other: the dispatcher at http://dispatcher"):
+            check_run(api, labels(run="other", repositioning="sampling", forecast="myopic"))
+        check_run(api, labels(repositioning="sampling", forecast="myopic"))  # the same: runs
+        check_run(api, labels(run="settings-test", repositioning="sampling", forecast="myopic"))
