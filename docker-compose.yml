@@ -3,9 +3,15 @@
 # ones `ridepool up` starts (simulator_client/up.py, `service_argv`); the scenario, slice, seed and
 # run must be the same in all three, so they come from the same variables:
 #
+#   export RIDEPOOL_REDIS_PASSWORD=$(openssl rand -hex 24)   # required: Redis's requirepass
 #   docker compose up -d                      # redis, dispatcher, repositioner
+#   export RIDEPOOL_TOKEN=$(docker compose exec dispatcher ridepool tokens create --role operator)
 #   docker compose --profile replay run --rm replay
 #   RIDEPOOL_REPOSITIONING=qt RIDEPOOL_RUN=qt-1 docker compose --profile replay up
+#
+# Redis asks for the password and is not published on the host (only the services reach it);
+# the services get it in RIDEPOOL_REDIS_URL, not on their command lines. The dispatcher (:8000)
+# wants a token on every call but /healthz (docs/SERVICES.md, Authentication).
 #
 # Outputs (kpis.json, events.parquet, ...) land in ./runs/<run>. The all-pairs tables and zones
 # are built once into the `cache` volume (minutes cold; the health checks allow for it).
@@ -16,11 +22,21 @@ x-ridepool: &ridepool
   volumes:
     - cache:/cache
   restart: unless-stopped
+  environment:
+    RIDEPOOL_REDIS_URL: redis://:${RIDEPOOL_REDIS_PASSWORD:?set RIDEPOOL_REDIS_PASSWORD}@redis:6379/0
 
 services:
   redis:
     image: redis:7-alpine
-    command: ["redis-server", "--save", "", "--appendonly", "no"]
+    # the password from the environment (sh expands it), so it is not in the compose file
+    command:
+      - sh
+      - -c
+      - exec redis-server --requirepass "$$RIDEPOOL_REDIS_PASSWORD" --save "" --appendonly no
+    environment:
+      RIDEPOOL_REDIS_PASSWORD: ${RIDEPOOL_REDIS_PASSWORD:?set RIDEPOOL_REDIS_PASSWORD}
+      REDISCLI_AUTH: ${RIDEPOOL_REDIS_PASSWORD:?set RIDEPOOL_REDIS_PASSWORD}
+    # no `ports:`: Redis is reachable from the services' network only, never from the host
     # keeps nothing on disk: after a restart, start a new run (another RIDEPOOL_RUN)
     restart: unless-stopped
     healthcheck:
@@ -41,8 +57,6 @@ services:
       - ${RIDEPOOL_START:-7h}
       - --end
       - ${RIDEPOOL_END:-9h}
-      - --redis-url
-      - redis://redis:6379/0
       - --run
       - ${RIDEPOOL_RUN:-default}
       - --host
@@ -79,8 +93,6 @@ services:
       - ${RIDEPOOL_START:-7h}
       - --end
       - ${RIDEPOOL_END:-9h}
-      - --redis-url
-      - redis://redis:6379/0
       - --run
       - ${RIDEPOOL_RUN:-default}
       - --repositioning
@@ -96,8 +108,6 @@ services:
         - ridepool
         - repositioner
         - --check-health
-        - --redis-url
-        - redis://redis:6379/0
         - --run
         - ${RIDEPOOL_RUN:-default}
       interval: 5s
@@ -131,7 +141,12 @@ services:
       - ${RIDEPOOL_FORECAST:-perfect}
       - --out
       - /runs/${RIDEPOOL_RUN:-default}
+      - --run
+      - ${RIDEPOOL_RUN:-default}
       - --no-progress
+    environment:
+      # an operator token: `docker compose exec dispatcher ridepool tokens create --role operator`
+      RIDEPOOL_TOKEN: ${RIDEPOOL_TOKEN:-}
     volumes:
       - cache:/cache
       - ./runs:/runs

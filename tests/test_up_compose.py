@@ -34,7 +34,7 @@ def parsed(argv: list[str]) -> dict[str, Any]:
 def up_args() -> Any:
     return build_parser().parse_args([
         "up", "--scenario", "chicago", "--seed", "0", "--start", "7h", "--end", "9h",
-        "--redis-url", "redis://redis:6379/0", "--run", "default", "--host", "0.0.0.0",
+        "--redis-url", "redis://:pw@redis:6379/0", "--run", "default", "--host", "0.0.0.0",
         "--port", "8000", "--repositioning", "react", "--forecast", "perfect",
     ])  # fmt: skip
 
@@ -63,6 +63,33 @@ def test_compose_services_wait_on_health_and_replay_is_one_shot():
         assert replay_args[key] == worker_args[key], key
     health = [str(w) for w in services["repositioner"]["healthcheck"]["test"][2:]]
     assert parsed(health)["check_health"] is True
+
+
+def test_compose_redis_wants_a_password_and_is_not_on_the_host():
+    services = compose()["services"]
+    redis = services["redis"]
+    assert "ports" not in redis
+    assert 'redis-server --requirepass "$$RIDEPOOL_REDIS_PASSWORD"' in redis["command"][-1]
+    for name in ("dispatcher", "repositioner"):
+        url = services[name]["environment"]["RIDEPOOL_REDIS_URL"]
+        assert url.startswith("redis://:${RIDEPOOL_REDIS_PASSWORD:?") and url.endswith(
+            "@redis:6379/0"
+        )
+    for name in ("dispatcher", "repositioner", "replay"):  # no URL (nor password) in a command
+        assert not any("redis://" in str(w) for w in services[name]["command"]), name
+    assert "RIDEPOOL_TOKEN" in services["replay"]["environment"]  # passed on from the shell
+
+
+def test_service_argv_keeps_a_password_off_the_command_line():
+    from simulator_client.up import service_env
+
+    args = up_args()
+    assert not any("pw" in w for w in service_argv(args, "dispatcher"))
+    assert service_env(args) == {"RIDEPOOL_REDIS_URL": "redis://:pw@redis:6379/0"}
+    args.redis_url = "redis://127.0.0.1:6379/0"
+    words = service_argv(args, "repositioner")
+    assert words[words.index("--redis-url") + 1] == "redis://127.0.0.1:6379/0"
+    assert service_env(args) is None
 
 
 def test_up_starts_redis_only_for_a_local_url(monkeypatch):
