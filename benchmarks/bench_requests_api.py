@@ -1,15 +1,17 @@
 """Latency of `POST /requests` at a steady rate against a real dispatcher on a real Redis.
 
     python benchmarks/bench_requests_api.py [--rate 50] [--count 1000] [--warmup 50]
-        [--scenario chicago] [--redis-url URL]
+        [--scenario chicago] [--redis-url URL] [--no-auth]
 
 Starts `redis-server` (unless --redis-url is given) and `ridepool dispatcher` (uvicorn, replay
 mode, no repositioning) as child processes on free loopback ports, waits for `/healthz`, then posts
 the scenario's own trips (external node ids, their request times) at --rate per second from one
 keep-alive client, paced on a fixed schedule. Latency is send -> answer; `late` counts sends that
 left more than 5 ms after their slot (the schedule slipped). First, the same pacing on
-`GET /clock` (no store call) gives a baseline of what the machine allows. Prints one JSON object
-and stops the children. Target: p99 <= 20 ms at 50 requests/s.
+`GET /clock` gives a baseline of what the machine allows. Every call sends an operator token
+(made in the store first; its check is one Redis round trip per call); --no-auth runs the
+dispatcher without tokens, to measure what the check costs. Prints one JSON object and stops
+the children. Target: p99 <= 20 ms at 50 requests/s.
 """
 
 from __future__ import annotations
@@ -77,13 +79,13 @@ def start_redis(workdir: Path) -> tuple[subprocess.Popen, str]:
 
 
 def start_dispatcher(
-    redis_url: str, run: str, scenario: str, timeout_s: float, log: Path
+    redis_url: str, run: str, scenario: str, timeout_s: float, log: Path, *, auth: bool
 ) -> tuple[subprocess.Popen, str]:
     port = free_port()
     argv = [
         sys.executable, "-m", "simulator_client.cli", "dispatcher", "--scenario", scenario,
         "--redis-url", redis_url, "--run", run, "--host", "127.0.0.1", "--port", str(port),
-        "--no-repositioning", "--log-level", "warning",
+        "--no-repositioning", "--log-level", "warning", *([] if auth else ["--no-auth"]),
     ]  # fmt: skip
     out = log.open("w")
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
@@ -118,15 +120,35 @@ def percentile(sorted_ms: list[float], q: float) -> float:
     return sorted_ms[int(rank) - 1]
 
 
+def operator_headers(redis_url: str) -> dict[str, str]:
+    import redis
+
+    from services.state.tokens import RedisTokenStore, new_token
+
+    token, record = new_token("operator", label="bench_requests_api")
+    client = redis.Redis.from_url(redis_url)
+    try:
+        RedisTokenStore(client).add_token(record)
+    finally:
+        client.close()
+    return {"Authorization": f"Bearer {token}"}
+
+
 def measure(
-    base: str, bodies: list[dict | None], rate: float, warmup: int, *, expect: int = 201
+    base: str,
+    bodies: list[dict | None],
+    rate: float,
+    warmup: int,
+    *,
+    expect: int = 201,
+    headers: dict[str, str] | None = None,
 ) -> dict:
     """Post each body (None: `GET /clock` instead) on a fixed schedule of `rate` per second."""
     latencies: list[float] = []
     errors: dict[str, int] = {}
     late = 0
     period = 1.0 / rate
-    with httpx.Client(base_url=base, timeout=10.0) as client:
+    with httpx.Client(base_url=base, timeout=10.0, headers=headers or {}) as client:
         start = time.perf_counter()
         for i, body in enumerate(bodies):
             slot = start + i * period
@@ -170,6 +192,7 @@ def main() -> int:
     p.add_argument("--scenario", default="chicago", choices=("chicago", "fleetpy-example"))
     p.add_argument("--redis-url", default=None, help="use this server instead of starting one")
     p.add_argument("--startup-timeout-s", type=float, default=600.0)
+    p.add_argument("--no-auth", dest="auth", action="store_false", help="a --no-auth dispatcher")
     args = p.parse_args()
     if args.rate <= 0 or args.count < 1 or args.warmup < 0:
         raise SystemExit("--rate must be > 0, --count >= 1, --warmup >= 0")
@@ -184,13 +207,16 @@ def main() -> int:
             if redis_url is None:
                 proc, redis_url = start_redis(Path(tmp))
                 children.append(proc)
+            log = Path(tmp) / "dispatcher.log"
             proc, base = start_dispatcher(
-                redis_url, run, args.scenario, args.startup_timeout_s, Path(tmp) / "dispatcher.log"
+                redis_url, run, args.scenario, args.startup_timeout_s, log, auth=args.auth
             )
             children.append(proc)
-            # the same pacing on an endpoint that does no store call: what the machine gives
-            baseline = measure(base, [None] * 300, args.rate, 20, expect=200)
-            result = measure(base, bodies, args.rate, args.warmup)
+            headers = operator_headers(redis_url) if args.auth else None
+            # the same pacing on an endpoint that does no store call (but the token's): what
+            # the machine gives
+            baseline = measure(base, [None] * 300, args.rate, 20, expect=200, headers=headers)
+            result = measure(base, bodies, args.rate, args.warmup, headers=headers)
         finally:
             for proc in reversed(children):
                 proc.terminate()
