@@ -123,8 +123,11 @@ class BackendError(StoreError):
 class FleetStore(Protocol):
     """Shared fleet state. Times are simulation seconds; ids are ints."""
 
-    tokens: TokenStore
-    """The API tokens (`services.state.tokens`): on the same backend, not under the run's prefix."""
+    @property
+    def tokens(self) -> TokenStore:
+        """The API tokens (`services.state.tokens`): on the same backend, not under the run's
+        prefix."""
+        ...
 
     # -- requests --------------------------------------------------------------------------------
 
