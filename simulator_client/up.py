@@ -249,6 +249,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         if args.foreground or not started:
             for c in reversed(children):  # the worker first, Redis last
                 c.stop()
+            (folder / "redis.conf").unlink(missing_ok=True)  # it holds the password
             if token_id is not None:
                 _forget_token(args.redis_url, url, token_id, folder)
             if children:
@@ -369,7 +370,8 @@ def cmd_down(args: argparse.Namespace) -> int:
             stopped.append(f"{name} {pid}")
     if state.get("token_id"):
         _forget_token(state["redis_url"], url, state["token_id"], folder)
-    (folder / "services.json").unlink(missing_ok=True)
+    for name in ("services.json", "redis.conf"):  # redis.conf holds the password
+        (folder / name).unlink(missing_ok=True)
     _stderr("ridepool down: stopped " + (", ".join(stopped) or "nothing (none was running)"))
     return 0
 
