@@ -6,7 +6,7 @@ Redis, one with auth and one with `auth=False`, in alternating blocks (so both s
 Starts `redis-server` on a free port unless --redis-url is given. Each call goes through
 `httpx.ASGITransport` (no sockets), so the difference is the check itself: the bearer header,
 the token's SHA-256, one Redis HGET, the policy match. Prints one JSON object (medians and p99
-in ms, the difference of the medians, the load average).
+in ms, the difference of the medians, this process's CPU time per call, the load average).
 """
 
 from __future__ import annotations
@@ -86,17 +86,21 @@ def main() -> int:
                 False: sync_client(apps[False], token=None),
             }
             ms: dict[bool, list[float]] = {True: [], False: []}
+            cpu_s = {True: 0.0, False: 0.0}
+            """This process's CPU time (all threads): less swayed by other load than wall time."""
             per_block = max(1, args.calls // args.blocks)
             for c in clients.values():  # warm-up
                 for _ in range(50):
                     assert c.get("/clock").status_code == 200
             for _ in range(args.blocks):
                 for auth, c in clients.items():
+                    cpu0 = time.process_time()
                     for _ in range(per_block):
                         t0 = time.perf_counter()
                         r = c.get("/clock")
                         ms[auth].append((time.perf_counter() - t0) * 1000.0)
                         assert r.status_code == 200, r.text
+                    cpu_s[auth] += time.process_time() - cpu0
             for c in clients.values():
                 c.close()
         finally:
@@ -116,12 +120,15 @@ def main() -> int:
         }
 
     on, off = summary(ms[True]), summary(ms[False])
+    on["cpu_ms_per_call"] = round(1000.0 * cpu_s[True] / len(ms[True]), 3)
+    off["cpu_ms_per_call"] = round(1000.0 * cpu_s[False] / len(ms[False]), 3)
     print(json.dumps({  # noqa: T201
         "benchmark": "GET /clock in-process, auth vs no auth (alternating blocks)",
         "auth": on,
         "no_auth": off,
         "auth_cost_p50_ms": round(on["p50_ms"] - off["p50_ms"], 3),
         "ratio_p50": round(on["p50_ms"] / off["p50_ms"], 3),
+        "auth_cpu_cost_ms_per_call": round(on["cpu_ms_per_call"] - off["cpu_ms_per_call"], 3),
         "cpus": os.cpu_count(),
         "load_average_1m": round(os.getloadavg()[0], 2),
     }, indent=2))  # fmt: skip
