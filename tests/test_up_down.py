@@ -56,9 +56,12 @@ def secured(tmp_path: Path) -> Iterator[str]:
 @pytest.fixture
 def port() -> Iterator[int]:
     """The dispatcher's port; afterwards `ridepool down` for it, whatever the test left."""
+    import shutil
+
     p = _free_port()
     yield p
     ridepool("down", "--port", str(p), timeout_s=60.0)
+    shutil.rmtree(services_dir(f"http://127.0.0.1:{p}"), ignore_errors=True)  # its logs
 
 
 def healthz(port: int) -> int | None:
