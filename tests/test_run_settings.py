@@ -3,12 +3,14 @@ of other settings; the replay refuses a dispatcher of another slice or repositio
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import logging
 
 import pytest
 import redis
 from asgi_sync import SyncASGITransport, sync_client
+from auth_helpers import operator_token
 from dispatch_harness import random_trips, tiny_scenario
 
 from dispatcher.api.app import create_app
@@ -20,6 +22,7 @@ from services.state.redis_store import RedisFleetStore
 from services.state.run_settings import RunMismatch, claim_or_refuse
 from simulator_client.cli import build_parser, main
 from simulator_client.replay import run_replay
+from simulator_client.replay_cli import check_run
 from simulator_client.replay_http import DispatcherClient, ReplayError
 
 END_S, INTERVAL_S, SEED = 1800.0, 300.0, 7
@@ -30,7 +33,12 @@ DISPATCHER_RUN = {
     "repositioning_interval_s": "300.0",
     "scenario": "fleetpy-example",
     "seed": "7",
+    "assignment": "v2rb",
 }
+NO_WORKER = {"repositioning": "none"}
+"""What a dispatcher without repositioning claims besides (a worker is then refused)."""
+WORKER = {"repositioning": "none", "forecast": "none"}
+"""What the worker claims besides the slice (its algorithm: kpis.json's labels)."""
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +71,7 @@ def worker_args(*options: str) -> object:
 def test_the_dispatcher_claims_its_settings_and_restarts_on_them(sc) -> None:
     store = MemoryFleetStore()
     create_app(settings(), store=store, scenario=sc)
-    assert store.claim_run({"start_s": "-1.0"}) == DISPATCHER_RUN
+    assert store.claim_run({"start_s": "-1.0"}) == {**DISPATCHER_RUN, **NO_WORKER}
     create_app(settings(), store=store, scenario=sc)  # a restarted dispatcher: the same run
 
 
@@ -123,21 +131,37 @@ def test_a_worker_of_another_slice_is_refused_whoever_starts_first(sc) -> None:
     mine = worker_run_settings(
         worker_args("--seed", "7", "--repositioning-interval-s", "300"), 0.0, END_S
     )
-    assert mine == {k: v for k, v in DISPATCHER_RUN.items() if k != "batch_interval_s"}
+    dispatchers = ("batch_interval_s", "assignment")
+    assert mine == {
+        **{k: v for k, v in DISPATCHER_RUN.items() if k not in dispatchers},
+        **WORKER,
+    }
     store = MemoryFleetStore()
-    create_app(settings(), store=store, scenario=sc)  # the dispatcher first
-    assert claim_or_refuse(store, mine, who="this worker") == DISPATCHER_RUN
+    create_app(settings(repositioning=True), store=store, scenario=sc)  # the dispatcher first
+    assert claim_or_refuse(store, mine, who="this worker") == {**DISPATCHER_RUN, **WORKER}
     with pytest.raises(RunMismatch, match=r"^start_s: this worker has 21600\.0, the run has 0\.0"):
         claim_or_refuse(store, theirs, who="this worker")
     store = MemoryFleetStore()
     claim_or_refuse(store, theirs, who="this worker")  # the worker first
     with pytest.raises(RunMismatch, match=r"start_s: this dispatcher has 0\.0, the run has 216"):
-        create_app(settings(), store=store, scenario=sc)
+        create_app(settings(repositioning=True), store=store, scenario=sc)
+
+
+def test_a_worker_for_a_dispatcher_without_repositioning_is_refused(sc) -> None:
+    store = MemoryFleetStore()
+    create_app(settings(), store=store, scenario=sc)  # --no-repositioning
+    mine = worker_run_settings(
+        worker_args("--seed", "7", "--repositioning-interval-s", "300", "--repositioning", "qt"),
+        0.0,
+        END_S,
+    )
+    with pytest.raises(RunMismatch, match="^repositioning: this worker has qt, the run has none"):
+        claim_or_refuse(store, mine, who="this worker")
 
 
 def test_a_worker_without_the_dispatchers_interval_is_refused(sc) -> None:
     store = MemoryFleetStore()
-    create_app(settings(), store=store, scenario=sc)
+    create_app(settings(repositioning=True), store=store, scenario=sc)
     mine = worker_run_settings(worker_args("--seed", "7"), 0.0, END_S)  # 900 s by default
     with pytest.raises(
         RunMismatch,
@@ -170,7 +194,9 @@ def test_the_worker_command_refuses_another_run_in_one_line(
 
 def replay_against(sc, **kw: object) -> None:
     app = create_app(settings(**kw), store=MemoryFleetStore(), scenario=sc)
-    with DispatcherClient("http://dispatcher.test", transport=SyncASGITransport(app)) as api:
+    with DispatcherClient(
+        "http://dispatcher.test", transport=SyncASGITransport(app), token=operator_token(app)
+    ) as api:
         run_replay(
             sc, api, fleet_size=3, start_s=0.0, end_s=END_S, seed=SEED,
             repositioning_interval_s=INTERVAL_S, progress=False,
@@ -201,3 +227,39 @@ def test_a_replay_of_another_end_or_interval_is_refused(sc, given, named) -> Non
 
 def test_a_replay_of_the_dispatchers_settings_runs(sc) -> None:
     replay_against(sc)
+
+
+# -- the replay's labels against the services' run settings --------------------------------------
+
+
+def labels(**kw: object) -> argparse.Namespace:
+    given = {"run": None, "assignment": "v2rb", "repositioning": "react", "forecast": "perfect"}
+    return argparse.Namespace(**{**given, **kw})
+
+
+def test_a_replay_of_other_labels_is_refused_naming_each(sc) -> None:
+    store = MemoryFleetStore()
+    app = create_app(settings(repositioning=True), store=store, scenario=sc)
+    worker = worker_args("--seed", "7", "--repositioning-interval-s", "300",
+                         "--repositioning", "sampling", "--forecast", "myopic")  # fmt: skip
+    claim_or_refuse(store, worker_run_settings(worker, 0.0, END_S), who="this worker")
+    with DispatcherClient(
+        "http://dispatcher.test", transport=SyncASGITransport(app), token=operator_token(app)
+    ) as api:
+        assert api.get_run() == {
+            "run": "settings-test",
+            "settings": {**DISPATCHER_RUN, "repositioning": "sampling", "forecast": "myopic"},
+        }
+        with pytest.raises(ReplayError) as refused:
+            check_run(api, labels(assignment="insertion"))
+        assert str(refused.value) == (
+            "assignment: this replay has insertion, run 'settings-test' has v2rb; "
+            "repositioning: this replay has react, run 'settings-test' has sampling; "
+            "forecast: this replay has none, run 'settings-test' has myopic: replay with the "
+            "services' options (`ridepool runs show settings-test`), or start the services "
+            "with the replay's"
+        )
+        with pytest.raises(ReplayError, match="^--run other: the dispatcher at http://dispatcher"):
+            check_run(api, labels(run="other", repositioning="sampling", forecast="myopic"))
+        check_run(api, labels(repositioning="sampling", forecast="myopic"))  # the same: runs
+        check_run(api, labels(run="settings-test", repositioning="sampling", forecast="myopic"))

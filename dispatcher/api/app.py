@@ -16,14 +16,22 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 
-from dispatcher.api import routes_clock, routes_network, routes_requests, routes_vehicles
+from dispatcher.api import (
+    routes_clock,
+    routes_network,
+    routes_requests,
+    routes_run,
+    routes_vehicles,
+)
+from dispatcher.api.auth import install_auth
 from dispatcher.api.convert import Wire
 from dispatcher.api.errors import install_error_handlers
 from dispatcher.api.geojson import NetworkGeo
@@ -86,7 +94,10 @@ def create_app(
             wait_for_ack=wait_for_ack,
             assign=assign,
         )
-        claim_or_refuse(st, run_settings(settings, sc), who="this dispatcher", run=settings.run)
+        mine = run_settings(settings, sc)
+        claim_or_refuse(st, mine, who="this dispatcher", run=settings.run)
+        app.state.run_settings = mine
+        app.state.run_name = settings.run
         app.state.core = core
         app.state.wire = Wire(sc.network, max_snap_m=settings.max_snap_m)
         app.state.geo = NetworkGeo(sc.network, sc.zoning)
@@ -98,6 +109,7 @@ def create_app(
             st = store
             if st is None:
                 st, client = open_redis_store(settings)
+                app.state.on_finished = finished_hook(client, settings)
             sc = scenario
             if sc is None:
                 from services.scenario_build import build_scenario
@@ -132,6 +144,8 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.run = settings.key_prefix if store is None else None
+    app.state.on_finished = None
+    """Called once after the run's last batch (the Redis store: its keys expire after keep_s)."""
     if store is not None and scenario is not None:
         install(app, store, scenario)
     install_error_handlers(app)
@@ -140,7 +154,8 @@ def create_app(
         max_bytes=settings.max_body_bytes,
         max_bulk_bytes=settings.max_bulk_body_bytes,
     )
-    for module in (routes_requests, routes_vehicles, routes_clock, routes_network):
+    install_auth(app, enabled=settings.auth)  # before the routes: each one gets the check
+    for module in (routes_requests, routes_vehicles, routes_clock, routes_network, routes_run):
         app.include_router(module.router)
     _tag_operations(app)
     return app
@@ -176,6 +191,13 @@ def open_redis_store(settings: DispatcherSettings) -> tuple[FleetStore, Any]:
     return RedisFleetStore(client, prefix=settings.key_prefix), client
 
 
+def finished_hook(client: Any, settings: DispatcherSettings) -> Callable[[], None]:
+    """What runs when the run's last batch committed: its keys expire after `keep_s`."""
+    from services.state.runs import expire_run
+
+    return functools.partial(expire_run, client, settings.run, settings.keep_s)
+
+
 def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, str]:
     """What the dispatcher claims as the run's settings (`FleetStore.claim_run`)."""
     return {
@@ -185,6 +207,9 @@ def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, 
         "repositioning_interval_s": seconds(settings.repositioning_interval_s),
         "scenario": settings.scenario,
         "seed": str(settings.seed),
+        "assignment": settings.assignment,
+        # without a worker the run has no repositioning: a worker claiming one is refused
+        **({} if settings.repositioning else {"repositioning": "none"}),
     }
 
 

@@ -28,7 +28,8 @@ def add_dispatcher_parser(sub: Any) -> None:
         help="run the dispatcher's REST API (batches every 60 s of the clock)",
         description="Serve the dispatcher's REST API (docs/SERVICES.md) with uvicorn, keeping "
         "the fleet state in Redis under ridepool:<run>. In replay mode (default) the client "
-        "drives the clock with POST /clock; in live mode batches follow the wall clock.",
+        "drives the clock with POST /clock; in live mode batches follow the wall clock. Every "
+        "endpoint but /healthz needs a bearer token (`ridepool tokens create`).",
     )
     add_scenario_options(p)
     p.set_defaults(**dict.fromkeys(_SCENARIO_DESTS))
@@ -85,7 +86,27 @@ def add_dispatcher_parser(sub: Any) -> None:
         help="the limit of POST /requests/bulk, /vehicles/bulk, /vehicles/events and /clock "
         "(33554432 = 32 MiB)",
     )
+    g.add_argument(
+        "--keep-s",
+        type=float,
+        default=None,
+        help="keep a finished run's keys this long, then Redis drops them (604800: 7 days)",
+    )
     g.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="uvicorn's (info)")
+    g.add_argument(
+        "--access-log",
+        action="store_true",
+        help="log every request (uvicorn's access log; off by default)",
+    )
+    g.add_argument(
+        "--no-auth",
+        dest="auth",
+        action="store_const",
+        const=False,
+        default=None,
+        help="serve without tokens, every caller an operator: only with a loopback --host "
+        "(127.0.0.1, ::1, localhost)",
+    )
     p.set_defaults(func=cmd_dispatcher)
 
 
@@ -116,6 +137,8 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "max_snap_m": args.max_snap_m,
         "max_body_bytes": args.max_body_bytes,
         "max_bulk_body_bytes": args.max_bulk_body_bytes,
+        "auth": getattr(args, "auth", None),
+        "keep_s": getattr(args, "keep_s", None),
     }
     for name, variable in SHARED_ENV.items():
         own = f"RIDEPOOL_DISPATCHER_{name.upper()}"
@@ -130,6 +153,18 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     return settings
 
 
+def is_loopback(host: str) -> bool:
+    """Does binding `host` keep the port on this machine?"""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
 def cmd_dispatcher(args: argparse.Namespace) -> int:
     """Open the store, load the scenario and claim the run before uvicorn starts, so that a
     start-up failure (Redis unreachable, `RunMismatch`) is one `ridepool: error:` line and
@@ -137,10 +172,15 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
     import redis
     import uvicorn
 
-    from dispatcher.api.app import create_app, open_redis_store
+    from dispatcher.api.app import create_app, finished_hook, open_redis_store
     from services.scenario_build import build_scenario
 
     settings = settings_from_args(args)
+    if not settings.auth and not is_loopback(args.host):
+        raise ValueError(
+            f"--no-auth with --host {args.host}: serving without tokens is allowed only on a "
+            "loopback address (127.0.0.1, ::1, localhost)"
+        )
     store, client = open_redis_store(settings)
     try:
         try:
@@ -151,7 +191,14 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
         scenario = build_scenario(settings.scenario_config())
         app = create_app(settings, store=store, scenario=scenario)  # RunMismatch: a ValueError
         app.state.run = settings.key_prefix
-        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+        app.state.on_finished = finished_hook(client, settings)
+        uvicorn.run(
+            app,
+            host=args.host,
+            port=args.port,
+            log_level=args.log_level,
+            access_log=args.access_log,
+        )
     finally:
         client.close()
     return 0
