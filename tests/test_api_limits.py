@@ -14,6 +14,7 @@ import httpx
 import pytest
 import uvicorn
 from asgi_sync import sync_client
+from auth_helpers import bearer, operator_token
 from dispatch_calls import END_S, app_for, ok, refused
 from dispatch_harness import tiny_scenario
 
@@ -238,9 +239,11 @@ def _free_port() -> int:
 
 
 @pytest.fixture
-def served() -> Iterator[str]:
-    """The app under a real uvicorn (default limits: 1 MiB), in a thread; its URL."""
+def served() -> Iterator[tuple[str, dict[str, str]]]:
+    """The app under a real uvicorn (default limits: 1 MiB), in a thread; its URL and an
+    operator's auth header."""
     app = app_for(MemoryFleetStore(), tiny_scenario(6, []))
+    headers = bearer(operator_token(app))
     port = _free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
@@ -250,38 +253,40 @@ def served() -> Iterator[str]:
         while not server.started:
             assert time.monotonic() < deadline and thread.is_alive(), "uvicorn did not start"
             time.sleep(0.02)
-        yield f"http://127.0.0.1:{port}"
+        yield f"http://127.0.0.1:{port}", headers
     finally:
         server.should_exit = True
         thread.join(timeout=30)
 
 
-def test_a_real_server_answers_413_to_a_big_upload(served: str) -> None:
+def test_a_real_server_answers_413_to_a_big_upload(served: tuple[str, dict[str, str]]) -> None:
     """Under uvicorn the early answer reaches the client (not a reset connection)."""
-    with httpx.Client(base_url=served, trust_env=False, timeout=30) as client:
+    url, auth = served
+    with httpx.Client(base_url=url, headers=auth, trust_env=False, timeout=30) as client:
         over = client.post("/requests", content=padded_request(2 << 20), headers=JSON)
         assert over.status_code == 413
         assert over.json()["detail"] == (
             f"body: {2 << 20} bytes, over the limit of {1 << 20} (--max-body-bytes)"
         )
-    with httpx.Client(base_url=served, trust_env=False, timeout=30) as client:
+    with httpx.Client(base_url=url, headers=auth, trust_env=False, timeout=30) as client:
         fine = client.post("/requests", json={"origin": 100, "destination": 101})
         assert fine.status_code == 201, fine.text
 
 
-def test_a_streamed_body_is_counted_as_it_comes(served: str) -> None:
+def test_a_streamed_body_is_counted_as_it_comes(served: tuple[str, dict[str, str]]) -> None:
     """A chunked upload has no Content-Length: its bytes are counted as they arrive."""
+    url, auth = served
 
     def chunks(count: int, size: int) -> Iterator[bytes]:
         for _ in range(count):
             yield b" " * size
 
-    with httpx.Client(base_url=served, trust_env=False, timeout=30) as client:
+    with httpx.Client(base_url=url, headers=auth, trust_env=False, timeout=30) as client:
         over = client.post("/requests", content=chunks(33, 32 << 10), headers=JSON)
         assert over.status_code == 413
         assert over.json() == {
             "detail": f"body: over the limit of {1 << 20} bytes (--max-body-bytes)"
         }
-    with httpx.Client(base_url=served, trust_env=False, timeout=30) as client:
+    with httpx.Client(base_url=url, headers=auth, trust_env=False, timeout=30) as client:
         fits = client.post("/requests", content=chunks(31, 32 << 10), headers=JSON)
         assert fits.status_code == 422  # read whole and parsed: blanks are no JSON object
