@@ -11,6 +11,7 @@ idempotent on the client request id).
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING
 
 from dispatcher.service.counters import Counters
 from dispatcher.service.errors import BadInput, Conflict, DispatcherError, NotFound
+from dispatcher.service.events import BatchEvent
 from dispatcher.service.intake import Intake, NewRequest, Outcome, check_node, finite_s
 from dispatcher.service.lockstep import (
     STALE_RETRIES,
@@ -38,6 +40,9 @@ from services.state.records import RequestRecord, RequestStatus, StatusUpdate, V
 
 if TYPE_CHECKING:
     from services.scenario import Scenario
+
+log = logging.getLogger(__name__)
+BatchListener = Callable[[BatchEvent], None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,6 +125,7 @@ class DispatcherCore:
             counters=self.counters,
         )
         self._lock = threading.RLock()
+        self._listeners: list[BatchListener] = []
         self._monotonic = monotonic
         self._live_origin = monotonic()
         clock = self.lockstep.clock_s
@@ -186,12 +192,41 @@ class DispatcherCore:
         with self._lock:
             fleet = None if reports is None else self._apply_events_locked(reports)[1]
             outcomes = self.intake.add(requests) if requests else []
-            return self.lockstep.advance(now, fleet=fleet), outcomes
+            answer = self.lockstep.advance(now, fleet=fleet)
+            self._tell_listeners(answer)
+            return answer, outcomes
 
     def run_live(self) -> ClockAnswer:
         """Live mode: the batches due by the wall clock, then any orders the worker pushed."""
         with self._lock:
-            return self.lockstep.run_live(self.now_s())
+            answer = self.lockstep.run_live(self.now_s())
+            self._tell_listeners(answer)
+            return answer
+
+    # -- batch listeners -------------------------------------------------------------------------
+
+    def add_batch_listener(self, fn: BatchListener) -> None:
+        """`fn(event)` after every committed batch and every applied set of repositioning
+        orders, in the batch's thread; it must not block, and its exceptions are logged only."""
+        self._listeners.append(fn)
+
+    def _tell_listeners(self, answer: ClockAnswer) -> None:
+        """One event per batch of `answer`, then its orders (after the tick's batch)."""
+        if not self._listeners:
+            return
+        events = [BatchEvent(b.batch_no, b.now_s, b, ()) for b in answer.batches]
+        if answer.orders:
+            ticks = [i for i, b in enumerate(answer.batches) if self.lockstep.is_tick(b.batch_no)]
+            at = ticks[-1] + 1 if ticks else len(events)
+            k = answer.batches[at - 1].batch_no if at else self.lockstep.last_batch
+            t = self.lockstep.batch_time(k) if ticks else answer.now_s  # live: when applied
+            events.insert(at, BatchEvent(-1 if k is None else k, t, None, answer.orders))
+        for event in events:
+            for fn in list(self._listeners):
+                try:
+                    fn(event)
+                except Exception:  # a listener's bug must not fail the batch
+                    log.exception("batch listener %r failed", fn)
 
     def seconds_to_next_batch(self) -> float | None:
         """Live mode: wall seconds until the next batch is due, None after the last one."""
