@@ -16,7 +16,7 @@ from pathlib import Path
 import httpx
 import pytest
 from dispatch_harness import HttpApi, StandInWorker, play
-from map_harness import CHROMIUM, ServedApp, map_scenario, next_zone_orders, wait_for
+from map_harness import CHROMIUM, ServedApp, map_scenario, next_zone_orders
 from playwright.sync_api import Browser, Page, sync_playwright
 
 from dispatcher.api.app import create_app
