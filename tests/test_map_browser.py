@@ -99,6 +99,10 @@ def test_live_map_follows_a_replay(browser: Browser, live, tmp_path: Path) -> No
         vehicles = http.get("/vehicles").json()
         metrics_text = http.get("/metrics").text
 
+    # one message per batch (0 .. 10) and one for the tick's orders, after the snapshot
+    assert page.evaluate("fleetMap.messages()") == 1 + (last + 1) + 1
+    assert app.state.stream_hub.stats.events_dropped == 0
+
     # one marker per vehicle, in the colour of the state the API reports
     api_states = {v["vehicle_id"]: v["state"] for v in vehicles}
     markers = page.evaluate("fleetMap.vehicles()")

@@ -155,7 +155,7 @@ class StreamHub:
             if event.orders:
                 self.last_orders = orders
         message = self.builder.message(kind, picture, event, orders)
-        text = orjson.dumps(message).decode()
+        text = orjson.dumps(message, option=orjson.OPT_NON_STR_KEYS).decode()
         self.stats.last_size_bytes = len(text)
         return text
 
