@@ -145,6 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     from simulator_client.experiments_cli import add_experiment_parsers
 
     add_experiment_parsers(sub)
+    from simulator_client.view import add_view_parser
+
+    add_view_parser(sub)
     return parser
 
 

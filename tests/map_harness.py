@@ -12,11 +12,14 @@ import dataclasses
 import socket
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import uvicorn
 from dispatch_harness import tiny_scenario
+from playwright.sync_api import Browser, sync_playwright
 
 from repositioner.base import RepositionOrder
 from services.ids import NodeId
@@ -94,13 +97,12 @@ def next_zone_orders(sc: Scenario):
     return algorithm
 
 
-def wait_for(predicate: Any, *, timeout_s: float = 20.0, what: str = "a condition") -> Any:
-    """Poll `predicate()` until it returns a truthy value; fail after `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+@contextmanager
+def chromium() -> Iterator[Browser]:
+    """Headless Debian chromium under Playwright (root in a container: no sandbox)."""
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        try:
+            yield browser
+        finally:
+            browser.close()

@@ -16,8 +16,8 @@ from pathlib import Path
 import httpx
 import pytest
 from dispatch_harness import HttpApi, StandInWorker, play
-from map_harness import CHROMIUM, ServedApp, map_scenario, next_zone_orders
-from playwright.sync_api import Browser, Page, sync_playwright
+from map_harness import ServedApp, chromium, map_scenario, next_zone_orders
+from playwright.sync_api import Browser, Page
 
 from dispatcher.api.app import create_app
 from dispatcher.api.settings import DispatcherSettings
@@ -39,12 +39,8 @@ TOKEN = "page-token"
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
-        try:
-            yield b
-        finally:
-            b.close()
+    with chromium() as b:
+        yield b
 
 
 @pytest.fixture

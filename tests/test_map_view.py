@@ -1,0 +1,139 @@
+"""`ridepool view`: a finished run on the fleet map, read tolerantly, moved by its slider.
+
+The run is an embedded run of the tiny map scenario (with a repositioner), written as
+`ridepool simulate` writes it; the page runs in headless Chromium (Debian's package).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pandas as pd
+import pytest
+from map_harness import ServedApp, chromium, map_scenario, next_zone_orders
+from playwright.sync_api import Browser
+
+from dispatcher.types import AssignmentConfig
+from simulator_client.cli import main
+from simulator_client.embedded import run_embedded
+from simulator_client.kpis import write_outputs
+from simulator_client.view import NODE_COLUMNS, NodeIds, create_view_app
+
+END_S = 900.0
+FLEET = 4
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return map_scenario(trips=20)
+
+
+@pytest.fixture(scope="module")
+def run_dir(sc, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    result = run_embedded(
+        sc, fleet_size=FLEET, repositioner=next_zone_orders(sc), forecast=None,
+        assignment_config=AssignmentConfig(), start_s=0.0, end_s=END_S, seed=1,
+        repositioning_interval_s=300.0, progress=False,
+    )  # fmt: skip
+    out = tmp_path_factory.mktemp("run")
+    write_outputs(result, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    with chromium() as b:
+        yield b
+
+
+def occupied(row: pd.Series) -> int:
+    return int(sum(v for k, v in row.items() if str(k).startswith("occupied_")))
+
+
+def test_the_slider_moves_the_vehicles(browser: Browser, sc, run_dir: Path, tmp_path) -> None:
+    states = pd.read_csv(run_dir / "fleet_states.csv")
+    served = ServedApp(create_view_app(run_dir, sc)).start()
+    try:
+        page = browser.new_page(viewport={"width": 1000, "height": 700})
+        page.goto(f"{served.url}/map")
+        page.wait_for_function("window.fleetMap && fleetMap.messages() > 0")
+        assert page.is_visible("#slider") and page.is_visible("#play")
+        assert page.evaluate("fleetMap.clock().now_s") == 0.0
+        before = {
+            v["vehicle_id"]: (v["lon"], v["lat"]) for v in page.evaluate("fleetMap.vehicles()")
+        }
+        assert sorted(before) == list(range(FLEET))
+
+        t = 480.0  # the slider, as a user drags it: its value and an input event
+        page.eval_on_selector(
+            "#slider", f"s => {{ s.value = '{t}'; s.dispatchEvent(new Event('input')); }}"
+        )
+        page.wait_for_function(f"fleetMap.clock().now_s === {t}")
+        page.screenshot(path=str(tmp_path / "view_480s.png"))
+        after = {
+            v["vehicle_id"]: (v["lon"], v["lat"]) for v in page.evaluate("fleetMap.vehicles()")
+        }
+        assert any(after[v] != before[v] for v in before), "no vehicle moved"
+        frame = httpx.get(f"{served.url}/view/frame", params={"t": t}).json()
+        assert after == {v["vehicle_id"]: (v["lon"], v["lat"]) for v in frame["vehicles"]}
+        # the counts per state are those of fleet_states.csv at that minute
+        row = states.loc[states["time_s"] == t].iloc[0]
+        want = {s: int(row[s]) for s in ("idle", "to_pickup", "repositioning")}
+        want["occupied"] = occupied(row)
+        assert page.evaluate("fleetMap.counts()") == want
+        assert page.evaluate("fleetMap.panel().counts") == want
+        # the first tick's repositioning moves draw arrows (ticks every 300 s, orders at 0 s)
+        page.eval_on_selector(
+            "#slider", "s => { s.value = '60'; s.dispatchEvent(new Event('input')); }"
+        )
+        page.wait_for_function("fleetMap.clock().now_s === 60")
+        assert page.evaluate("fleetMap.arrows().length") > 0
+
+        page.click("#play")  # play runs the clock on
+        page.wait_for_function("fleetMap.clock().now_s > 60")
+        page.click("#play")  # pause
+        assert page.text_content("#play") == "play"
+    finally:
+        served.stop()
+
+
+def test_frames_are_the_same_with_external_node_ids(sc, run_dir: Path, tmp_path: Path) -> None:
+    """The loader branch switches output files to external ids: the view reads either."""
+    ext = sc.network.external_ids
+    moved = tmp_path / "external"
+    moved.mkdir()
+    events = pd.read_parquet(run_dir / "events.parquet")
+    for col in NODE_COLUMNS:
+        mask = events[col].notna()
+        events.loc[mask, col] = ext[events.loc[mask, col].to_numpy(dtype=np.int64)]
+    events.to_parquet(moved / "events.parquet", index=False)
+    zones = pd.read_csv(run_dir / "zones.csv")
+    zones["centroid_node"] = [int(ext[c]) if c >= 0 else -1 for c in zones["centroid_node"]]
+    zones.to_csv(moved / "zones.csv", index=False)
+    for name in ("kpis.json", "fleet_states.csv"):
+        (moved / name).write_bytes((run_dir / name).read_bytes())
+
+    dense_app, ext_app = create_view_app(run_dir, sc), create_view_app(moved, sc)
+    assert dense_app.state.node_ids.kind == "dense"
+    assert ext_app.state.node_ids.kind == "external"
+    for t in (0.0, 240.0, 480.0, 900.0):
+        assert dense_app.state.frames.frame(t) == ext_app.state.frames.frame(t)
+
+
+def test_node_ids_decided_from_the_ids_alone() -> None:
+    net = map_scenario().network  # external ids 100 .. 111
+    assert NodeIds.decide(net, np.array([0, 5, 11])).kind == "dense"
+    assert NodeIds.decide(net, np.array([100, 111])).kind == "external"
+    assert NodeIds.decide(net, np.array([100]), declared="dense").kind == "dense"
+    with pytest.raises(ValueError, match="node 50 in the run's files is neither"):
+        NodeIds.decide(net, np.array([3, 50]))
+
+
+def test_view_command_errors(tmp_path: Path, capsys) -> None:
+    assert main(["view", str(tmp_path / "nope")]) == 2
+    assert capsys.readouterr().err.strip().endswith("no such run folder")
+    assert main(["view", str(tmp_path)]) == 2
+    assert "kpis.json: missing" in capsys.readouterr().err
