@@ -14,9 +14,11 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import uvicorn
 from dispatch_harness import tiny_scenario
 from playwright.sync_api import Browser, sync_playwright
@@ -100,6 +102,8 @@ def next_zone_orders(sc: Scenario):
 @contextmanager
 def chromium() -> Iterator[Browser]:
     """Headless Debian chromium under Playwright (root in a container: no sandbox)."""
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"the map's browser tests need {CHROMIUM}: apt-get install chromium")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
         try:

@@ -131,19 +131,20 @@ class MessageBuilder:
         """The message of `event` (None: a snapshot) on the `picture` read after it; `orders`
         as `self.orders` gives them (a snapshot: the last tick's)."""
         d = None if event is None else event.decisions
-        msg = {
+        vehicles = [self.vehicle(v) for v in picture.vehicles]
+        msg: dict[str, Any] = {
             "kind": kind,
             "batch_no": None if event is None else event.batch_no,
             "now_s": picture.clock["now_s"] if event is None else event.now_s,
             "clock": dict(picture.clock),
-            "vehicles": [self.vehicle(v) for v in picture.vehicles],
+            "vehicles": vehicles,
             "requests": [self.request(r) for r in picture.requests],
             "assigned": {} if d is None else {int(r): int(v) for r, v in d.assigned.items()},
             "rejected": [] if d is None else [int(r) for r in d.rejected],
             "reassigned": {} if d is None else {int(r): int(v) for r, v in d.reassigned.items()},
             "orders": list(orders),
         }
-        msg["metrics"] = metrics(picture, [v["state"] for v in msg["vehicles"]])
+        msg["metrics"] = metrics(picture, [v["state"] for v in vehicles])
         return msg
 
 

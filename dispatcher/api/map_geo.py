@@ -19,8 +19,8 @@ BBox = tuple[float, float, float, float]
 
 
 class ZonesLike(Protocol):
-    centroids: np.ndarray
-    zone_of_node: np.ndarray
+    @property
+    def centroids(self) -> np.ndarray: ...
 
     @property
     def zone_count(self) -> int: ...

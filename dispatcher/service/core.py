@@ -219,7 +219,7 @@ class DispatcherCore:
             ticks = [i for i, b in enumerate(answer.batches) if self.lockstep.is_tick(b.batch_no)]
             at = ticks[-1] + 1 if ticks else len(events)
             k = answer.batches[at - 1].batch_no if at else self.lockstep.last_batch
-            t = self.lockstep.batch_time(k) if ticks else answer.now_s  # live: when applied
+            t = self.lockstep.batch_time(k) if ticks and k is not None else answer.now_s
             events.insert(at, BatchEvent(-1 if k is None else k, t, None, answer.orders))
         for event in events:
             for fn in list(self._listeners):

@@ -504,11 +504,33 @@
       };
     },
     frameTimes: () => state.frameTimes.slice(),
-    /* One full draw of the overlay now, in ms (the benchmark calls it in a loop). */
-    drawOnce() {
+    /* One full draw of the overlay now, in ms (the benchmark calls it in a loop); `flush`
+       reads a pixel back, so the time includes the canvas's rasterisation. */
+    drawOnce(flush) {
       const t0 = performance.now();
       drawOverlay(t0);
+      if (flush) overlay.getContext("2d").getImageData(0, 0, 1, 1);
       return performance.now() - t0;
+    },
+    /* Redraw in each of the next `n` animation frames; resolves with the draw times and the
+       intervals between frames, in ms. */
+    measureFrames(n) {
+      return new Promise((resolve) => {
+        const draws = [];
+        const intervals = [];
+        let last = null;
+        const step = (ts) => {
+          if (last !== null) intervals.push(ts - last);
+          last = ts;
+          const t0 = performance.now();
+          drawOverlay(t0);
+          overlay.getContext("2d").getImageData(0, 0, 1, 1);
+          draws.push(performance.now() - t0);
+          if (draws.length < n) window.requestAnimationFrame(step);
+          else resolve({ draws, intervals });
+        };
+        window.requestAnimationFrame(step);
+      });
     },
     baseFeatures: () => ({ edges: state.edges ? state.edges.length / 4 : 0, zones: state.zones.length }),
   };
