@@ -13,7 +13,9 @@ reads `GET /stream` and headless Chromium (Debian's package) shows `GET /map`. R
     `fleetMap.measureFrames` (a redraw with read-back in each requestAnimationFrame, and the
     interval between frames: 16.7 ms is 60 fps); and the draws the page itself made in
     requestAnimationFrame while the replay ran;
-  - the replay's batch time (the dispatcher's `duration_s`), to show the stream's context.
+  - the replay's wall time and median batch time (the dispatcher's `duration_s`) watched (this
+    process's stream reader and the page) and, first, the same replay on a fresh dispatcher
+    unwatched, and with one `curl` reading the stream (another process).
 Prints one JSON object.
 """
 
@@ -21,12 +23,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import statistics
+import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -86,15 +91,50 @@ def main() -> None:
 
     sc = build_scenario(ScenarioConfig(name="chicago", seed=args.seed))
     settings = DispatcherSettings(start_s=start_s, end_s=end_s, repositioning=False)
-    app = create_app(settings, store=MemoryFleetStore(), scenario=sc)
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
-                                           timeout_graceful_shutdown=2))  # fmt: skip
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
+
+    def serve() -> tuple[Any, uvicorn.Server, threading.Thread, str]:
+        app = create_app(settings, store=MemoryFleetStore(), scenario=sc)
+        port = free_port()
+        config = uvicorn.Config(
+            app, host="127.0.0.1", port=port, log_level="warning", timeout_graceful_shutdown=2
+        )
+        server = uvicorn.Server(config)
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        while not server.started:
+            time.sleep(0.05)
+        return app, server, thread, f"http://127.0.0.1:{port}"
+
+    def replay(url: str) -> tuple[Any, float]:
+        with DispatcherClient(url) as api:
+            t0 = time.perf_counter()
+            result = run_replay(
+                sc, api, fleet_size=args.fleet, start_s=start_s, end_s=end_s, seed=args.seed,
+                progress=False,
+            )  # fmt: skip
+            return result, time.perf_counter() - t0
+
+    # the same replay with nobody watching, and with one stream client in another process
+    # (curl: no share of this process's GIL), side by side
+    _, server, thread, url = serve()
+    alone, alone_s = replay(url)
+    server.should_exit = True
+    thread.join(timeout=10)
+    app, server, thread, url = serve()
+    curl = subprocess.Popen(["curl", "-sN", f"{url}/stream", "-o", os.devnull])
+    deadline = time.monotonic() + 30.0
+    while not getattr(app.state, "stream_hub", None) or not app.state.stream_hub.clients:
+        if time.monotonic() > deadline:
+            raise RuntimeError("curl did not connect to /stream")
         time.sleep(0.05)
-    url = f"http://127.0.0.1:{port}"
+    curled, curled_s = replay(url)
+    curl_hub = app.state.stream_hub
+    curl.terminate()
+    curl.wait()
+    server.should_exit = True
+    thread.join(timeout=10)
+
+    app, server, thread, url = serve()
     sizes: list[tuple[str, int]] = []
     stop = threading.Event()
     reader = threading.Thread(target=read_stream, args=(f"{url}/stream", sizes, stop), daemon=True)
@@ -104,13 +144,7 @@ def main() -> None:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(f"{url}/map")
         page.wait_for_function("window.fleetMap && fleetMap.messages() > 0", timeout=60000)
-        with DispatcherClient(url) as api:
-            t0 = time.perf_counter()
-            result = run_replay(
-                sc, api, fleet_size=args.fleet, start_s=start_s, end_s=end_s, seed=args.seed,
-                progress=False,
-            )  # fmt: skip
-            replay_s = time.perf_counter() - t0
+        result, replay_s = replay(url)
         last = int((end_s - start_s) // sc.params.batch_interval_s)
         page.wait_for_function(f"fleetMap.clock().batch_no === {last}", timeout=60000)
         page.wait_for_timeout(1000)
@@ -132,6 +166,8 @@ def main() -> None:
         hub.build("snapshot", None)
         builds.append(1000.0 * (time.perf_counter() - t1))
     stop.set()
+    hub.end_streams()
+    time.sleep(0.5)
     server.should_exit = True
     thread.join(timeout=10)
 
@@ -161,8 +197,17 @@ def main() -> None:
                 "raf_draws_during_replay": len(live_frames),
                 "raf_draw_ms_median": round(statistics.median(live_frames), 3),
                 "raf_draw_ms_p95": round(pct(live_frames, 0.95), 3),
-                "replay_s": round(replay_s, 2),
-                "batch_assignment_s_median": steps.get("median"),
+                "replay_s_watched": round(replay_s, 2),
+                "replay_s_unwatched": round(alone_s, 2),
+                "replay_s_one_curl_client": round(curled_s, 2),
+                "curl_client_messages": curl_hub.stats.messages,
+                "batch_assignment_s_median_watched": steps.get("median"),
+                "batch_assignment_s_median_unwatched": alone.kpis["assignment_step_s"]["median"],
+                "batch_assignment_s_median_one_curl_client": curled.kpis["assignment_step_s"][
+                    "median"
+                ],
+                "same_kpis": alone.kpis["served"] == result.kpis["served"]
+                and alone.kpis["mean_wait_s"] == result.kpis["mean_wait_s"],
                 "stream_clients_dropped": hub.stats.clients_dropped,
                 "stream_events_dropped": hub.stats.events_dropped,
             },

@@ -78,11 +78,19 @@ class StreamHub:
 
     async def close(self) -> None:
         """End every client's stream and the producer."""
-        for client in list(self.clients):
-            self._drop(client, counted=False)
+        self._end_all()
         if self._task is not None:
             self._task.cancel()
             await asyncio.gather(self._task, return_exceptions=True)
+
+    def end_streams(self) -> None:
+        """From any thread: end every client's stream (before a server stops)."""
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._end_all)
+
+    def _end_all(self) -> None:
+        for client in list(self.clients):
+            self._drop(client, counted=False)
 
     # -- the batch's side ------------------------------------------------------------------------
 
