@@ -6,6 +6,9 @@ The run is an embedded run of the tiny map scenario (with a repositioner), writt
 
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -137,3 +140,34 @@ def test_view_command_errors(tmp_path: Path, capsys) -> None:
     assert capsys.readouterr().err.strip().endswith("no such run folder")
     assert main(["view", str(tmp_path)]) == 2
     assert "kpis.json: missing" in capsys.readouterr().err
+
+
+def test_ridepool_view_serves_a_simulated_run(tmp_path: Path) -> None:
+    """The command end to end: `ridepool simulate`, then `ridepool view` prints its URL."""
+    out = tmp_path / "run"
+    argv = ["--scenario", "fleetpy-example", "--demand", "example_100"]
+    sim = [*argv, "--fleet", "5", "--end", "0h30m", "--out", str(out), "--no-progress"]
+    assert main(["simulate", *sim]) == 0
+    view = subprocess.Popen(
+        [sys.executable, "-m", "simulator_client.cli", "view", str(out), "--port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        assert view.stdout is not None
+        line = view.stdout.readline()  # the scenario load first; ends if the command fails
+        match = re.match(r"ridepool view: (http://127\.0\.0\.1:\d+)/map", line)
+        assert match, line
+        url = match.group(1)
+        timeline = httpx.get(f"{url}/view/timeline", timeout=30).json()
+        states = pd.read_csv(out / "fleet_states.csv")
+        assert timeline["times_s"] == [float(t) for t in states["time_s"]]
+        frame = httpx.get(f"{url}/view/frame", params={"t": 600}, timeout=30).json()
+        assert len(frame["vehicles"]) == 5 and frame["now_s"] == 600.0
+        bad = httpx.get(f"{url}/view/frame", params={"t": -5}, timeout=30)
+        assert bad.status_code == 422 and "t=-5.0: outside the run's" in bad.json()["detail"]
+        assert "window.fleetMap" in httpx.get(f"{url}/map", timeout=30).text
+    finally:
+        view.terminate()
+        view.wait(timeout=15)
+        if view.stdout is not None:
+            view.stdout.close()

@@ -313,6 +313,17 @@
       if (!z0 || !z1) continue;
       drawArrow(g, px(z0.lon), py(z0.lat), px(z1.lon), py(z1.lat), Math.min(6, 1 + a.count));
     }
+    // each busy vehicle's next stop: a thin line to it
+    g.lineWidth = 1;
+    g.strokeStyle = "rgba(60, 60, 60, 0.35)";
+    g.beginPath();
+    for (const v of state.vehicles.values()) {
+      if (!v.next) continue;
+      const [lon, lat] = position(v, now);
+      g.moveTo(px(lon), py(lat));
+      g.lineTo(px(v.next.lon), py(v.next.lat));
+    }
+    g.stroke();
     // vehicles: one disc per vehicle in its state's colour (one path per colour), occupancy
     // as a white inner disc growing with the seats taken
     let moving = false;
