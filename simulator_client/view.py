@@ -227,11 +227,26 @@ def add_view_parser(sub: Any) -> None:
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a --out folder of a run")
     add_scenario_options(p)
     p.set_defaults(scenario=None, seed=None)  # the run's own, from kpis.json
-    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="loopback address to serve on (default 127.0.0.1; the view has no tokens)",
+    )
     p.add_argument(
         "--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; 0: any)"
     )
     p.set_defaults(func=cmd_view)
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -242,6 +257,11 @@ def cmd_view(args: argparse.Namespace) -> int:
     from services.scenario_build import build_scenario
     from simulator_client.cli import scenario_config
 
+    if not is_loopback(args.host):
+        raise ValueError(
+            f"--host {args.host}: the view serves without tokens, so only on a loopback "
+            "address (127.0.0.1, ::1, localhost)"
+        )
     run = read_run(args.run_dir)
     args.scenario = args.scenario or run.kpis.get("scenario", "chicago")
     args.seed = run.kpis.get("seed", 0) if args.seed is None else args.seed

@@ -140,6 +140,8 @@ def test_view_command_errors(tmp_path: Path, capsys) -> None:
     assert capsys.readouterr().err.strip().endswith("no such run folder")
     assert main(["view", str(tmp_path)]) == 2
     assert "kpis.json: missing" in capsys.readouterr().err
+    assert main(["view", str(tmp_path), "--host", "0.0.0.0"]) == 2
+    assert "only on a loopback address" in capsys.readouterr().err
 
 
 def test_ridepool_view_serves_a_simulated_run(tmp_path: Path) -> None:
