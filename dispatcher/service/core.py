@@ -126,6 +126,7 @@ class DispatcherCore:
         )
         self._lock = threading.RLock()
         self._listeners: list[BatchListener] = []
+        self._told: ClockAnswer | None = None
         self._monotonic = monotonic
         self._live_origin = monotonic()
         clock = self.lockstep.clock_s
@@ -211,9 +212,11 @@ class DispatcherCore:
         self._listeners.append(fn)
 
     def _tell_listeners(self, answer: ClockAnswer) -> None:
-        """One event per batch of `answer`, then its orders (after the tick's batch)."""
-        if not self._listeners:
+        """One event per batch of `answer`, then its orders (after the tick's batch); nothing for
+        a repeated step's answer (the same object again: its batches were told)."""
+        if not self._listeners or answer is self._told:
             return
+        self._told = answer
         events = [BatchEvent(b.batch_no, b.now_s, b, ()) for b in answer.batches]
         if answer.orders:
             ticks = [i for i, b in enumerate(answer.batches) if self.lockstep.is_tick(b.batch_no)]
