@@ -162,15 +162,14 @@
   }
 
   function loadEdges(collection) {
-    const out = new Float64Array(collection.features.length * 4);
-    collection.features.forEach((f, i) => {
+    // every segment of every LineString (a curved road has more than two points)
+    const segments = [];
+    for (const f of collection.features) {
       const c = f.geometry.coordinates;
-      out[4 * i] = c[0][0];
-      out[4 * i + 1] = c[0][1];
-      out[4 * i + 2] = c[c.length - 1][0];
-      out[4 * i + 3] = c[c.length - 1][1];
-    });
-    state.edges = out;
+      for (let i = 1; i < c.length; i += 1) segments.push(c[i - 1][0], c[i - 1][1], c[i][0], c[i][1]);
+    }
+    state.edges = Float64Array.from(segments);
+    state.edgeCount = collection.features.length;
   }
 
   // -- messages: the fleet, requests, arrows and the panel -------------------------------------
@@ -543,7 +542,7 @@
         window.requestAnimationFrame(step);
       });
     },
-    baseFeatures: () => ({ edges: state.edges ? state.edges.length / 4 : 0, zones: state.zones.length }),
+    baseFeatures: () => ({ edges: state.edgeCount || 0, zones: state.zones.length }),
   };
 
   start();
