@@ -323,7 +323,8 @@ def _start(
         f"ridepool up: redis {redacted(args.redis_url)} (run {args.run!r}), dispatcher {url} "
         f"(docs at /docs), repositioner {args.repositioning}; pids "
         + ", ".join(f"{c.name} {c.proc.pid}" for c in children if c.proc is not None)
-        + f"; operator token {record.token_id} in {token_file} (`ridepool replay` reads it)."
+        + f"; operator token {record.token_id} in {token_file} (`ridepool replay` reads it)"
+        + f"; fleet map: {url}/map?access_token={token}"
     )
     return record.token_id
 

@@ -29,6 +29,7 @@ from dispatcher.api import (
     routes_network,
     routes_requests,
     routes_run,
+    routes_stream,
     routes_vehicles,
 )
 from dispatcher.api.auth import install_auth
@@ -157,6 +158,7 @@ def create_app(
     install_auth(app, enabled=settings.auth)  # before the routes: each one gets the check
     for module in (routes_requests, routes_vehicles, routes_clock, routes_network, routes_run):
         app.include_router(module.router)
+    app.include_router(routes_stream.router)
     _tag_operations(app)
     return app
 
