@@ -46,7 +46,8 @@ def test_live_mode_refuses_post_clock(store: FleetStore, sc) -> None:
 
 
 def test_health_and_metrics(api: httpx.Client, store: FleetStore) -> None:
-    assert ok(api.get("/healthz")) == {"status": "ok", "store": type(store).__name__, "run": None}
+    health = ok(api.get("/healthz"))
+    assert health == {"status": "ok", "reason": None, "store": type(store).__name__, "run": None}
     assigned_trip(api)
     response = api.get("/metrics")
     assert response.status_code == 200
@@ -59,6 +60,8 @@ def test_health_and_metrics(api: httpx.Client, store: FleetStore) -> None:
         "ridepool_dispatcher_batches_total 2",
         "ridepool_dispatcher_batch_duration_seconds_count 2",
         "ridepool_dispatcher_orders_applied_total 0",
+        "ridepool_batch_failures_total 0",
+        'ridepool_dispatcher_requests_total{status="no_show"} 0',
         "# TYPE ridepool_dispatcher_batch_duration_seconds summary",
     ]:
         assert line in lines
@@ -115,6 +118,7 @@ async def test_lifespan_opens_redis_and_async_client(redis_url: str, sc) -> None
                 health = (await client.get("/healthz")).json()
                 assert health == {
                     "status": "ok",
+                    "reason": None,
                     "store": "RedisFleetStore",
                     "run": f"ridepool:{run}",
                 }

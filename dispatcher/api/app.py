@@ -65,6 +65,9 @@ def create_app(
             ack_timeout_s=settings.ack_timeout_s,
             wait_for_ack=wait_for_ack,
             assign=assign,
+            speed=settings.speed,
+            live_start_s=settings.live_start_s(),
+            offline_after_s=settings.offline_after_s,
         )
         claim_or_refuse(st, run_settings(settings, sc), who="this dispatcher", run=settings.run)
         app.state.core = core
@@ -138,16 +141,34 @@ def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, 
     }
 
 
+LIVE_POLL_S = 0.25
+"""Wall seconds between two looks at the worker's orders while no batch is due."""
+LIVE_RETRY_S = (0.5, 1.0, 2.0, 5.0)
+"""Back-off of the live loop while it cannot run at all (the store unreachable)."""
+
+
 async def _live_loop(core: DispatcherCore) -> None:
-    """Fire each batch when its time comes on the wall clock; stop after the last one."""
+    """Fire each batch when its time comes on the live clock, and apply the worker's orders
+    when they arrive; stop after the last batch. A failed batch is isolated inside `run_live`;
+    what fails here is the store itself: logged once per distinct error, retried with back-off,
+    `/healthz` degraded meanwhile."""
+    failures = 0
+    last_error = None
     while True:
         delay = core.seconds_to_next_batch()
         if delay is None:
             log.info("live mode: the last batch ran")
             return
-        await asyncio.sleep(delay)
+        await asyncio.sleep(min(delay, LIVE_POLL_S))
         try:
             await asyncio.to_thread(core.run_live)
-        except Exception:  # keep serving: the next batch retries whatever failed
-            log.exception("live batch failed")
-            await asyncio.sleep(1.0)
+        except Exception as exc:  # keep serving: the next round retries
+            error = f"{type(exc).__name__}: {exc}"
+            if error != last_error:
+                log.exception("live loop failed; retrying")
+            last_error = error
+            core.health.loop_failed(f"the live loop cannot run: {error}")
+            await asyncio.sleep(LIVE_RETRY_S[min(failures, len(LIVE_RETRY_S) - 1)])
+            failures += 1
+            continue
+        failures, last_error = 0, None

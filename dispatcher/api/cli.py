@@ -66,6 +66,27 @@ def add_dispatcher_parser(sub: Any) -> None:
         default=None,
         help="how long POST /clock waits for the repositioner at a tick (120 s)",
     )
+    g.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="live mode: clock seconds per wall second (1; e.g. 60 runs an hour in a minute)",
+    )
+    g.add_argument(
+        "--time-of-day",
+        action="store_const",
+        const=True,
+        default=None,
+        help="live mode: start the clock at the current local time of day instead of --start "
+        "(batches before it do not run)",
+    )
+    g.add_argument(
+        "--offline-after-s",
+        type=float,
+        default=None,
+        help="live mode: clock seconds without a report after which a vehicle gets no new "
+        "requests (600)",
+    )
     g.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="uvicorn's (info)")
     p.set_defaults(func=cmd_dispatcher)
 
@@ -93,12 +114,18 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "repositioning": args.repositioning,
         "repositioning_interval_s": args.repositioning_interval_s,
         "ack_timeout_s": args.ack_timeout_s,
+        "speed": args.speed,
+        "time_of_day": args.time_of_day,
+        "offline_after_s": args.offline_after_s,
     }
     for name, variable in SHARED_ENV.items():
         own = f"RIDEPOOL_DISPATCHER_{name.upper()}"
         if given[name] is None and own not in os.environ and variable in os.environ:
             given[name] = os.environ[variable]
     settings = DispatcherSettings(**{k: v for k, v in given.items() if v is not None})
+    if settings.clock != "live" and (args.speed is not None or args.time_of_day):
+        raise ValueError("--speed and --time-of-day are for --clock live")
+    settings.live_start_s()  # a time of day after the slice end: refused here, not at start
     if settings.slice_end_s <= settings.start_s:
         raise ValueError(
             f"the slice end ({settings.slice_end_s} s, --end or RIDEPOOL_DISPATCHER_END_S) must "

@@ -15,7 +15,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from dispatcher.service import AckTimeout, BadInput, Conflict, NotFound
+from dispatcher.service import AckTimeout, BadInput, Busy, Conflict, NotFound
 from services.state.protocol import (
     BackendError,
     ClockError,
@@ -45,6 +45,7 @@ STATUS: tuple[tuple[type[Exception], int], ...] = (
     (StaleWrite, 409),
     (DuplicateRequest, 409),
     (AckTimeout, 504),
+    (Busy, 503),
     (WriteConflict, 503),
     (BackendError, 503),
     (NotReady, 503),
@@ -64,7 +65,9 @@ def _handler(status: int) -> Any:
     async def handle(request: Request, exc: Exception) -> JSONResponse:
         if status >= 500:
             log.warning("%s %s: %s", request.method, request.url.path, exc)
-        return JSONResponse({"detail": str(exc)}, status_code=status)
+        retry = getattr(exc, "retry_after_s", None)
+        headers = None if retry is None else {"Retry-After": str(max(1, round(retry)))}
+        return JSONResponse({"detail": str(exc)}, status_code=status, headers=headers)
 
     return handle
 

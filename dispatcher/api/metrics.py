@@ -36,6 +36,10 @@ def render(snap: Snapshot) -> str:
         "# HELP ridepool_dispatcher_orders_applied_total Repositioning orders applied.",
         "# TYPE ridepool_dispatcher_orders_applied_total counter",
         f"ridepool_dispatcher_orders_applied_total {snap.orders_applied}",
+        "# HELP ridepool_batch_failures_total Live batches that failed (logged, skipped; their "
+        "requests went to the next batch).",
+        "# TYPE ridepool_batch_failures_total counter",
+        f"ridepool_batch_failures_total {snap.batch_failures}",
     ]
     return "\n".join(lines) + "\n"
 

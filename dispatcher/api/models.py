@@ -44,7 +44,9 @@ class StatusEntry(BaseModel):
 class RequestPublic(BaseModel):
     id: int
     client_request_id: str
-    status: Literal["pending", "assigned", "rejected", "picked_up", "delivered", "cancelled"]
+    status: Literal[
+        "pending", "assigned", "rejected", "picked_up", "delivered", "cancelled", "no_show"
+    ]
     vehicle_id: int | None
     pickup_eta_s: float | None
     time_s: float
@@ -246,6 +248,10 @@ class ClockAnswerPublic(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"]
+    """degraded: a live batch failed recently (HTTP 200 still: the dispatcher serves and runs
+    the next batches; docs/SERVICES.md)."""
+    reason: str | None = None
+    """Why it is degraded (the failed batch and its error); null when ok."""
     store: str
     run: str | None

@@ -41,9 +41,16 @@ def advance_clock(body: ClockAdvance, core: CoreDep, wire: WireDep) -> ClockAnsw
 
 @router.get("/healthz")
 def health(core: CoreDep, request: Request) -> Health:
-    """Alive, and the store answers (a Redis round trip)."""
+    """Alive, and the store answers (a Redis round trip; else 503). `degraded` (still 200): a
+    live batch failed in the last 15 batches, or the live loop cannot reach the store."""
     core.store.get_clock()
-    return Health(status="ok", store=type(core.store).__name__, run=request.app.state.run)
+    state = core.health_state()
+    return Health(
+        status=state.status,  # type: ignore[arg-type]  # "ok" or "degraded"
+        reason=state.reason,
+        store=type(core.store).__name__,
+        run=request.app.state.run,
+    )
 
 
 @router.get("/metrics", response_class=Response)

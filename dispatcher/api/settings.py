@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from datetime import datetime
 from pathlib import Path
 from typing import Literal
 
@@ -41,6 +42,12 @@ class DispatcherSettings(BaseSettings):
     repositioning_interval_s: float = Field(default=900.0, gt=0, allow_inf_nan=False)
     ack_timeout_s: float = Field(default=120.0, gt=0, allow_inf_nan=False)
     """How long `POST /clock` waits for the repositioner's acknowledgement of a tick."""
+    speed: float = Field(default=1.0, gt=0, le=1e6, allow_inf_nan=False)
+    """Live mode: clock seconds per wall second."""
+    time_of_day: bool = False
+    """Live mode: the clock starts at the current local time of day, not at `start_s`."""
+    offline_after_s: float | None = Field(default=600.0, gt=0, allow_inf_nan=False)
+    """Live mode: clock seconds without a report after which a vehicle gets no new requests."""
 
     @field_validator("run")
     @classmethod
@@ -62,6 +69,19 @@ class DispatcherSettings(BaseSettings):
     @property
     def slice_end_s(self) -> float:
         return DEFAULT_END_S[self.scenario] if self.end_s is None else self.end_s
+
+    def live_start_s(self, now: datetime | None = None) -> float | None:
+        """Where the live clock starts: the local time of day (`time_of_day`), else None (the
+        slice start). `ValueError` if the time of day is not before the slice end."""
+        if not self.time_of_day:
+            return None
+        t = now or datetime.now().astimezone()
+        tod_s = t.hour * 3600.0 + t.minute * 60.0 + t.second + t.microsecond / 1e6
+        if tod_s >= self.slice_end_s:
+            raise ValueError(
+                f"time_of_day: it is {t:%H:%M:%S}, after the slice end ({self.slice_end_s} s)"
+            )
+        return max(tod_s, self.start_s)
 
     def scenario_config(self) -> ScenarioConfig:
         return ScenarioConfig(

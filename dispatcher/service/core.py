@@ -19,7 +19,9 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from dispatcher.service.counters import Counters
-from dispatcher.service.errors import BadInput, Conflict, DispatcherError, NotFound
+from dispatcher.service.errors import BadInput, Busy, Conflict, DispatcherError, NotFound
+from dispatcher.service.events import BatchEvent, BatchListener, notify
+from dispatcher.service.health import BatchHealth, HealthState
 from dispatcher.service.intake import Intake, NewRequest, Outcome, check_node, finite_s
 from dispatcher.service.lockstep import (
     STALE_RETRIES,
@@ -78,14 +80,25 @@ class DispatcherCore:
         wait_for_ack: WaitForAck | None = None,
         assign: AssignFn | None = None,
         monotonic: Callable[[], float] = time.monotonic,
+        speed: float = 1.0,
+        live_start_s: float | None = None,
+        offline_after_s: float | None = None,
     ) -> None:
         """`repositioning=False`: no ticks (nobody to wait for). `wait_for_ack(tick, timeout_s)`
-        defaults to polling `store.acked_tick("repositioner")`; `assign` to `assign_batch`;
-        `monotonic` is the live mode's wall clock."""
+        defaults to polling `store.acked_tick("repositioner")`; `assign` to `assign_batch`.
+
+        Live mode: `monotonic` is the wall clock, `speed` the clock's seconds per wall second,
+        `live_start_s` where the clock starts (default `start_s`; a restart goes on from the
+        stored clock if that is later; batches before it do not run), `offline_after_s` how
+        long a vehicle may go without a report before it gets no new requests (None: never)."""
         if not (math.isfinite(start_s) and math.isfinite(end_s) and end_s > start_s):
             raise ValueError(f"end_s={end_s!r} must be after start_s={start_s!r}")
         if clock_mode not in ("replay", "live"):
             raise ValueError(f"clock_mode={clock_mode!r}: choose 'replay' or 'live'")
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed={speed!r}: must be a positive number")
+        if offline_after_s is not None and not offline_after_s > 0:
+            raise ValueError(f"offline_after_s={offline_after_s!r}: must be positive")
         if assign is None:
             from dispatcher.batch import assign_batch  # imported here: it pulls in the solver
 
@@ -120,17 +133,35 @@ class DispatcherCore:
             counters=self.counters,
         )
         self._lock = threading.RLock()
+        """Held by the writes that read first; `POST /clock` lets go of it while it waits for
+        the repositioner (`_wait_unlocked`), so nothing else ever waits for the worker."""
+        self._step_lock = threading.Lock()
+        """One `POST /clock` at a time (a second one waits for the first, up to the ack timeout)."""
+        self.lockstep.wait_for_ack = self._wait_unlocked(self.lockstep.wait_for_ack)
+        self.health = BatchHealth()
+        self._listeners: list[BatchListener] = []
+        self._emitted_batch: int | None = None
+        self._emitted_answer: ClockAnswer | None = None
         self._monotonic = monotonic
+        self.speed = float(speed)
+        self.offline_after_s = offline_after_s
+        self._reported_s: dict[VehicleId, float] = {}
+        """Live mode: the clock time of each vehicle's last report (registration counts)."""
         self._live_origin = monotonic()
         clock = self.lockstep.clock_s
-        self._live_base = self.start_s if clock is None else clock
+        base = self.start_s if live_start_s is None else float(live_start_s)
+        self._live_base = base if clock is None else max(base, clock)
+        if clock_mode == "live":
+            self.lockstep.skip_to(self._live_base)
+            # a restarted dispatcher counts every stored vehicle as just heard from
+            self._reported_s.update((v.id, self._live_base) for v in store.vehicles())
 
     # -- clock -----------------------------------------------------------------------------------
 
     def now_s(self) -> float:
         """Replay: the last `advance_clock` time (start_s before). Live: start_s + wall time."""
         if self.clock_mode == "live":
-            return self._live_base + (self._monotonic() - self._live_origin)
+            return self._live_base + self.speed * (self._monotonic() - self._live_origin)
         clock = self.lockstep.clock_s
         return self.start_s if clock is None else clock
 
@@ -183,15 +214,47 @@ class DispatcherCore:
         self.lockstep.check_forward(now)
         if reports is not None:
             self._check_reports(reports, self._labels(reports))
-        with self._lock:
-            fleet = None if reports is None else self._apply_events_locked(reports)[1]
-            outcomes = self.intake.add(requests) if requests else []
-            return self.lockstep.advance(now, fleet=fleet), outcomes
+        if not self._step_lock.acquire(timeout=self.lockstep.ack_timeout_s):
+            raise Busy("now_s: another POST /clock is still running; retry", retry_after_s=1.0)
+        try:
+            with self._lock:
+                fleet = None if reports is None else self._apply_events_locked(reports)[1]
+                outcomes = self.intake.add(requests) if requests else []
+                answer = self.lockstep.advance(now, fleet=fleet)
+        finally:
+            self._step_lock.release()
+        self._emit(answer)
+        return answer, outcomes
+
+    def _wait_unlocked(self, wait: WaitForAck) -> WaitForAck:
+        """`wait` with the core's lock let go meanwhile (`step` holds it exactly once): reads,
+        new requests, cancellations and events go on while `POST /clock` waits for the worker;
+        they take effect in the next batch."""
+
+        def unlocked(tick: int, timeout_s: float) -> bool:
+            self._lock.release()
+            try:
+                return wait(tick, timeout_s)
+            finally:
+                self._lock.acquire()
+
+        return unlocked
 
     def run_live(self) -> ClockAnswer:
-        """Live mode: the batches due by the wall clock, then any orders the worker pushed."""
+        """Live mode: the batches due by the clock, then any orders the worker pushed."""
         with self._lock:
-            return self.lockstep.run_live(self.now_s())
+            now = self.now_s()
+            answer = self.lockstep.run_live(now, offline=self.offline(now), health=self.health)
+        self.health.loop_failed(None)
+        self._emit(answer)
+        return answer
+
+    def offline(self, now_s: float) -> set[VehicleId]:
+        """Live mode: the vehicles without a report for `offline_after_s` (none if unset)."""
+        if self.offline_after_s is None or self.clock_mode != "live":
+            return set()
+        limit = now_s - self.offline_after_s
+        return {vid for vid, at_s in self._reported_s.items() if at_s < limit}
 
     def seconds_to_next_batch(self) -> float | None:
         """Live mode: wall seconds until the next batch is due, None after the last one."""
@@ -199,7 +262,31 @@ class DispatcherCore:
         k = 0 if last is None else last + 1
         if k > self.lockstep.last_k:
             return None
-        return max(0.0, self.lockstep.batch_time(k) - self.now_s())
+        return max(0.0, (self.lockstep.batch_time(k) - self.now_s()) / self.speed)
+
+    def health_state(self) -> HealthState:
+        return self.health.state(self.lockstep.last_batch)
+
+    # -- batch listeners ---------------------------------------------------------------------------
+
+    def add_batch_listener(self, fn: BatchListener) -> None:
+        """`fn(BatchEvent)` after each committed batch and each applied set of orders, in the
+        batch's thread (`dispatcher.service.events`); it must not block, its errors are logged."""
+        self._listeners.append(fn)
+
+    def _emit(self, answer: ClockAnswer) -> None:
+        if answer is self._emitted_answer:
+            return  # a repeated POST /clock: its batches were announced
+        self._emitted_answer = answer
+        for d in answer.batches:
+            if self._emitted_batch is not None and d.batch_no <= self._emitted_batch:
+                continue
+            self._emitted_batch = d.batch_no
+            notify(self._listeners, BatchEvent(d.batch_no, d.now_s, d, ()))
+        if answer.orders:
+            k = self.lockstep.last_batch
+            event = BatchEvent(-1 if k is None else k, answer.now_s, None, answer.orders)
+            notify(self._listeners, event)
 
     # -- requests --------------------------------------------------------------------------------
 
@@ -276,9 +363,11 @@ class DispatcherCore:
         t = self.now_s() if time_s is None else finite_s("time_s", time_s)
         plan = VehiclePlan(VehicleId(vehicle_id), self._node("node", node), t, seats)
         try:
-            return self.store.upsert_vehicle(VehicleRecord(plan))
+            stored = self.store.upsert_vehicle(VehicleRecord(plan))
         except StaleWrite:
             raise Conflict(f"vehicle_id={vehicle_id}: already registered") from None
+        self._reported_s[stored.id] = self.now_s()
+        return stored
 
     def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
         try:
@@ -346,6 +435,8 @@ class DispatcherCore:
                 self.store.commit_updates(vehicles=list(writes.values()), requests=updates)
             except StaleWrite:
                 continue
+            now = self.now_s()
+            self._reported_s.update((vid, now) for vid, _ in reports)
             for u in updates:
                 self.counters.request_entered(u.status)
             # as stored: the store set each written record's revision to the one read + 1

@@ -20,6 +20,7 @@ class Snapshot:
     batch_seconds_sum: float
     recent_batch_seconds: tuple[float, ...]
     orders_applied: int
+    batch_failures: int = 0
 
 
 @dataclass
@@ -31,6 +32,7 @@ class Counters:
     _batch_seconds_sum: float = 0.0
     _recent: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT_BATCHES))
     _orders: int = 0
+    _failures: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def request_entered(self, status: RequestStatus, count: int = 1) -> None:
@@ -45,6 +47,10 @@ class Counters:
             self._requests[RequestStatus.ASSIGNED.value] += assigned
             self._requests[RequestStatus.REJECTED.value] += rejected
 
+    def batch_failed(self) -> None:
+        with self._lock:
+            self._failures += 1
+
     def orders_applied(self, count: int) -> None:
         with self._lock:
             self._orders += count
@@ -57,4 +63,5 @@ class Counters:
                 self._batch_seconds_sum,
                 tuple(self._recent),
                 self._orders,
+                self._failures,
             )

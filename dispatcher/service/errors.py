@@ -7,6 +7,7 @@
      +-- Conflict      (also a ValueError)  409  well-formed, but the current state refuses it
      |                                           (cancel after pick-up, a vehicle registered twice)
      +-- AckTimeout                         504  the repositioner did not acknowledge a tick
+     +-- Busy                               503  try again in `retry_after_s` (Retry-After)
 
 Messages name the field and the value. The store's own errors (`services.state.protocol`) pass
 through unchanged; the API maps those too.
@@ -36,3 +37,11 @@ class AckTimeout(DispatcherError):
     def __init__(self, message: str, *, tick: int) -> None:
         super().__init__(message)
         self.tick = tick
+
+
+class Busy(DispatcherError):
+    """Not now: another call holds what this one needs; the answer says when to retry."""
+
+    def __init__(self, message: str, *, retry_after_s: float = 1.0) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s

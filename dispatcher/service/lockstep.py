@@ -21,13 +21,15 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
 from dispatcher.service.batch_writes import BatchDecisions, batch_writes
 from dispatcher.service.counters import Counters
 from dispatcher.service.errors import AckTimeout, BadInput, Conflict
+from dispatcher.service.health import BatchHealth
+from dispatcher.service.live_batch import run_live_batch, skip_batch
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
 from services.domain import Request, Schedule
 from services.ids import NodeId, RequestId, VehicleId
@@ -182,15 +184,39 @@ class Lockstep:
         if now_s < current:
             raise BadInput(f"now_s={now_s!r}: before the clock {current!r} (it only goes on)")
 
-    def run_live(self, now_s: float) -> ClockAnswer:
-        """The batches due by `now_s`, then whatever orders the worker pushed (no waiting)."""
+    def run_live(
+        self,
+        now_s: float,
+        *,
+        offline: Collection[VehicleId] = (),
+        health: BatchHealth | None = None,
+    ) -> ClockAnswer:
+        """The batches due by `now_s` (`dispatcher.service.live_batch`), then whatever orders the
+        worker pushed (no waiting). A batch that raises is logged once, recorded in `health`,
+        committed empty (its requests wait for the next batch) and the next one runs."""
         acc = _Answer()
         for k in self.due(now_s):
-            self._run_batch(k, acc)
+            try:
+                run_live_batch(self, k, acc, offline=offline)
+            except Exception as exc:  # isolated: one failed batch must not stop the next
+                reason = (health or BatchHealth()).batch_failed(k, self.batch_time(k), exc)
+                log.error("live %s; its requests go to the next batch", reason, exc_info=exc)
+                self.counters.batch_failed()
+                skip_batch(self, k)
         for batch in self.store.read_orders():
-            acc.orders.extend(self._apply_orders(batch.orders, now_s))
+            applied = self._apply_orders(batch.orders, now_s)
+            acc.orders.extend(applied)
+            self.counters.orders_applied(len(applied))
             self.store.ack_orders(batch.stream_id)
         return acc.finish(now_s)
+
+    def skip_to(self, t: float) -> None:
+        """Live mode: the batches before `t` are not run (a clock that starts at `t`)."""
+        j = self.batch_at(t)
+        if j is not None and self.batch_time(j) >= t:
+            j = j - 1 if j > 0 else None
+        if j is not None and (self.last_batch is None or j > self.last_batch):
+            self.last_batch = j
 
     def set_clock(self, t: float) -> None:
         if self.clock_s is None or t > self.clock_s:

@@ -70,6 +70,8 @@ def apply_events(
     deadlines = dict(plan.ride_deadline_s)
     repositioning = record.repositioning
     updates: list[StatusUpdate] = []
+    confirmed: set[RequestId] = set()
+    """Pick-ups reported in this call."""
     for j, e in enumerate(events):
         field = f"{where}events[{j}]"
         if isinstance(e, PositionReport):
@@ -78,24 +80,43 @@ def apply_events(
             repositioning = None
         elif isinstance(e, PickupReport):
             stored = requests[e.request_id]
-            if e.request_id in deadlines or _served_by(stored, vid, RequestStatus.PICKED_UP):
+            if e.request_id in confirmed or _served_by(stored, vid, RequestStatus.PICKED_UP):
                 continue  # reported before
-            if stored.status is not RequestStatus.ASSIGNED or stored.vehicle_id != vid:
+            given = stored.status is RequestStatus.ASSIGNED and stored.vehicle_id == vid
+            if not given:
                 raise Conflict(
                     f"{field}.request_id={e.request_id}: vehicle {vid} cannot pick up request "
                     f"{e.request_id}, which is {stored.status.value}"
                     + ("" if stored.vehicle_id is None else f" with vehicle {stored.vehicle_id}")
                 )
-            schedule = _without(schedule, e.request_id, StopKind.PICKUP, field, vid)
-            deadlines[e.request_id] = float(e.departure_s) + stored.request.max_ride_time_s
+            confirmed.add(e.request_id)
+            if e.request_id not in deadlines:  # else live mode presumed it on board
+                schedule = _without(schedule, e.request_id, StopKind.PICKUP, field, vid, live=True)
+            if _has_stop(schedule, e.request_id, StopKind.DROPOFF):  # else presumed delivered
+                deadlines[e.request_id] = float(e.departure_s) + stored.request.max_ride_time_s
             updates.append(
                 StatusUpdate(e.request_id, RequestStatus.PICKED_UP, float(e.time_s), vid)
             )
         else:
             stored = requests[e.request_id]
+            if stored.status is RequestStatus.ASSIGNED and e.request_id not in confirmed:
+                raise Conflict(
+                    f"{field}.request_id={e.request_id}: request {e.request_id}'s pick-up was "
+                    "not reported; report it first"
+                )
             if e.request_id not in deadlines:
                 if _served_by(stored, vid, RequestStatus.DELIVERED):
                     continue  # reported before
+                picked = e.request_id in confirmed or _served_by(
+                    stored, vid, RequestStatus.PICKED_UP
+                )
+                if picked and not _has_stop(
+                    schedule, e.request_id, StopKind.DROPOFF
+                ):  # live mode: the dispatcher presumed the drop-off; confirmed now
+                    updates.append(
+                        StatusUpdate(e.request_id, RequestStatus.DELIVERED, float(e.time_s), vid)
+                    )
+                    continue
                 raise Conflict(
                     f"{field}.request_id={e.request_id}: request {e.request_id} is not on board "
                     f"vehicle {vid} (it is {stored.status.value})"
@@ -126,10 +147,20 @@ def _served_by(record: RequestRecord, vid: int, status: RequestStatus) -> bool:
     return record.status is RequestStatus.DELIVERED
 
 
-def _without(schedule: Schedule, rid: RequestId, kind: StopKind, field: str, vid: int) -> Schedule:
+def _has_stop(schedule: Schedule, rid: RequestId, kind: StopKind) -> bool:
+    return any(s.request_id == rid and s.kind is kind for s in schedule)
+
+
+def _without(
+    schedule: Schedule, rid: RequestId, kind: StopKind, field: str, vid: int, *, live: bool = False
+) -> Schedule:
+    """`schedule` without the stop; with `live`, also a schedule whose pick-up the dispatcher
+    presumed done and whose drop-off it presumed too (nothing to remove then)."""
     for i, stop in enumerate(schedule):
         if stop.request_id == rid and stop.kind is kind:
             return schedule[:i] + schedule[i + 1 :]
+    if live and not _has_stop(schedule, rid, StopKind.DROPOFF):
+        return schedule
     raise Conflict(
         f"{field}.request_id={rid}: vehicle {vid}'s schedule has no {kind.value} stop of "
         f"request {rid}"

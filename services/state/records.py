@@ -30,22 +30,32 @@ class RequestStatus(StrEnum):
     PICKED_UP = "picked_up"
     DELIVERED = "delivered"
     CANCELLED = "cancelled"
+    NO_SHOW = "no_show"
+    """Live mode: the pick-up was not confirmed by its latest pick-up time (docs/SERVICES.md)."""
 
 
 LEGAL_TRANSITIONS: dict[RequestStatus, frozenset[RequestStatus]] = {
     RequestStatus.PENDING: frozenset(
         {RequestStatus.ASSIGNED, RequestStatus.REJECTED, RequestStatus.CANCELLED}
     ),
-    # assigned -> assigned: moved to another vehicle, or a new pick-up ETA
+    # assigned -> assigned: moved to another vehicle, or a new pick-up ETA; -> no_show, and
+    # -> rejected (a late vehicle's request that no vehicle can take any more): live mode only
     RequestStatus.ASSIGNED: frozenset(
-        {RequestStatus.ASSIGNED, RequestStatus.PICKED_UP, RequestStatus.CANCELLED}
+        {
+            RequestStatus.ASSIGNED,
+            RequestStatus.PICKED_UP,
+            RequestStatus.CANCELLED,
+            RequestStatus.NO_SHOW,
+            RequestStatus.REJECTED,
+        }
     ),
     RequestStatus.PICKED_UP: frozenset({RequestStatus.DELIVERED}),
     RequestStatus.REJECTED: frozenset(),
     RequestStatus.DELIVERED: frozenset(),
     RequestStatus.CANCELLED: frozenset(),
+    RequestStatus.NO_SHOW: frozenset(),
 }
-"""Status -> the statuses it may change to. Rejected, delivered and cancelled are final."""
+"""Status -> the statuses it may change to. Rejected, delivered, cancelled, no_show are final."""
 
 
 @dataclass(frozen=True, slots=True)
