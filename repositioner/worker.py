@@ -72,7 +72,11 @@ class RepositionerWorker:
         interval_s: float = 900.0,
         heartbeat_ttl_s: float = DEFAULT_HEARTBEAT_TTL_S,
         on_tick: Callable[[TickReport], None] | None = None,
+        live: bool = False,
     ) -> None:
+        """`live`: the dispatcher runs on the live clock (no waiting for our acks): a tick is
+        due once the stored clock reached its time, and only the latest due tick runs (orders
+        for a tick long gone would send vehicles by a fleet that has moved on)."""
         batch_s = scenario.params.batch_interval_s
         ratio = interval_s / batch_s
         if interval_s <= 0 or abs(ratio - round(ratio)) > 1e-9:
@@ -96,6 +100,7 @@ class RepositionerWorker:
         self.per_tick = round(ratio)
         self.heartbeat_ttl_s = float(heartbeat_ttl_s)
         self.on_tick = on_tick
+        self.live = live
         net = scenario.network
         self.timing = Timing(
             tt_flat=net.tt_flat, node_count=net.node_count, boarding_s=scenario.params.boarding_s
@@ -127,9 +132,13 @@ class RepositionerWorker:
         return self.next_tick() >= self.ticks
 
     def is_due(self, tick: int) -> bool:
-        """Has the dispatcher committed the batch at the time of `tick`?"""
+        """Has the dispatcher committed the batch at the time of `tick`? (Live: has its stored
+        clock reached the tick's time?)"""
         if tick >= self.ticks:
             return False
+        if self.live:
+            clock_s = self.store.get_clock()
+            return clock_s is not None and clock_s >= self.tick_time_s(tick)
         committed = self.store.acked_tick(DISPATCHER)
         return committed is not None and committed >= self.batch_no(tick)
 
@@ -150,11 +159,32 @@ class RepositionerWorker:
         tick = self._next
         if not self.is_due(tick):
             return False
+        if self.live:
+            tick = self._latest_due(tick)
         report = self.run_tick(tick)
         self._next = tick + 1
         if self.on_tick is not None:
             self.on_tick(report)
         return True
+
+    def _latest_due(self, tick: int) -> int:
+        """Live: the last tick whose time the stored clock reached (`tick` is due)."""
+        clock_s = self.store.get_clock()
+        assert clock_s is not None  # `tick` is due
+        last = min(
+            self.ticks - 1, tick + int((clock_s - self.tick_time_s(tick)) // self.interval_s)
+        )
+        while last > tick and self.tick_time_s(last) > clock_s:
+            last -= 1
+        if last > tick:
+            log.info(
+                "live clock at %s s: ticks %d-%d skipped, running tick %d",
+                clock_s,
+                tick,
+                last - 1,
+                last,
+            )
+        return last
 
     def snapshot(self, tick: int) -> FleetSnapshot:
         now_s = self.tick_time_s(tick)

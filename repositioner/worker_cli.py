@@ -92,6 +92,13 @@ def add_repositioner_parser(sub: Any) -> None:
         default=900.0,
         help="seconds between ticks, the dispatcher's --repositioning-interval-s (900)",
     )
+    w.add_argument(
+        "--clock",
+        choices=("replay", "live"),
+        default="replay",
+        help="the dispatcher's --clock: live follows its clock and runs only the latest tick "
+        "due (replay)",
+    )
     w.add_argument("--poll-s", type=float, default=0.005, help="store polling period (0.005 s)")
     w.add_argument(
         "--heartbeat-ttl-s", type=float, default=10.0, help="heartbeat key lifetime (10 s)"
@@ -231,6 +238,7 @@ def _run_worker(
             interval_s=args.repositioning_interval_s,
             heartbeat_ttl_s=args.heartbeat_ttl_s,
             on_tick=report,
+            live=args.clock == "live",
         )
         _stderr(
             f"repositioner: {args.repositioning} on {args.redis_url} run {args.run!r} "

@@ -102,6 +102,9 @@ def create_app(
                 if client is not None:
                     client.close()
                 raise
+        pulse = BatchPulse(asyncio.get_running_loop())
+        app.state.core.add_batch_listener(pulse)
+        app.state.batches = pulse
         live = None
         if settings.clock == "live":
             live = asyncio.create_task(_live_loop(app.state.core), name="live-batches")
@@ -139,6 +142,26 @@ def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, 
         "scenario": settings.scenario,
         "seed": str(settings.seed),
     }
+
+
+class BatchPulse:
+    """A batch listener that wakes the long-polls waiting in the event loop (`wait`)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._event = asyncio.Event()
+
+    def __call__(self, event: object) -> None:  # the batch's thread: hand over, never block
+        self._loop.call_soon_threadsafe(self._pulse)
+
+    def _pulse(self) -> None:
+        self._event.set()
+        self._event = asyncio.Event()
+
+    async def wait(self, timeout_s: float) -> None:
+        """Until the next batch (or orders) or `timeout_s`, whichever comes first."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._event.wait(), timeout_s)
 
 
 LIVE_POLL_S = 0.25

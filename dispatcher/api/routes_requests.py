@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Annotated
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
 
 from dispatcher.api.convert import Wire
 from dispatcher.api.deps import CoreDep, WireDep
@@ -20,6 +23,7 @@ from dispatcher.api.models import (
 from dispatcher.service import BadInput, Conflict, DispatcherCore
 from dispatcher.service.intake import NewRequest, Outcome
 from services.ids import RequestId
+from services.state.records import RequestStatus
 
 router = APIRouter(prefix="/requests", tags=["requests"])
 
@@ -99,9 +103,42 @@ def _item_answer(outcome: Outcome, wire: Wire) -> RequestItemAnswer:
     )
 
 
+MAX_WAIT_S = 30.0
+"""Longest long-poll (`GET /requests/{id}?wait_s=`): below common proxy and client timeouts."""
+POLL_S = 0.5
+"""A long-poll looks at the request again at least this often (a cancellation is no batch)."""
+
+
 @router.get("/{request_id}")
-def read_request(request_id: int, core: CoreDep, wire: WireDep) -> RequestPublic:
-    return wire.request(core.get_request(RequestId(request_id)))
+async def read_request(
+    request_id: int,
+    core: CoreDep,
+    wire: WireDep,
+    request: Request,
+    wait_s: Annotated[
+        float,
+        Query(
+            ge=0,
+            le=MAX_WAIT_S,
+            allow_inf_nan=False,
+            description="Long-poll: wait up to this many wall seconds (at most 30) while the "
+            "request is pending; the answer comes as soon as its status changes.",
+        ),
+    ] = 0.0,
+) -> RequestPublic:
+    """The request; with `wait_s`, once it is no longer pending or `wait_s` ran out (then still
+    pending: 200, the client polls again)."""
+    rid = RequestId(request_id)
+    record = await asyncio.to_thread(core.get_request, rid)
+    deadline = time.monotonic() + wait_s
+    pulse = getattr(request.app.state, "batches", None)
+    while record.status is RequestStatus.PENDING:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        await (pulse.wait(min(left, POLL_S)) if pulse else asyncio.sleep(min(left, POLL_S)))
+        record = await asyncio.to_thread(core.get_request, rid)
+    return wire.request(record)
 
 
 @router.delete("/{request_id}")

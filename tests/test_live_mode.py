@@ -1,0 +1,261 @@
+"""Live mode against real uvicorn and a real Redis: the fleet nobody reports on, a failed batch
+isolated, `POST /clock` waiting for the worker without freezing the rest, and a rider app plus a
+driver app (node ids; the repositioner's orders applied on the live clock).
+
+Every wait is bounded (`wait_until`); traffic stays on 127.0.0.1 and is bounded in count."""
+
+from __future__ import annotations
+
+import logging
+import random
+import threading
+from collections.abc import Iterator
+
+import httpx
+import pytest
+import redis
+from dispatch_calls import ok
+from dispatch_harness import tiny_scenario
+from live_server import client, serving, wait_until
+
+from dispatcher.api.app import create_app
+from dispatcher.api.settings import DispatcherSettings
+from dispatcher.batch import assign_batch
+from repositioner.base import RepositionOrder
+from repositioner.worker import RepositionerWorker
+from services.ids import NodeId, VehicleId
+from services.state.redis_store import RedisFleetStore
+
+pytestmark = pytest.mark.redis
+
+T0 = 7 * 3600.0
+
+
+@pytest.fixture(scope="module")
+def chicago():
+    from services.scenario_build import ScenarioConfig, build_scenario
+
+    return build_scenario(ScenarioConfig(name="chicago", seed=0))
+
+
+@pytest.fixture
+def store(redis_client: redis.Redis, prefix: str) -> RedisFleetStore:
+    return RedisFleetStore(redis_client, prefix=prefix)
+
+
+def metric(api: httpx.Client, name: str) -> float:
+    for line in api.get("/metrics").text.splitlines():
+        if line.startswith(name + " "):
+            return float(line.split()[1])
+    raise AssertionError(f"{name} not in /metrics")
+
+
+# -- 300 vehicles, nobody reports -------------------------------------------------------------
+
+
+def test_a_fleet_nobody_reports_on_keeps_every_batch_running(chicago, store) -> None:
+    settings = DispatcherSettings(
+        scenario="chicago", start_s=T0, end_s=T0 + 3600, clock="live", speed=60.0,
+        repositioning=False,
+    )  # fmt: skip
+    rng = random.Random(7)
+    access = [int(chicago.network.external_ids[i]) for i in chicago.network.access_nodes]
+    with serving(create_app(settings, store=store, scenario=chicago)) as url, client(url) as api:
+        fleet = [{"vehicle_id": i, "node": rng.choice(access)} for i in range(300)]
+        answers = ok(api.post("/vehicles/bulk", json={"vehicles": fleet}))["results"]
+        assert [a["status_code"] for a in answers] == [201] * 300
+        posted: list[int] = []
+        # requests keep coming (a few per wall second) for the first 10 minutes of the clock
+        while ok(api.get("/clock"))["now_s"] < T0 + 600:
+            o, d = rng.sample(access, 2)
+            posted.append(
+                ok(api.post("/requests", json={"origin": o, "destination": d}), 201)["id"]
+            )
+            threading.Event().wait(0.2)
+        assert len(posted) >= 20
+        wait_until("the batch at 13 min", lambda: ok(api.get("/clock"))["last_batch_s"] >= T0 + 780)
+        clock = ok(api.get("/clock"))
+        records = [ok(api.get(f"/requests/{rid}")) for rid in posted]
+        health = ok(api.get("/healthz"))
+        failures = metric(api, "ridepool_batch_failures_total")
+        batches = metric(api, "ridepool_dispatcher_batches_total")
+    last_s = clock["last_batch_s"]
+    assert failures == 0 and health["status"] == "ok", health
+    assert batches == clock["batch_no"] + 1  # every batch of the clock committed, none failed
+    late = [r for r in records if r["time_s"] <= last_s and r["status"] == "pending"]
+    assert late == []  # no request stays pending past its batch
+    expired = [r for r in records if r["latest_pickup_s"] < last_s]
+    assert expired and all(r["status"] in ("no_show", "rejected") for r in expired)
+    no_show = [r for r in expired if r["status"] == "no_show"]
+    assert no_show  # assigned, never confirmed: expired at the first batch after the deadline
+    for r in no_show:
+        (at_s,) = [h["time_s"] for h in r["history"] if h["status"] == "no_show"]
+        assert r["latest_pickup_s"] < at_s <= r["latest_pickup_s"] + 60.0
+
+
+# -- a failed batch is isolated ---------------------------------------------------------------
+
+
+class FailOnce:
+    """The `assign` seam: the first batch with a new request raises, the others assign."""
+
+    def __init__(self) -> None:
+        self.failed_at: float | None = None
+
+    def __call__(self, inp, **kw):
+        if self.failed_at is None and inp.new_requests:
+            self.failed_at = inp.now_s
+            raise RuntimeError("injected fault")
+        return assign_batch(inp, **kw)
+
+
+def test_a_failed_batch_degrades_health_and_the_next_batch_runs(store, caplog) -> None:
+    sc = tiny_scenario(6, [])
+    seam = FailOnce()
+    settings = DispatcherSettings(end_s=3600.0, clock="live", speed=30.0, repositioning=False)
+    app = create_app(settings, store=store, scenario=sc, assign=seam)
+    caplog.set_level(logging.ERROR)
+    with serving(app) as url, client(url) as api:
+        ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
+        rid = ok(api.post("/requests", json={"origin": 101, "destination": 104}), 201)["id"]
+        health = wait_until(
+            "degraded", lambda: (h := ok(api.get("/healthz")))["status"] == "degraded" and h
+        )
+        record = wait_until(
+            "the next batch",
+            lambda: (r := ok(api.get(f"/requests/{rid}")))["status"] != "pending" and r,
+        )
+        failures = metric(api, "ridepool_batch_failures_total")
+    assert seam.failed_at is not None
+    assert f"at {seam.failed_at} s failed: RuntimeError: injected fault" in health["reason"]
+    assert failures == 1
+    assert record["status"] == "assigned"
+    assert [h["time_s"] for h in record["history"] if h["status"] == "assigned"] == [
+        seam.failed_at + 60.0
+    ]
+    logged = [r for r in caplog.records if "injected fault" in r.getMessage()]
+    assert len(logged) == 1  # once, with the cause; not once per retry
+
+
+# -- POST /clock waits for the worker; nothing else does --------------------------------------
+
+
+def test_post_clock_waiting_for_the_worker_holds_nothing_else(store) -> None:
+    sc = tiny_scenario(6, [])
+    entered, release = threading.Event(), threading.Event()
+
+    def wait_for_ack(tick: int, timeout_s: float) -> bool:
+        entered.set()
+        return release.wait(60.0)  # held until the test has made its calls
+
+    settings = DispatcherSettings(end_s=3600.0, repositioning=True, ack_timeout_s=1.0)
+    app = create_app(settings, store=store, scenario=sc, wait_for_ack=wait_for_ack)
+    answers: list[httpx.Response] = []
+    with serving(app) as url, client(url) as api:
+        ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
+        trip = {"origin": 101, "destination": 104, "time_s": 0.0, "client_request_id": "a"}
+        ok(api.post("/requests", json=trip), 201)
+        held = threading.Thread(
+            target=lambda: answers.append(api.post("/clock", json={"now_s": 0}))
+        )
+        held.start()
+        try:
+            assert entered.wait(60.0), "POST /clock never reached its wait"
+            quick = httpx.Timeout(10.0)  # a bound: a call held for the wait fails here
+            read = ok(api.get("/requests/0", timeout=quick))
+            new = ok(
+                api.post("/requests", json={**trip, "client_request_id": "b"}, timeout=quick), 201
+            )
+            cancelled = ok(api.delete("/requests/0", timeout=quick))
+            clock = ok(api.get("/clock", timeout=quick))
+            again = api.post("/clock", json={"now_s": 60.0}, timeout=quick)
+            assert held.is_alive() and not answers  # still waiting meanwhile
+        finally:
+            release.set()
+            held.join(timeout=60.0)
+        after = ok(api.get(f"/requests/{new['id']}"))
+    assert read["status"] == "assigned" and cancelled["status"] == "cancelled"
+    assert cancelled["schedule"] == []  # its stops left the vehicle at once
+    assert new["status"] == "pending" and clock["batch_no"] == 0
+    assert again.status_code == 503 and again.headers["Retry-After"] == "1"
+    assert [a.status_code for a in answers] == [200]
+    assert after["status"] == "pending"  # taken by the next batch, not by the waiting one
+
+
+# -- a rider app and a driver app, and the worker's orders, on the live clock -----------------
+
+
+class SendVehicle2:
+    """A repositioning algorithm for the test: vehicle 2, when idle, goes to node 5."""
+
+    def __init__(self) -> None:
+        self.ticks: list[float] = []
+
+    def __call__(self, snapshot, forecast, context, rng):
+        self.ticks.append(snapshot.now_s)
+        return [RepositionOrder(VehicleId(2), NodeId(5))] if VehicleId(2) in snapshot.idle else []
+
+
+@pytest.fixture
+def worker_thread(store) -> Iterator[tuple[RepositionerWorker, threading.Event]]:
+    stop = threading.Event()
+    holder: list[threading.Thread] = []
+    yield holder, stop  # type: ignore[misc]
+    stop.set()
+    for t in holder:
+        t.join(timeout=30)
+
+
+def test_a_rider_app_and_a_driver_app_on_the_live_clock(store, worker_thread) -> None:
+    sc = tiny_scenario(6, [], zones=2)
+    settings = DispatcherSettings(
+        end_s=3600.0, clock="live", speed=30.0, repositioning_interval_s=120.0
+    )
+    algorithm = SendVehicle2()
+    worker = RepositionerWorker(
+        store, sc, algorithm=algorithm, forecast=None, seed=0, start_s=0.0, end_s=3600.0,
+        interval_s=120.0, live=True,
+    )  # fmt: skip
+    holder, stop = worker_thread
+    with serving(create_app(settings, store=store, scenario=sc)) as url, client(url) as api:
+        for vid, node in ((0, 100), (1, 105), (2, 100)):
+            ok(api.post("/vehicles", json={"vehicle_id": vid, "node": node}), 201)
+        holder.append(threading.Thread(target=worker.run_forever, kwargs={"stop": stop}))
+        holder[0].start()
+        # rider: post, long-poll until assigned, read the vehicle and the ETA
+        rid = ok(api.post("/requests", json={"origin": 101, "destination": 104}), 201)["id"]
+        ride = ok(api.get(f"/requests/{rid}", params={"wait_s": 30}))  # one long-poll
+        assert ride["status"] == "assigned" and ride["vehicle_id"] in (0, 1, 2)
+        assert ride["pickup_eta_s"] >= ride["time_s"]
+        vid = ride["vehicle_id"]
+        # driver: the schedule, then the events of the ride
+        car = ok(api.get(f"/vehicles/{vid}"))
+        assert [(s["kind"], s["node"]) for s in car["schedule"]] == [
+            ("pickup", 101),
+            ("dropoff", 104),
+        ]
+        now = ok(api.get("/clock"))["now_s"]
+        events = [
+            {"kind": "position", "node": 101, "time_s": now},
+            {"kind": "picked_up", "request_id": rid, "time_s": now, "departure_s": now + 30},
+        ]
+        ok(api.post(f"/vehicles/{vid}/events", json={"events": events}))
+        assert ok(api.get(f"/requests/{rid}"))["status"] == "picked_up"
+        drop = [{"kind": "dropped_off", "request_id": rid, "time_s": now + 330}]
+        ok(api.post(f"/vehicles/{vid}/events", json={"events": drop}))
+        assert ok(api.get(f"/requests/{rid}"))["status"] == "delivered"
+        # a rider who cancels: the stops leave the schedule
+        other = ok(api.post("/requests", json={"origin": 102, "destination": 103}), 201)["id"]
+        gone = ok(api.delete(f"/requests/{other}"))
+        assert gone["status"] == "cancelled"
+        for v in ok(api.get("/vehicles")):
+            assert other not in [s["request_id"] for s in v["schedule"]]
+        # the worker follows the live clock; its order reaches vehicle 2 while it is idle
+        sent = wait_until(
+            "vehicle 2 repositioning",
+            lambda: (v := ok(api.get("/vehicles/2")))["repositioning"] is not None and v,
+        )
+        bad = api.get(f"/requests/{rid}", params={"wait_s": 31})
+    assert sent["repositioning"]["target_node"] == 105
+    assert algorithm.ticks and all(t % 120.0 == 0 for t in algorithm.ticks)
+    assert bad.status_code == 422
