@@ -154,6 +154,7 @@ def test_post_clock_waiting_for_the_worker_holds_nothing_else(store) -> None:
     with serving(app) as url, client(url) as api:
         ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
         trip = {"origin": 101, "destination": 104, "time_s": 0.0, "client_request_id": "a"}
+        here = {"kind": "position", "node": 101, "time_s": 10.0}
         ok(api.post("/requests", json=trip), 201)
         held = threading.Thread(
             target=lambda: answers.append(api.post("/clock", json={"now_s": 0}))
@@ -166,10 +167,12 @@ def test_post_clock_waiting_for_the_worker_holds_nothing_else(store) -> None:
             new = ok(
                 api.post("/requests", json={**trip, "client_request_id": "b"}, timeout=quick), 201
             )
+            moved = ok(api.post("/vehicles/0/events", json={"events": [here]}, timeout=quick))
             cancelled = ok(api.delete("/requests/0", timeout=quick))
             clock = ok(api.get("/clock", timeout=quick))
             again = api.post("/clock", json={"now_s": 60.0}, timeout=quick)
             assert held.is_alive() and not answers  # still waiting meanwhile
+            assert moved["node"] == 101
         finally:
             release.set()
             held.join(timeout=60.0)

@@ -230,3 +230,27 @@ def test_the_live_clock_runs_at_its_speed_from_its_start(speed: float) -> None:
     assert core.seconds_to_next_batch() == 30.0 / speed
     wall[0] += 30.0 / speed
     assert [b.batch_no for b in core.run_live().batches] == [2]
+
+
+def test_the_command_line_live_options() -> None:
+    from datetime import datetime
+
+    from dispatcher.api.cli import settings_from_args
+    from dispatcher.api.settings import DispatcherSettings
+    from simulator_client.cli import build_parser
+
+    def parse(*argv: str):
+        return settings_from_args(build_parser().parse_args(["dispatcher", *argv]))
+
+    s = parse("--clock", "live", "--speed", "60", "--offline-after-s", "300", "--end", "24h")
+    assert (s.speed, s.offline_after_s, s.live_start_s()) == (60.0, 300.0, None)
+    s = parse("--clock", "live", "--time-of-day", "--start", "7h", "--end", "24h")
+    assert s.live_start_s(datetime(2026, 12, 18, 8, 30, 15)) == 8 * 3600 + 30 * 60 + 15
+    assert s.live_start_s(datetime(2026, 12, 18, 6, 0, 0)) == 6 * 3600  # waits for 7h
+    late = DispatcherSettings(clock="live", time_of_day=True, end_s=9 * 3600.0)
+    with pytest.raises(ValueError, match="time_of_day: it is 21:00:00, after the slice end"):
+        late.live_start_s(datetime(2026, 12, 18, 21, 0, 0))
+    with pytest.raises(ValueError, match="--speed and --time-of-day are for --clock live"):
+        parse("--speed", "60")
+    with pytest.raises(ValueError, match="speed"):
+        parse("--clock", "live", "--speed", "0")

@@ -81,7 +81,7 @@ class DispatcherSettings(BaseSettings):
             raise ValueError(
                 f"time_of_day: it is {t:%H:%M:%S}, after the slice end ({self.slice_end_s} s)"
             )
-        return max(tod_s, self.start_s)
+        return tod_s  # before the slice start: the clock runs, the first batch waits for it
 
     def scenario_config(self) -> ScenarioConfig:
         return ScenarioConfig(
