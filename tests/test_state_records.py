@@ -98,5 +98,9 @@ def test_final_statuses_have_no_way_out() -> None:
         S.REJECTED,
         S.DELIVERED,
         S.CANCELLED,
+        S.NO_SHOW,
     }
     assert S.CANCELLED not in LEGAL_TRANSITIONS[S.PICKED_UP]
+    # live mode: an unconfirmed pick-up expires; a late vehicle's request nobody can take
+    assert {S.NO_SHOW, S.REJECTED} <= LEGAL_TRANSITIONS[S.ASSIGNED]
+    assert S.NO_SHOW not in LEGAL_TRANSITIONS[S.PENDING] | LEGAL_TRANSITIONS[S.PICKED_UP]
