@@ -28,7 +28,9 @@ def add_dispatcher_parser(sub: Any) -> None:
         help="run the dispatcher's REST API (batches every 60 s of the clock)",
         description="Serve the dispatcher's REST API (docs/SERVICES.md) with uvicorn, keeping "
         "the fleet state in Redis under ridepool:<run>. In replay mode (default) the client "
-        "drives the clock with POST /clock; in live mode batches follow the wall clock.",
+        "drives the clock with POST /clock; in live mode the clock runs by itself (--speed, "
+        "--time-of-day) and vehicles that report late or never are planned along their "
+        "schedules (docs/SERVICES.md, Live mode).",
     )
     add_scenario_options(p)
     p.set_defaults(**dict.fromkeys(_SCENARIO_DESTS))
