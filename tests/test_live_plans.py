@@ -191,7 +191,7 @@ def test_a_vehicle_that_stops_reporting_gets_no_new_requests() -> None:
     core.register_vehicle(VehicleId(1), NodeId(4))
     wall[0] = 170.0
     core.apply_events([(VehicleId(1), [])], labels=[""])  # vehicle 1 is heard from at 170 s
-    assert core.offline(170.0) == {0}
+    assert core.live.offline(170.0) == {0}
     core.add_request(origin=NodeId(1), destination=NodeId(3))  # at 170 s: the batch at 180 s
     wall[0] = 180.0
     decisions = [b.assigned for b in core.run_live().batches]

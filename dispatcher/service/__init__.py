@@ -7,6 +7,7 @@ batch_writes    a BatchResult -> the store writes and the decisions answered (pu
 vehicle_events  the world's reports -> the VehiclePlan kept per vehicle (pure)
 live_plans      live mode: a plan advanced to the batch time along its schedule (pure)
 live_batch      live mode: one batch (the live rules, then as the replay's)
+live_clock      live mode: the clock (speed, start) and each vehicle's last report
 health          ok or degraded (a failed live batch), for /healthz
 events          BatchEvent and the batch listeners
 errors          the exceptions, each with its HTTP status

@@ -20,9 +20,10 @@ from typing import TYPE_CHECKING
 
 from dispatcher.service.counters import Counters
 from dispatcher.service.errors import BadInput, Busy, Conflict, DispatcherError, NotFound
-from dispatcher.service.events import BatchEvent, BatchListener, notify
+from dispatcher.service.events import Announcer, BatchListener
 from dispatcher.service.health import BatchHealth, HealthState
 from dispatcher.service.intake import Intake, NewRequest, Outcome, check_node, finite_s
+from dispatcher.service.live_clock import LiveClock
 from dispatcher.service.lockstep import (
     STALE_RETRIES,
     AssignFn,
@@ -139,29 +140,26 @@ class DispatcherCore:
         """One `POST /clock` at a time (a second one waits for the first, up to the ack timeout)."""
         self.lockstep.wait_for_ack = self._wait_unlocked(self.lockstep.wait_for_ack)
         self.health = BatchHealth()
-        self._listeners: list[BatchListener] = []
-        self._emitted_batch: int | None = None
-        self._emitted_answer: ClockAnswer | None = None
-        self._monotonic = monotonic
-        self.speed = float(speed)
-        self.offline_after_s = offline_after_s
-        self._reported_s: dict[VehicleId, float] = {}
-        """Live mode: the clock time of each vehicle's last report (registration counts)."""
-        self._live_origin = monotonic()
+        self._announcer = Announcer()
         clock = self.lockstep.clock_s
         base = self.start_s if live_start_s is None else float(live_start_s)
-        self._live_base = base if clock is None else max(base, clock)
+        self.live = LiveClock(
+            base_s=base if clock is None else max(base, clock),
+            speed=float(speed),
+            monotonic=monotonic,
+            offline_after_s=offline_after_s if clock_mode == "live" else None,
+        )
         if clock_mode == "live":
-            self.lockstep.skip_to(self._live_base)
+            self.lockstep.skip_to(self.live.base_s)
             # a restarted dispatcher counts every stored vehicle as just heard from
-            self._reported_s.update((v.id, self._live_base) for v in store.vehicles())
+            self.live.heard_from((v.id for v in store.vehicles()), self.live.base_s)
 
     # -- clock -----------------------------------------------------------------------------------
 
     def now_s(self) -> float:
         """Replay: the last `advance_clock` time (start_s before). Live: start_s + wall time."""
         if self.clock_mode == "live":
-            return self._live_base + self.speed * (self._monotonic() - self._live_origin)
+            return self.live.now_s()
         clock = self.lockstep.clock_s
         return self.start_s if clock is None else clock
 
@@ -223,7 +221,7 @@ class DispatcherCore:
                 answer = self.lockstep.advance(now, fleet=fleet)
         finally:
             self._step_lock.release()
-        self._emit(answer)
+        self._announcer.announce(answer, self.lockstep.last_batch)
         return answer, outcomes
 
     def _wait_unlocked(self, wait: WaitForAck) -> WaitForAck:
@@ -244,17 +242,11 @@ class DispatcherCore:
         """Live mode: the batches due by the clock, then any orders the worker pushed."""
         with self._lock:
             now = self.now_s()
-            answer = self.lockstep.run_live(now, offline=self.offline(now), health=self.health)
+            offline = self.live.offline(now)
+            answer = self.lockstep.run_live(now, offline=offline, health=self.health)
         self.health.loop_failed(None)
-        self._emit(answer)
+        self._announcer.announce(answer, self.lockstep.last_batch)
         return answer
-
-    def offline(self, now_s: float) -> set[VehicleId]:
-        """Live mode: the vehicles without a report for `offline_after_s` (none if unset)."""
-        if self.offline_after_s is None or self.clock_mode != "live":
-            return set()
-        limit = now_s - self.offline_after_s
-        return {vid for vid, at_s in self._reported_s.items() if at_s < limit}
 
     def seconds_to_next_batch(self) -> float | None:
         """Live mode: wall seconds until the next batch is due, None after the last one."""
@@ -262,7 +254,7 @@ class DispatcherCore:
         k = 0 if last is None else last + 1
         if k > self.lockstep.last_k:
             return None
-        return max(0.0, (self.lockstep.batch_time(k) - self.now_s()) / self.speed)
+        return max(0.0, self.live.wall_s(self.lockstep.batch_time(k) - self.now_s()))
 
     def health_state(self) -> HealthState:
         return self.health.state(self.lockstep.last_batch)
@@ -272,21 +264,7 @@ class DispatcherCore:
     def add_batch_listener(self, fn: BatchListener) -> None:
         """`fn(BatchEvent)` after each committed batch and each applied set of orders, in the
         batch's thread (`dispatcher.service.events`); it must not block, its errors are logged."""
-        self._listeners.append(fn)
-
-    def _emit(self, answer: ClockAnswer) -> None:
-        if answer is self._emitted_answer:
-            return  # a repeated POST /clock: its batches were announced
-        self._emitted_answer = answer
-        for d in answer.batches:
-            if self._emitted_batch is not None and d.batch_no <= self._emitted_batch:
-                continue
-            self._emitted_batch = d.batch_no
-            notify(self._listeners, BatchEvent(d.batch_no, d.now_s, d, ()))
-        if answer.orders:
-            k = self.lockstep.last_batch
-            event = BatchEvent(-1 if k is None else k, answer.now_s, None, answer.orders)
-            notify(self._listeners, event)
+        self._announcer.add(fn)
 
     # -- requests --------------------------------------------------------------------------------
 
@@ -366,7 +344,7 @@ class DispatcherCore:
             stored = self.store.upsert_vehicle(VehicleRecord(plan))
         except StaleWrite:
             raise Conflict(f"vehicle_id={vehicle_id}: already registered") from None
-        self._reported_s[stored.id] = self.now_s()
+        self.live.heard_from([stored.id])
         return stored
 
     def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
@@ -435,8 +413,7 @@ class DispatcherCore:
                 self.store.commit_updates(vehicles=list(writes.values()), requests=updates)
             except StaleWrite:
                 continue
-            now = self.now_s()
-            self._reported_s.update((vid, now) for vid, _ in reports)
+            self.live.heard_from(vid for vid, _ in reports)
             for u in updates:
                 self.counters.request_entered(u.status)
             # as stored: the store set each written record's revision to the one read + 1
