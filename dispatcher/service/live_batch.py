@@ -46,34 +46,18 @@ def run_live_batch(
     t = ls.batch_time(k)
     for _ in range(STALE_RETRIES):
         stored = ls.store.vehicles()
-        assigned = ls.store.requests(RequestStatus.ASSIGNED)
-        pending = ls.store.requests(RequestStatus.PENDING)
-        held = _held(ls, stored, assigned)
-        gone = expired(assigned, t)
-        gone_set = frozenset(gone)
-        table: dict[RequestId, Request] = {rid: r.request for rid, r in held.items()}
-        path = ls.network.path
-        records: list[VehicleRecord] = []
-        returned: list[RequestId] = []
-        for rec in stored:
-            adv = advance(rec, table, expired_ids=gone_set, timing=ls.timing, path=path, now_s=t)
-            records.append(adv.record)
-            returned += adv.returned
-        new = sorted(
-            [r.request for r in pending if r.request.time_s <= t]
-            + [held[rid].request for rid in returned],
-            key=lambda r: r.id,
-        )
-        table.update((r.id, r) for r in new)
-        online = [r for r in records if r.id not in offline]
+        fleet = _presumed(ls, stored, t)
+        gone, new, table = fleet.gone, fleet.new, fleet.table
+        online = [r for r in fleet.records if r.id not in offline]
         plans = [r.plan.at(t) for r in online]
         inp = BatchInput(now_s=t, vehicles=plans, new_requests=new, requests=table)
         t0 = time.perf_counter()
         result = ls.assign(inp, timing=ls.timing, params=ls.params, config=ls.config)
         duration_s = time.perf_counter() - t0
-        still_held = {rid: rec for rid, rec in held.items() if rid not in gone_set}
+        gone_set = frozenset(gone)
+        still_held = {rid: rec for rid, rec in fleet.held.items() if rid not in gone_set}
         writes = batch_writes(k, t, online, new, still_held, table, result, ls.timing)
-        vehicles = _all_changes(stored, records, writes.vehicles)
+        vehicles = _all_changes(stored, fleet.records, writes.vehicles)
         updates = [StatusUpdate(rid, RequestStatus.NO_SHOW, t) for rid in gone]
         updates += writes.updates
         clock_s = t if ls.clock_s is None or t > ls.clock_s else None
@@ -102,7 +86,45 @@ def run_live_batch(
     ls.counters.batch_done(duration_s, assigned=len(d.assigned), rejected=len(d.rejected))
     if gone:
         ls.counters.request_entered(RequestStatus.NO_SHOW, len(gone))
-    return LiveBatch(d, tuple(gone), tuple(sorted(returned)))
+    return LiveBatch(d, tuple(gone), tuple(sorted(fleet.returned)))
+
+
+@dataclass(frozen=True, slots=True)
+class _Presumed:
+    records: list[VehicleRecord]
+    """Every vehicle advanced to the batch time, in the order read."""
+    held: dict[RequestId, RequestRecord]
+    gone: list[RequestId]
+    """Expired: they become no_show."""
+    returned: list[RequestId]
+    new: list[Request]
+    """The batch's new requests: pending ones due, and the returned ones; by id."""
+    table: dict[RequestId, Request]
+
+
+def _presumed(ls: Lockstep, stored: list[VehicleRecord], t: float) -> _Presumed:
+    """The fleet as the live rules presume it at `t` (`live_plans`), and the batch's requests."""
+    assigned = ls.store.requests(RequestStatus.ASSIGNED)
+    pending = ls.store.requests(RequestStatus.PENDING)
+    held = _held(ls, stored, assigned)
+    gone = expired(assigned, t)
+    gone_set = frozenset(gone)
+    table: dict[RequestId, Request] = {rid: r.request for rid, r in held.items()}
+    records: list[VehicleRecord] = []
+    returned: list[RequestId] = []
+    for rec in stored:
+        adv = advance(
+            rec, table, expired_ids=gone_set, timing=ls.timing, path=ls.network.path, now_s=t
+        )
+        records.append(adv.record)
+        returned += adv.returned
+    new = sorted(
+        [r.request for r in pending if r.request.time_s <= t]
+        + [held[rid].request for rid in returned],
+        key=lambda r: r.id,
+    )
+    table.update((r.id, r) for r in new)
+    return _Presumed(records, held, gone, returned, new, table)
 
 
 def skip_batch(ls: Lockstep, k: int) -> None:
