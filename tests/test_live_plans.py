@@ -254,3 +254,22 @@ def test_the_command_line_live_options() -> None:
         parse("--speed", "60")
     with pytest.raises(ValueError, match="speed"):
         parse("--clock", "live", "--speed", "0")
+
+
+def test_a_late_vehicles_request_is_planned_again_on_another_vehicle() -> None:
+    from dispatcher.service import PositionReport
+
+    store, wall = MemoryFleetStore(), [0.0]
+    core = live_core(store, wall)
+    core.register_vehicle(VehicleId(0), NodeId(0))
+    core.register_vehicle(VehicleId(1), NodeId(3))
+    core.add_request(origin=NodeId(1), destination=NodeId(2))
+    assert [b.assigned for b in core.run_live().batches] == [{0: 0}]
+    wall[0] = 50.0  # vehicle 0 turns up at node 5: its pick-up could begin at 450 s > 360 s
+    core.apply_events([(VehicleId(0), [PositionReport(NodeId(5), 50.0)])], labels=[""])
+    wall[0] = 60.0
+    (batch,) = core.run_live().batches
+    assert batch.assigned == {0: 1}  # back in the batch, taken by vehicle 1
+    record = store.get_request(RequestId(0))
+    assert (record.status, record.vehicle_id, record.pickup_eta_s) == ("assigned", 1, 260.0)
+    assert store.get_vehicle(VehicleId(0)).plan.schedule == ()
