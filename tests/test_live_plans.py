@@ -273,3 +273,31 @@ def test_a_late_vehicles_request_is_planned_again_on_another_vehicle() -> None:
     record = store.get_request(RequestId(0))
     assert (record.status, record.vehicle_id, record.pickup_eta_s) == ("assigned", 1, 260.0)
     assert store.get_vehicle(VehicleId(0)).plan.schedule == ()
+
+
+class _StoreDown(MemoryFleetStore):
+    """A memory store whose fleet read fails while `down` (Redis unreachable)."""
+
+    down = False
+
+    def vehicles(self):
+        if self.down:
+            from services.state.protocol import BackendError
+
+            raise BackendError("connection refused")
+        return super().vehicles()
+
+
+def test_a_store_failure_is_no_batch_failure_the_batch_runs_once_it_answers() -> None:
+    from services.state.protocol import BackendError
+
+    store, wall = _StoreDown(), [0.0]
+    core = live_core(store, wall)
+    core.register_vehicle(VehicleId(0), NodeId(0))
+    core.add_request(origin=NodeId(1), destination=NodeId(3))
+    store.down = True
+    with pytest.raises(BackendError):
+        core.run_live()  # the live loop logs it, marks /healthz degraded and retries
+    assert core.counters.snapshot().batch_failures == 0 and core.lockstep.last_batch is None
+    store.down = False
+    assert [b.assigned for b in core.run_live().batches] == [{0: 0}]

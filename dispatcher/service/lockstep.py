@@ -35,7 +35,7 @@ from services.domain import Request, Schedule
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import Timing
 from services.state import rules
-from services.state.protocol import FleetStore, StaleWrite
+from services.state.protocol import BackendError, FleetStore, StaleWrite
 from services.state.records import OrderRecord, RequestRecord, RequestStatus, VehicleRecord
 
 if TYPE_CHECKING:
@@ -198,6 +198,8 @@ class Lockstep:
         for k in self.due(now_s):
             try:
                 run_live_batch(self, k, acc, offline=offline)
+            except BackendError:
+                raise  # the store, not the batch: the live loop retries it (docs/SERVICES.md)
             except Exception as exc:  # isolated: one failed batch must not stop the next
                 reason = (health or BatchHealth()).batch_failed(k, self.batch_time(k), exc)
                 log.error("live %s; its requests go to the next batch", reason, exc_info=exc)
