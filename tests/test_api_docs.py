@@ -77,7 +77,7 @@ def test_health_and_metrics_have_their_own_tag(api: httpx.Client) -> None:
     assert paths["/clock"]["post"]["tags"] == ["clock"]
     assert paths["/network/nodes"]["get"]["tags"] == ["network"]
     tagged = {t for item in paths.values() for op in item.values() for t in op["tags"]}
-    assert tagged == {"requests", "vehicles", "clock", "network", "operations"}
+    assert tagged == {"requests", "vehicles", "clock", "network", "map", "operations"}
 
 
 def examples(schema: dict[str, Any], name: str) -> dict[str, Any]:

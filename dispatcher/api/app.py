@@ -64,6 +64,7 @@ TAGS = [
     {"name": "vehicles", "description": "Register vehicles, read the fleet, report events."},
     {"name": "clock", "description": "The clock: read it; in replay mode, step it."},
     {"name": "network", "description": "The road network and zones (GeoJSON, WGS84)."},
+    {"name": "map", "description": "The live fleet map page and its event stream (SSE)."},
     {"name": "operations", "description": "Health check and Prometheus metrics."},
 ]
 OPERATIONS_PATHS = ("/healthz", "/metrics")
@@ -94,6 +95,9 @@ def create_app(
             ack_timeout_s=settings.ack_timeout_s,
             wait_for_ack=wait_for_ack,
             assign=assign,
+            speed=settings.speed,
+            live_start_s=settings.live_start_s(),
+            offline_after_s=settings.offline_after_s,
         )
         mine = run_settings(settings, sc)
         claim_or_refuse(st, mine, who="this dispatcher", run=settings.run)
@@ -123,6 +127,9 @@ def create_app(
                 if client is not None:
                     client.close()
                 raise
+        pulse = BatchPulse(asyncio.get_running_loop())
+        app.state.core.add_batch_listener(pulse)
+        app.state.batches = pulse
         live = None
         if settings.clock == "live":
             live = asyncio.create_task(_live_loop(app.state.core), name="live-batches")
@@ -215,16 +222,54 @@ def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, 
     }
 
 
+class BatchPulse:
+    """A batch listener that wakes the long-polls waiting in the event loop (`wait`)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._event = asyncio.Event()
+
+    def __call__(self, event: object) -> None:  # the batch's thread: hand over, never block
+        self._loop.call_soon_threadsafe(self._pulse)
+
+    def _pulse(self) -> None:
+        self._event.set()
+        self._event = asyncio.Event()
+
+    async def wait(self, timeout_s: float) -> None:
+        """Until the next batch (or orders) or `timeout_s`, whichever comes first."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._event.wait(), timeout_s)
+
+
+LIVE_POLL_S = 0.25
+"""Wall seconds between two looks at the worker's orders while no batch is due."""
+LIVE_RETRY_S = (0.5, 1.0, 2.0, 5.0)
+"""Back-off of the live loop while it cannot run at all (the store unreachable)."""
+
+
 async def _live_loop(core: DispatcherCore) -> None:
-    """Fire each batch when its time comes on the wall clock; stop after the last one."""
+    """Fire each batch when its time comes on the live clock, and apply the worker's orders
+    when they arrive; stop after the last batch. A failed batch is isolated inside `run_live`;
+    what fails here is the store itself: logged once per distinct error, retried with back-off,
+    `/healthz` degraded meanwhile."""
+    failures = 0
+    last_error = None
     while True:
         delay = core.seconds_to_next_batch()
         if delay is None:
             log.info("live mode: the last batch ran")
             return
-        await asyncio.sleep(delay)
+        await asyncio.sleep(min(delay, LIVE_POLL_S))
         try:
             await asyncio.to_thread(core.run_live)
-        except Exception:  # keep serving: the next batch retries whatever failed
-            log.exception("live batch failed")
-            await asyncio.sleep(1.0)
+        except Exception as exc:  # keep serving: the next round retries
+            error = f"{type(exc).__name__}: {exc}"
+            if error != last_error:
+                log.exception("live loop failed; retrying")
+            last_error = error
+            core.health.loop_failed(f"the live loop cannot run: {error}")
+            await asyncio.sleep(LIVE_RETRY_S[min(failures, len(LIVE_RETRY_S) - 1)])
+            failures += 1
+            continue
+        failures, last_error = 0, None

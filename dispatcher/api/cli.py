@@ -28,8 +28,10 @@ def add_dispatcher_parser(sub: Any) -> None:
         help="run the dispatcher's REST API (batches every 60 s of the clock)",
         description="Serve the dispatcher's REST API (docs/SERVICES.md) with uvicorn, keeping "
         "the fleet state in Redis under ridepool:<run>. In replay mode (default) the client "
-        "drives the clock with POST /clock; in live mode batches follow the wall clock. Every "
-        "endpoint but /healthz needs a bearer token (`ridepool tokens create`).",
+        "drives the clock with POST /clock; in live mode the clock runs by itself (--speed, "
+        "--time-of-day) and vehicles that report late or never are planned along their "
+        "schedules (docs/SERVICES.md, Live mode). Every endpoint but /healthz needs a bearer "
+        "token (`ridepool tokens create`).",
     )
     add_scenario_options(p)
     p.set_defaults(**dict.fromkeys(_SCENARIO_DESTS))
@@ -92,6 +94,27 @@ def add_dispatcher_parser(sub: Any) -> None:
         default=None,
         help="keep a finished run's keys this long, then Redis drops them (604800: 7 days)",
     )
+    g.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="live mode: clock seconds per wall second (1; e.g. 60 runs an hour in a minute)",
+    )
+    g.add_argument(
+        "--time-of-day",
+        action="store_const",
+        const=True,
+        default=None,
+        help="live mode: start the clock at the current local time of day instead of --start "
+        "(batches before it do not run)",
+    )
+    g.add_argument(
+        "--offline-after-s",
+        type=float,
+        default=None,
+        help="live mode: clock seconds without a report after which a vehicle gets no new "
+        "requests (600)",
+    )
     g.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="uvicorn's (info)")
     g.add_argument(
         "--access-log",
@@ -139,12 +162,18 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "max_bulk_body_bytes": args.max_bulk_body_bytes,
         "auth": getattr(args, "auth", None),
         "keep_s": getattr(args, "keep_s", None),
+        "speed": args.speed,
+        "time_of_day": args.time_of_day,
+        "offline_after_s": args.offline_after_s,
     }
     for name, variable in SHARED_ENV.items():
         own = f"RIDEPOOL_DISPATCHER_{name.upper()}"
         if given[name] is None and own not in os.environ and variable in os.environ:
             given[name] = os.environ[variable]
     settings = DispatcherSettings(**{k: v for k, v in given.items() if v is not None})
+    if settings.clock != "live" and (args.speed is not None or args.time_of_day):
+        raise ValueError("--speed and --time-of-day are for --clock live")
+    settings.live_start_s()  # a time of day after the slice end: refused here, not at start
     if settings.slice_end_s <= settings.start_s:
         raise ValueError(
             f"the slice end ({settings.slice_end_s} s, --end or RIDEPOOL_DISPATCHER_END_S) must "

@@ -116,7 +116,9 @@ class RequestPublic(_Out):
     """The request's id (0, 1, ... in the order received)."""
     client_request_id: str
     """The idempotency key posted, or the server's ("auto:<id>")."""
-    status: Literal["pending", "assigned", "rejected", "picked_up", "delivered", "cancelled"]
+    status: Literal[
+        "pending", "assigned", "rejected", "picked_up", "delivered", "cancelled", "no_show"
+    ]
     """Where the request is in its life."""
     vehicle_id: int | None
     """The vehicle serving it; null while pending, rejected or cancelled before assignment."""
@@ -423,8 +425,11 @@ class ClockAnswerPublic(_Out):
 
 
 class Health(_Out):
-    status: Literal["ok"]
-    """ok: alive and the store answers."""
+    status: Literal["ok", "degraded"]
+    """degraded: a live batch failed recently (HTTP 200 still: the dispatcher serves and runs
+    the next batches; docs/SERVICES.md)."""
+    reason: str | None = None
+    """Why it is degraded (the failed batch and its error); null when ok."""
     store: str
     """The fleet store's kind."""
     run: str | None

@@ -11,7 +11,6 @@ idempotent on the client request id).
 
 from __future__ import annotations
 
-import logging
 import math
 import threading
 import time
@@ -20,9 +19,11 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from dispatcher.service.counters import Counters
-from dispatcher.service.errors import BadInput, Conflict, DispatcherError, NotFound
-from dispatcher.service.events import BatchEvent
+from dispatcher.service.errors import BadInput, Busy, Conflict, DispatcherError, NotFound
+from dispatcher.service.events import Announcer, BatchListener
+from dispatcher.service.health import BatchHealth, HealthState
 from dispatcher.service.intake import Intake, NewRequest, Outcome, check_node, finite_s
+from dispatcher.service.live_clock import LiveClock
 from dispatcher.service.lockstep import (
     STALE_RETRIES,
     AssignFn,
@@ -40,9 +41,6 @@ from services.state.records import RequestRecord, RequestStatus, StatusUpdate, V
 
 if TYPE_CHECKING:
     from services.scenario import Scenario
-
-log = logging.getLogger(__name__)
-BatchListener = Callable[[BatchEvent], None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,14 +81,25 @@ class DispatcherCore:
         wait_for_ack: WaitForAck | None = None,
         assign: AssignFn | None = None,
         monotonic: Callable[[], float] = time.monotonic,
+        speed: float = 1.0,
+        live_start_s: float | None = None,
+        offline_after_s: float | None = None,
     ) -> None:
         """`repositioning=False`: no ticks (nobody to wait for). `wait_for_ack(tick, timeout_s)`
-        defaults to polling `store.acked_tick("repositioner")`; `assign` to `assign_batch`;
-        `monotonic` is the live mode's wall clock."""
+        defaults to polling `store.acked_tick("repositioner")`; `assign` to `assign_batch`.
+
+        Live mode: `monotonic` is the wall clock, `speed` the clock's seconds per wall second,
+        `live_start_s` where the clock starts (default `start_s`; a restart goes on from the
+        stored clock if that is later; batches before it do not run), `offline_after_s` how
+        long a vehicle may go without a report before it gets no new requests (None: never)."""
         if not (math.isfinite(start_s) and math.isfinite(end_s) and end_s > start_s):
             raise ValueError(f"end_s={end_s!r} must be after start_s={start_s!r}")
         if clock_mode not in ("replay", "live"):
             raise ValueError(f"clock_mode={clock_mode!r}: choose 'replay' or 'live'")
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed={speed!r}: must be a positive number")
+        if offline_after_s is not None and not offline_after_s > 0:
+            raise ValueError(f"offline_after_s={offline_after_s!r}: must be positive")
         if assign is None:
             from dispatcher.batch import assign_batch  # imported here: it pulls in the solver
 
@@ -125,19 +134,32 @@ class DispatcherCore:
             counters=self.counters,
         )
         self._lock = threading.RLock()
-        self._listeners: list[BatchListener] = []
-        self._told: ClockAnswer | None = None
-        self._monotonic = monotonic
-        self._live_origin = monotonic()
+        """Held by the writes that read first; `POST /clock` lets go of it while it waits for
+        the repositioner (`_wait_unlocked`), so nothing else ever waits for the worker."""
+        self._step_lock = threading.Lock()
+        """One `POST /clock` at a time (a second one waits for the first, up to the ack timeout)."""
+        self.lockstep.wait_for_ack = self._wait_unlocked(self.lockstep.wait_for_ack)
+        self.health = BatchHealth()
+        self._announcer = Announcer()
         clock = self.lockstep.clock_s
-        self._live_base = self.start_s if clock is None else clock
+        base = self.start_s if live_start_s is None else float(live_start_s)
+        self.live = LiveClock(
+            base_s=base if clock is None else max(base, clock),
+            speed=float(speed),
+            monotonic=monotonic,
+            offline_after_s=offline_after_s if clock_mode == "live" else None,
+        )
+        if clock_mode == "live":
+            self.lockstep.skip_to(self.live.base_s)
+            # a restarted dispatcher counts every stored vehicle as just heard from
+            self.live.heard_from((v.id for v in store.vehicles()), self.live.base_s)
 
     # -- clock -----------------------------------------------------------------------------------
 
     def now_s(self) -> float:
         """Replay: the last `advance_clock` time (start_s before). Live: start_s + wall time."""
         if self.clock_mode == "live":
-            return self._live_base + (self._monotonic() - self._live_origin)
+            return self.live.now_s()
         clock = self.lockstep.clock_s
         return self.start_s if clock is None else clock
 
@@ -196,46 +218,41 @@ class DispatcherCore:
             )
         if reports is not None:
             self._check_reports(reports, self._labels(reports))
-        with self._lock:
-            fleet = None if reports is None else self._apply_events_locked(reports)[1]
-            outcomes = self.intake.add(requests) if requests else []
-            answer = self.lockstep.advance(now, fleet=fleet)
-            self._tell_listeners(answer)
-            return answer, outcomes
+        if not self._step_lock.acquire(timeout=self.lockstep.ack_timeout_s):
+            raise Busy("now_s: another POST /clock is still running; retry", retry_after_s=1.0)
+        try:
+            with self._lock:
+                fleet = None if reports is None else self._apply_events_locked(reports)[1]
+                outcomes = self.intake.add(requests) if requests else []
+                answer = self.lockstep.advance(now, fleet=fleet)
+        finally:
+            self._step_lock.release()
+        self._announcer.announce(answer, self.lockstep.last_batch)
+        return answer, outcomes
+
+    def _wait_unlocked(self, wait: WaitForAck) -> WaitForAck:
+        """`wait` with the core's lock let go meanwhile (`step` holds it exactly once): reads,
+        new requests, cancellations and events go on while `POST /clock` waits for the worker;
+        they take effect in the next batch."""
+
+        def unlocked(tick: int, timeout_s: float) -> bool:
+            self._lock.release()
+            try:
+                return wait(tick, timeout_s)
+            finally:
+                self._lock.acquire()
+
+        return unlocked
 
     def run_live(self) -> ClockAnswer:
-        """Live mode: the batches due by the wall clock, then any orders the worker pushed."""
+        """Live mode: the batches due by the clock, then any orders the worker pushed."""
         with self._lock:
-            answer = self.lockstep.run_live(self.now_s())
-            self._tell_listeners(answer)
-            return answer
-
-    # -- batch listeners -------------------------------------------------------------------------
-
-    def add_batch_listener(self, fn: BatchListener) -> None:
-        """`fn(event)` after every committed batch and every applied set of repositioning
-        orders, in the batch's thread; it must not block, and its exceptions are logged only."""
-        self._listeners.append(fn)
-
-    def _tell_listeners(self, answer: ClockAnswer) -> None:
-        """One event per batch of `answer`, then its orders (after the tick's batch); nothing for
-        a repeated step's answer (the same object again: its batches were told)."""
-        if not self._listeners or answer is self._told:
-            return
-        self._told = answer
-        events = [BatchEvent(b.batch_no, b.now_s, b, ()) for b in answer.batches]
-        if answer.orders:
-            ticks = [i for i, b in enumerate(answer.batches) if self.lockstep.is_tick(b.batch_no)]
-            at = ticks[-1] + 1 if ticks else len(events)
-            k = answer.batches[at - 1].batch_no if at else self.lockstep.last_batch
-            t = self.lockstep.batch_time(k) if ticks and k is not None else answer.now_s
-            events.insert(at, BatchEvent(-1 if k is None else k, t, None, answer.orders))
-        for event in events:
-            for fn in list(self._listeners):
-                try:
-                    fn(event)
-                except Exception:  # a listener's bug must not fail the batch
-                    log.exception("batch listener %r failed", fn)
+            now = self.now_s()
+            offline = self.live.offline(now)
+            answer = self.lockstep.run_live(now, offline=offline, health=self.health)
+        self.health.loop_failed(None)
+        self._announcer.announce(answer, self.lockstep.last_batch)
+        return answer
 
     def seconds_to_next_batch(self) -> float | None:
         """Live mode: wall seconds until the next batch is due, None after the last one."""
@@ -243,7 +260,17 @@ class DispatcherCore:
         k = 0 if last is None else last + 1
         if k > self.lockstep.last_k:
             return None
-        return max(0.0, self.lockstep.batch_time(k) - self.now_s())
+        return max(0.0, self.live.wall_s(self.lockstep.batch_time(k) - self.now_s()))
+
+    def health_state(self) -> HealthState:
+        return self.health.state(self.lockstep.last_batch)
+
+    # -- batch listeners ---------------------------------------------------------------------------
+
+    def add_batch_listener(self, fn: BatchListener) -> None:
+        """`fn(BatchEvent)` after each committed batch and each applied set of orders, in the
+        batch's thread (`dispatcher.service.events`); it must not block, its errors are logged."""
+        self._announcer.add(fn)
 
     # -- requests --------------------------------------------------------------------------------
 
@@ -322,9 +349,11 @@ class DispatcherCore:
         t = self.now_s() if time_s is None else finite_s("time_s", time_s)
         plan = VehiclePlan(VehicleId(vehicle_id), self._node("node", node), t, seats)
         try:
-            return self.store.upsert_vehicle(VehicleRecord(plan))
+            stored = self.store.upsert_vehicle(VehicleRecord(plan))
         except StaleWrite:
             raise Conflict(f"vehicle_id={vehicle_id}: already registered") from None
+        self.live.heard_from([stored.id])
+        return stored
 
     def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
         try:
@@ -392,6 +421,7 @@ class DispatcherCore:
                 self.store.commit_updates(vehicles=list(writes.values()), requests=updates)
             except StaleWrite:
                 continue
+            self.live.heard_from(vid for vid, _ in reports)
             for u in updates:
                 self.counters.request_entered(u.status)
             # as stored: the store set each written record's revision to the one read + 1
