@@ -1,6 +1,6 @@
 """Live mode against real uvicorn and a real Redis: the fleet nobody reports on, a failed batch
 isolated, `POST /clock` waiting for the worker without freezing the rest, and a rider app plus a
-driver app (node ids; the repositioner's orders applied on the live clock).
+driver app (coordinates and role tokens only; the repositioner's orders applied on the live clock).
 
 Every wait is bounded (`wait_until`); traffic stays on 127.0.0.1 and is bounded in count."""
 
@@ -14,6 +14,7 @@ from collections.abc import Iterator
 import httpx
 import pytest
 import redis
+from auth_helpers import token_for
 from dispatch_calls import ok
 from dispatch_harness import tiny_scenario
 from live_server import client, serving, wait_until
@@ -210,6 +211,9 @@ def worker_thread(store) -> Iterator[tuple[RepositionerWorker, threading.Event]]
 
 
 def test_a_rider_app_and_a_driver_app_on_the_live_clock(store, worker_thread) -> None:
+    """Apps that know only coordinates and their own tokens: the operator registers vehicles
+    by lat/lon, a rider posts by lat/lon and long-polls its ride, the driver reads its schedule
+    and reports by lat/lon; the roles hold (401/403) and the worker's orders reach the fleet."""
     sc = tiny_scenario(6, [], zones=2)
     settings = DispatcherSettings(
         end_s=3600.0, clock="live", speed=30.0, repositioning_interval_s=120.0
@@ -220,45 +224,75 @@ def test_a_rider_app_and_a_driver_app_on_the_live_clock(store, worker_thread) ->
         interval_s=120.0, live=True,
     )  # fmt: skip
     holder, stop = worker_thread
-    with serving(create_app(settings, store=store, scenario=sc)) as url, client(url) as api:
+    app = create_app(settings, store=store, scenario=sc)
+    rider, other_rider = token_for(app, "rider"), token_for(app, "rider")
+    with serving(app) as url, client(url) as operator:
+        # where the nodes are, as an app learns it: the GeoJSON of the network
+        nodes = ok(operator.get("/network/nodes"))["features"]
+        where = {f["properties"]["id"]: f["geometry"]["coordinates"] for f in nodes}
+
+        def point(node: int, north_m: float = 0.0) -> dict[str, float]:
+            lon, lat = where[node]
+            return {"lat": lat + north_m / 111_195.0, "lon": lon}
+
         for vid, node in ((0, 100), (1, 105), (2, 100)):
-            ok(api.post("/vehicles", json={"vehicle_id": vid, "node": node}), 201)
+            car = ok(
+                operator.post("/vehicles", json={"vehicle_id": vid, "node": point(node, 40)}), 201
+            )
+            assert (car["node"], [car["lon"], car["lat"]]) == (node, where[node])
         holder.append(threading.Thread(target=worker.run_forever, kwargs={"stop": stop}))
         holder[0].start()
-        # rider: post, long-poll until assigned, read the vehicle and the ETA
-        rid = ok(api.post("/requests", json={"origin": 101, "destination": 104}), 201)["id"]
-        ride = ok(api.get(f"/requests/{rid}", params={"wait_s": 30}))  # one long-poll
-        assert ride["status"] == "assigned" and ride["vehicle_id"] in (0, 1, 2)
-        assert ride["pickup_eta_s"] >= ride["time_s"]
-        vid = ride["vehicle_id"]
-        # driver: the schedule, then the events of the ride
-        car = ok(api.get(f"/vehicles/{vid}"))
-        assert [(s["kind"], s["node"]) for s in car["schedule"]] == [
-            ("pickup", 101),
-            ("dropoff", 104),
-        ]
-        now = ok(api.get("/clock"))["now_s"]
-        events = [
-            {"kind": "position", "node": 101, "time_s": now},
-            {"kind": "picked_up", "request_id": rid, "time_s": now, "departure_s": now + 30},
-        ]
-        ok(api.post(f"/vehicles/{vid}/events", json={"events": events}))
-        assert ok(api.get(f"/requests/{rid}"))["status"] == "picked_up"
-        drop = [{"kind": "dropped_off", "request_id": rid, "time_s": now + 330}]
-        ok(api.post(f"/vehicles/{vid}/events", json={"events": drop}))
-        assert ok(api.get(f"/requests/{rid}"))["status"] == "delivered"
-        # a rider who cancels: the stops leave the schedule
-        other = ok(api.post("/requests", json={"origin": 102, "destination": 103}), 201)["id"]
-        gone = ok(api.delete(f"/requests/{other}"))
-        assert gone["status"] == "cancelled"
-        for v in ok(api.get("/vehicles")):
+
+        with client(url, rider) as app_rider, client(url, other_rider) as app_other:
+            # rider: post by lat/lon, long-poll until assigned, read the vehicle and the ETA
+            body = {"origin": point(101, 60), "destination": point(104, -60)}
+            posted = ok(app_rider.post("/requests", json=body), 201)
+            assert (posted["origin"], posted["destination"]) == (101, 104)
+            assert [posted["origin_lon"], posted["origin_lat"]] == where[101]
+            rid = posted["id"]
+            ride = ok(app_rider.get(f"/requests/{rid}", params={"wait_s": 30}))  # one long-poll
+            assert ride["status"] == "assigned" and ride["vehicle_id"] in (0, 1, 2)
+            assert ride["pickup_eta_s"] >= ride["time_s"]
+            assert app_other.get(f"/requests/{rid}").status_code == 403  # another rider's
+            assert app_rider.post("/clock", json={"now_s": 0.0}).status_code == 403
+            vid = ride["vehicle_id"]
+
+            # driver: its own schedule with coordinates, then the ride's events by lat/lon
+            with client(url, token_for(app, "vehicle", vehicle_id=vid)) as driver:
+                car = ok(driver.get(f"/vehicles/{vid}"))
+                stops = [(s["kind"], s["node"], [s["lon"], s["lat"]]) for s in car["schedule"]]
+                assert stops == [("pickup", 101, where[101]), ("dropoff", 104, where[104])]
+                assert driver.get(f"/vehicles/{(vid + 1) % 3}").status_code == 403
+                assert driver.get("/vehicles").status_code == 403
+                now = ok(driver.get("/clock"))["now_s"]
+                events = [
+                    {"kind": "position", "node": point(101, 25), "time_s": now},
+                    {"kind": "picked_up", "request_id": rid, "time_s": now,
+                     "departure_s": now + 30},
+                ]  # fmt: skip
+                ok(driver.post(f"/vehicles/{vid}/events", json={"events": events}))
+                assert ok(app_rider.get(f"/requests/{rid}"))["status"] == "picked_up"
+                drop = [{"kind": "dropped_off", "request_id": rid, "time_s": now + 330}]
+                ok(driver.post(f"/vehicles/{vid}/events", json={"events": drop}))
+                assert ok(app_rider.get(f"/requests/{rid}"))["status"] == "delivered"
+
+            # a rider who cancels: the stops leave the schedule
+            body = {"origin": point(102), "destination": point(103)}
+            other = ok(app_rider.post("/requests", json=body), 201)["id"]
+            assert app_other.delete(f"/requests/{other}").status_code == 403
+            gone = ok(app_rider.delete(f"/requests/{other}"))
+            assert gone["status"] == "cancelled"
+            bad = app_rider.get(f"/requests/{rid}", params={"wait_s": 31})
+        for v in ok(operator.get("/vehicles")):
             assert other not in [s["request_id"] for s in v["schedule"]]
+        assert httpx.get(f"{url}/vehicles", timeout=30).status_code == 401  # no token
+
         # the worker follows the live clock; its order reaches vehicle 2 while it is idle
         sent = wait_until(
             "vehicle 2 repositioning",
-            lambda: (v := ok(api.get("/vehicles/2")))["repositioning"] is not None and v,
+            lambda: (v := ok(operator.get("/vehicles/2")))["repositioning"] is not None and v,
         )
-        bad = api.get(f"/requests/{rid}", params={"wait_s": 31})
-    assert sent["repositioning"]["target_node"] == 105
+    leg = sent["repositioning"]
+    assert (leg["target_node"], [leg["target_lon"], leg["target_lat"]]) == (105, where[105])
     assert algorithm.ticks and all(t % 120.0 == 0 for t in algorithm.ticks)
     assert bad.status_code == 422
