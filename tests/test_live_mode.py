@@ -189,6 +189,23 @@ def test_post_clock_waiting_for_the_worker_holds_nothing_else(store) -> None:
 # -- a rider app and a driver app, and the worker's orders, on the live clock -----------------
 
 
+def test_a_live_run_that_ends_starts_its_keys_expiring(store) -> None:
+    """After the last live batch the app's `on_finished` runs once (the Redis store: the run's
+    keys get their time to live), as after replay mode's last `POST /clock`."""
+    sc = tiny_scenario(6, [], zones=2)
+    app = create_app(
+        DispatcherSettings(end_s=180.0, clock="live", speed=600.0, repositioning=False),
+        store=store,
+        scenario=sc,
+    )
+    calls: list[int | None] = []
+    app.state.on_finished = lambda: calls.append(app.state.core.lockstep.last_batch)
+    with serving(app) as url, client(url) as api:
+        wait_until("the live run's end", lambda: calls)
+        assert ok(api.get("/clock"))["batch_no"] == 3
+    assert calls == [3] and app.state.on_finished is None
+
+
 class SendVehicle2:
     """A repositioning algorithm for the test: vehicle 2, when idle, goes to node 5."""
 

@@ -132,7 +132,7 @@ def create_app(
         app.state.batches = pulse
         live = None
         if settings.clock == "live":
-            live = asyncio.create_task(_live_loop(app.state.core), name="live-batches")
+            live = asyncio.create_task(_live_loop(app), name="live-batches")
         try:
             yield
         finally:
@@ -248,17 +248,22 @@ LIVE_RETRY_S = (0.5, 1.0, 2.0, 5.0)
 """Back-off of the live loop while it cannot run at all (the store unreachable)."""
 
 
-async def _live_loop(core: DispatcherCore) -> None:
+async def _live_loop(app: FastAPI) -> None:
     """Fire each batch when its time comes on the live clock, and apply the worker's orders
-    when they arrive; stop after the last batch. A failed batch is isolated inside `run_live`;
-    what fails here is the store itself: logged once per distinct error, retried with back-off,
+    when they arrive; stop after the last batch (then the run's keys start to expire, as after
+    replay mode's last `POST /clock`). A failed batch is isolated inside `run_live`; what fails
+    here is the store itself: logged once per distinct error, retried with back-off,
     `/healthz` degraded meanwhile."""
+    core: DispatcherCore = app.state.core
     failures = 0
     last_error = None
     while True:
         delay = core.seconds_to_next_batch()
         if delay is None:
             log.info("live mode: the last batch ran")
+            hook, app.state.on_finished = app.state.on_finished, None
+            if hook is not None:
+                await asyncio.to_thread(hook)
             return
         await asyncio.sleep(min(delay, LIVE_POLL_S))
         try:
