@@ -105,20 +105,7 @@ def test_request_out_of_every_vehicles_reach_is_rejected():
         assert res.rejected == (1,) and res.assigned == {} and res.schedules == {}
 
 
-@pytest.mark.parametrize("config", [V2RB, REASSIGN], ids=["fixed", "reassign"])
-def test_assigned_request_is_never_dropped(config):
-    tm = line(10)
-    r0 = req(0, 0.0, 3, 4, tm)  # assigned to A, not picked up
-    r1, r2 = req(1, 0.0, 1, 9, tm), req(2, 0.0, 2, 8, tm)
-    # without r0, A (2 seats) would pool r1 and r2: two rewards instead of one
-    free = batch([veh(1, 0, cap=2)], [r1, r2], tm, config)
-    assert free.assigned == {1: 1, 2: 1}
-    a = veh(1, 0, cap=2, schedule=trip(r0))
-    res = batch([a], [r1, r2], tm, config, old=[r0])
-    # 0->2 200 (+30) ->3 330 (+30) ->4 460 (+30) ->8 890 (+30) = 920
-    assert kinds(res.schedules[VehicleId(1)]) == [(2, "P"), (0, "P"), (0, "D"), (2, "D")]
-    assert res.assigned == {2: 1} and res.rejected == (1,)
-    assert res.stats.ilp_objective_s == 920.0 - 2 * PI
+# Eq. 9 (an assigned request is served exactly once): tests/test_properties_assignment.py.
 
 
 def test_onboard_request_is_kept_and_bundles_build_on_it():

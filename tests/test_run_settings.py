@@ -13,12 +13,15 @@ from dispatch_harness import random_trips, tiny_scenario
 
 from dispatcher.api.app import create_app
 from dispatcher.api.settings import DispatcherSettings
+from dispatcher.types import AssignmentConfig
 from repositioner.worker_cli import worker_run_settings
 from services.state.keys import Keys
 from services.state.memory import MemoryFleetStore
 from services.state.redis_store import RedisFleetStore
 from services.state.run_settings import RunMismatch, claim_or_refuse
 from simulator_client.cli import build_parser, main
+from simulator_client.embedded import run_embedded
+from simulator_client.kpis import RunResult, deterministic_kpis
 from simulator_client.replay import run_replay
 from simulator_client.replay_http import DispatcherClient, ReplayError
 
@@ -168,10 +171,10 @@ def test_the_worker_command_refuses_another_run_in_one_line(
 # -- the replay ----------------------------------------------------------------------------------
 
 
-def replay_against(sc, **kw: object) -> None:
+def replay_against(sc, **kw: object) -> RunResult:
     app = create_app(settings(**kw), store=MemoryFleetStore(), scenario=sc)
     with DispatcherClient("http://dispatcher.test", transport=SyncASGITransport(app)) as api:
-        run_replay(
+        return run_replay(
             sc, api, fleet_size=3, start_s=0.0, end_s=END_S, seed=SEED,
             repositioning_interval_s=INTERVAL_S, progress=False,
         )  # fmt: skip
@@ -199,5 +202,11 @@ def test_a_replay_of_another_end_or_interval_is_refused(sc, given, named) -> Non
         replay_against(sc, **given)
 
 
-def test_a_replay_of_the_dispatchers_settings_runs(sc) -> None:
-    replay_against(sc)
+def test_a_replay_of_the_dispatchers_settings_runs_as_the_embedded_run(sc) -> None:
+    replayed = replay_against(sc).kpis
+    embedded = run_embedded(
+        sc, fleet_size=3, repositioner=None, forecast=None, assignment_config=AssignmentConfig(),
+        start_s=0.0, end_s=END_S, seed=SEED, repositioning_interval_s=INTERVAL_S, progress=False,
+    ).kpis  # fmt: skip
+    assert replayed["requests"] > 0 and replayed["served"] > 0
+    assert deterministic_kpis(replayed) == deterministic_kpis(embedded)
