@@ -13,6 +13,7 @@ from dispatcher.bundles import (
     Shareability,
     VehicleBundles,
     candidate_requests,
+    reach_s,
     unpicked_ids,
     vehicle_bundles,
 )
@@ -70,13 +71,13 @@ def _assign_v2rb(
             known += combinations(ids, 2)
     share = Shareability(timing, capacity_seats=params.capacity_seats, known=known)
     per_vehicle: list[VehicleBundles] = []
+    candidate_cap_hits = 0
     for v in vehicles:
         always = [requests[rid] for rid in unpicked[v.id]] if reassign else []
-        cands = (
-            candidate_requests(v, pool, timing, limit=config.max_candidate_requests, always=always)
-            if pool
-            else ()
-        )
+        cands: tuple[Request, ...] = ()
+        if pool:
+            cands, bound = _candidates(v, pool, always, timing, config.max_candidate_requests)
+            candidate_cap_hits += bound
         per_vehicle.append(
             vehicle_bundles(
                 v,
@@ -138,11 +139,34 @@ def _assign_v2rb(
         ilp_objective_s=objective,
         shareable_pairs=share.shareable_pairs,
         bundle_cap_hits=sum(vb.cap_hit for vb in per_vehicle),
+        candidate_cap_hits=candidate_cap_hits,
     )
     rejected = tuple(r.id for r in new if r.id not in assigned)
     return BatchResult(
         schedules, dict(sorted(assigned.items())), rejected, stats, dict(sorted(reassigned.items()))
     )
+
+
+def _candidates(
+    vehicle: VehiclePlan,
+    pool: Sequence[Request],
+    always: Sequence[Request],
+    timing: Timing,
+    limit: int,
+) -> tuple[tuple[Request, ...], bool]:
+    """`candidate_requests` of the vehicle, and whether its cap left a reachable request out.
+
+    Asked for one more than the cap lets in: if that one exists the cap bound, and the farthest
+    (by arrival, ties by id, as `candidate_requests` ranks them) is dropped again, which gives
+    exactly the capped answer."""
+    keep = {r.id for r in always}
+    allowed = max(0, limit - len(keep))
+    got = candidate_requests(vehicle, pool, timing, limit=len(keep) + allowed + 1, always=always)
+    extra = [r for r in got if r.id not in keep]
+    if len(extra) <= allowed:
+        return got, False
+    farthest = max(extra, key=lambda r: (reach_s(vehicle, r, timing), r.id))
+    return tuple(r for r in got if r.id != farthest.id), True
 
 
 def _owners(vehicles: Sequence[VehiclePlan]) -> dict[RequestId, VehicleId]:

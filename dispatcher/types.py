@@ -52,6 +52,20 @@ class BatchStats:
     """Request pairs found shareable (grade-2 condition) among those tested."""
     bundle_cap_hits: int = 0
     """Vehicles whose enumeration reached `max_bundles_per_vehicle`."""
+    candidate_cap_hits: int = 0
+    """Vehicles that reach more new requests than `max_candidate_requests` (some left out)."""
+
+    def solver_counts(self) -> dict[str, float]:
+        """This batch's part of `kpis.json`'s solver block (`services.solver_counts`)."""
+        solved = self.ilp_status not in ("", "SKIPPED")
+        return {
+            "assignment_ilps": int(solved),
+            "assignment_time_limit": int(self.ilp_hit_time_limit),
+            "assignment_feasible": int(self.ilp_status == "FEASIBLE"),
+            "assignment_unknown": int(self.ilp_status.startswith("FALLBACK")),
+            "bundle_cap_vehicles": self.bundle_cap_hits,
+            "candidate_cap_vehicles": self.candidate_cap_hits,
+        }
 
 
 @dataclass(frozen=True, slots=True)

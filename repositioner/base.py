@@ -73,3 +73,19 @@ class Repositioner(Protocol):
     ) -> list[RepositionOrder]:
         """Orders for idle vehicles (at most one each, sorted by vehicle id)."""
         ...
+
+
+def call_counted(
+    algorithm: Repositioner,
+    snapshot: FleetSnapshot,
+    forecast: Forecast,
+    context: Context,
+    rng: np.random.Generator,
+) -> tuple[list[RepositionOrder], dict[str, float]]:
+    """The algorithm's orders and its solver counts (kpis.json's solver block; see
+    `services.solver_counts`): through its `counted` method where it has one, else none."""
+    counted = getattr(algorithm, "counted", None)
+    if counted is None:
+        return list(algorithm(snapshot, forecast, context, rng)), {}
+    orders, counts = counted(snapshot, forecast, context, rng)
+    return list(orders), dict(counts)

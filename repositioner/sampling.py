@@ -70,6 +70,17 @@ class SamplingRepositioner:
     ) -> list[RepositionOrder]:
         return self.plan(snapshot, forecast, context, rng).orders
 
+    def counted(
+        self,
+        snapshot: FleetSnapshot,
+        forecast: Forecast,
+        context: Context,
+        rng: np.random.Generator,
+    ) -> tuple[list[RepositionOrder], dict[str, float]]:
+        """The orders and the ILP's counts for kpis.json's solver block."""
+        result = self.plan(snapshot, forecast, context, rng)
+        return result.orders, result.ilp.solver_counts()
+
     def plan(
         self,
         snapshot: FleetSnapshot,

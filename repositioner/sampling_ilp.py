@@ -43,6 +43,18 @@ class IlpResult:
     hit_time_limit: bool
     variables: int
 
+    def solver_counts(self) -> dict[str, float]:
+        """This solve's part of `kpis.json`'s solver block (`services.solver_counts`)."""
+        if self.status == "EMPTY":
+            return {}
+        return {
+            "sampling_ilps": 1,
+            "sampling_lp_integral": int(self.solver == "lp"),
+            "sampling_cp_sat_optimal": int(self.solver == "cp-sat" and self.status == "OPTIMAL"),
+            "sampling_cp_sat_feasible": int(self.solver == "cp-sat" and self.status == "FEASIBLE"),
+            "sampling_unsolved": int(self.solver == ""),
+        }
+
 
 def solve_sampling_ilp(
     inp: IlpInput,

@@ -131,8 +131,10 @@ class Hor:
     horizon_s: float = 1800.0
     epsilon_per_s: float = 1e-6
     """Cost per second of a move in objective units (expected requests): breaks ties only."""
-    max_nodes: int = 10
-    """Branch-and-bound node limit of the solver (deterministic, unlike a time limit)."""
+    mip_gap: float = zone_lp.DEFAULT_HOR_GAP
+    """Relative optimality gap at which the solver stops (deterministic, unlike a time limit)."""
+    time_limit_s: float = zone_lp.DEFAULT_HOR_TIME_LIMIT_S
+    """Safety net only; a solve that reaches it is counted (kpis.json 'solver')."""
 
     def __call__(
         self,
@@ -141,22 +143,34 @@ class Hor:
         context: Context,
         rng: np.random.Generator,
     ) -> list[RepositionOrder]:
+        return self.counted(snapshot, forecast, context, rng)[0]
+
+    def counted(
+        self,
+        snapshot: FleetSnapshot,
+        forecast: Forecast,
+        context: Context,
+        rng: np.random.Generator,
+    ) -> tuple[list[RepositionOrder], dict[str, float]]:
+        """The orders and the solve's counts for kpis.json's solver block."""
         zoning = context.zoning
         by_zone = idle_by_zone(snapshot, zoning)
         idle = np.array([len(v) for v in by_zone], dtype=np.int64)
         if not idle.any():
-            return []
+            return [], {}
         lam = horizon_demand(forecast, snapshot, self.horizon_s, zoning.zone_count)
-        moves = zone_lp.hor_moves(
+        solution = zone_lp.hor_solve(
             np.asarray(zoning.centroid_time_s),
             idle,
             lam.sum(axis=1),
             horizon_s=self.horizon_s,
             mu=self.mu,
             epsilon_per_s=self.epsilon_per_s,
-            max_nodes=self.max_nodes,
+            mip_gap=self.mip_gap,
+            time_limit_s=self.time_limit_s,
         )
-        return orders_from_moves(moves, by_zone, zoning.centroids, rng)
+        orders = orders_from_moves(solution.moves, by_zone, zoning.centroids, rng)
+        return orders, solution.solver_counts()
 
 
 def idle_by_zone(snapshot: FleetSnapshot, zoning: Zoning) -> list[list[VehicleId]]:

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from repositioner.base import Context, FleetSnapshot, RepositionOrder
+from repositioner.base import Context, FleetSnapshot, RepositionOrder, call_counted
 from repositioner.store_snapshot import snapshot_from_store
 from services.rng import derive_rng
 from services.schedules import Timing
@@ -172,9 +172,15 @@ class RepositionerWorker:
         snapshot = self.snapshot(tick)
         t1 = time.perf_counter()
         rng = derive_rng(self.seed, "repositioning", tick)
-        orders = self.algorithm(snapshot, self.forecast, self.context, rng)  # type: ignore[arg-type]
+        orders, counts = call_counted(
+            self.algorithm,
+            snapshot,
+            self.forecast,  # type: ignore[arg-type]
+            self.context,
+            rng,
+        )
         step_s = time.perf_counter() - t1
-        self.store.push_orders(tick, orders)
+        self.store.push_orders(tick, orders, solver=counts)
         self.store.ack_tick(PROCESS, tick)
         return TickReport(tick, snapshot.now_s, tuple(orders), len(snapshot.idle), step_s, t1 - t0)
 

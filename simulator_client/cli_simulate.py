@@ -120,6 +120,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def write_and_show(result: RunResult, out: Path, *, as_json: bool) -> int:
     """A run's outputs to `out`, its KPIs to stdout (JSON, or a table and where the files
     went); the command's exit status."""
+    from services.solver_counts import warning_line
     from simulator_client.kpis import format_kpi_table, write_outputs
 
     write_outputs(result, out)
@@ -128,4 +129,10 @@ def write_and_show(result: RunResult, out: Path, *, as_json: bool) -> int:
     else:
         print(format_kpi_table(result.kpis))  # noqa: T201
         sys.stderr.write(f"outputs in {out}\n")
+    warning = warning_line(result.kpis.get("solver"))
+    if warning is not None:  # with the summary; on stderr when stdout is JSON for a script
+        if as_json:
+            sys.stderr.write(warning + "\n")
+        else:
+            print(warning)  # noqa: T201
     return 0

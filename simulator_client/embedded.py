@@ -21,10 +21,11 @@ from dataclasses import asdict, is_dataclass
 from typing import TYPE_CHECKING, Any
 
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
-from repositioner.base import Context
+from repositioner.base import Context, call_counted
 from services.domain import Request
 from services.ids import RequestId, VehicleId
 from services.rng import derive_rng
+from services.solver_counts import empty_block, merge
 from simulator_client.events import Assigned, Event, Reassigned, Rejected, RequestReceived
 from simulator_client.kpis import RunResult, compute_kpis, fleet_state_table, zone_table
 from simulator_client.timefmt import format_hhmm
@@ -119,6 +120,7 @@ def run_embedded(
         assignment_step_s=run.assign_s,
         repositioning_step_s=run.reposition_s,
         meta=meta,
+        solver=run.solver,
     )
 
 
@@ -131,9 +133,11 @@ def finish_run(
     assignment_step_s: list[float],
     repositioning_step_s: list[float],
     meta: Mapping[str, Any],
+    solver: Mapping[str, Any] | None = None,
 ) -> RunResult:
     """KPIs and tables of a finished event log of `world` (shared with the replay client);
-    `meta` gains the count of vehicles the drain left unfinished."""
+    `meta` gains the count of vehicles the drain left unfinished, the KPIs the `solver` block
+    (`services.solver_counts`; every count zero if None)."""
     zoning = scenario.zoning
     return RunResult(
         events=events,
@@ -144,6 +148,7 @@ def finish_run(
             assignment_step_s=assignment_step_s,
             repositioning_step_s=repositioning_step_s,
             meta={**meta, "unfinished_vehicles": world.busy_vehicles()},
+            solver=merge(empty_block(), solver or {}),
         ),
         fleet_states=fleet_state_table(
             events,
@@ -187,6 +192,8 @@ class _Loop:
         self.assign_s: list[float] = []
         self.reposition_s: list[float] = []
         self.seen = self.assigned = 0
+        self.solver: dict[str, Any] = empty_block()
+        """The solver block of kpis.json, summed over the batches and repositioning calls."""
         self.vehicle_of: dict[RequestId, VehicleId] = {}
         """The vehicle each assigned request was last given to."""
 
@@ -209,6 +216,7 @@ class _Loop:
             inp, timing=self.timing, params=self.scenario.params, config=self.config
         )
         self.assign_s.append(time.perf_counter() - t0)
+        merge(self.solver, result.stats.solver_counts())
         self.events.extend(self._decisions(now_s, new, result))
         self.events.extend(self.world.apply_schedules(result.schedules, table))
 
@@ -244,8 +252,15 @@ class _Loop:
         context = Context(self.scenario.network, self.scenario.zoning, self.scenario.params)
         rng = derive_rng(self.seed, "repositioning", tick)
         t0 = time.perf_counter()
-        orders = self.repositioner(snapshot, self.forecast, context, rng)  # type: ignore[arg-type]
+        orders, counts = call_counted(
+            self.repositioner,
+            snapshot,
+            self.forecast,  # type: ignore[arg-type]
+            context,
+            rng,
+        )
         self.reposition_s.append(time.perf_counter() - t0)
+        merge(self.solver, counts)
         self.events.extend(self.world.start_repositioning(orders))
         self.rejected_since_last = []
 

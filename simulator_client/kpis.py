@@ -89,8 +89,10 @@ def compute_kpis(
     assignment_step_s: Sequence[float] = (),
     repositioning_step_s: Sequence[float] = (),
     meta: Mapping[str, Any] | None = None,
+    solver: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The KPI dict (`kpis.json`): `meta` (scenario, fleet, seed, parameters) plus the measures."""
+    """The KPI dict (`kpis.json`): `meta` (scenario, fleet, seed, parameters) plus the measures,
+    plus `solver`, the counts of the solvers' shortcuts (`services.solver_counts`), if given."""
     requests = {e.request_id: e for e in events if type(e) is RequestReceived}
     picked = {e.request_id: e for e in events if type(e) is PickedUp}
     dropped = {e.request_id: e for e in events if type(e) is DroppedOff}
@@ -140,6 +142,8 @@ def compute_kpis(
             "repositioning_step_s": step_stats(repositioning_step_s),
         }
     )
+    if solver is not None:
+        out["solver"] = dict(solver)
     return out
 
 

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 from dispatcher.types import AssignmentConfig
 from services.domain import Request, Schedule, Stop, StopKind
 from services.ids import NodeId, RequestId, VehicleId
+from services.solver_counts import empty_block, merge
 from services.state.rules import settings_mismatch
 from simulator_client.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
 from simulator_client.events import (
@@ -140,6 +141,7 @@ def run_replay(
         assignment_step_s=run.assign_s,
         repositioning_step_s=run.reposition_s,
         meta=meta,
+        solver=run.solver,
     )
 
 
@@ -170,6 +172,8 @@ class _Replay:
         self.vehicle_of: dict[RequestId, VehicleId] = {}
         self.assign_s: list[float] = []
         self.reposition_s: list[float] = []
+        self.solver: dict[str, Any] = empty_block()
+        """kpis.json's solver block, summed over the batches the dispatcher answered."""
         self.seen = self.assigned = 0
         self.reported: dict[int, tuple[int, float]] = {}
         """Each vehicle's planning position (dense node, time) as the dispatcher last heard it."""
@@ -358,6 +362,7 @@ class _Replay:
                 batch_s = (batch_s or 0.0) + float(b["duration_s"])
             if b.get("repositioning_s") is not None:
                 repo_s = (repo_s or 0.0) + float(b["repositioning_s"])
+            merge(self.solver, b.get("solver") or {})
         return assigned, batch_s, repo_s
 
     def _schedules(self, raw: Mapping[str, Any]) -> dict[VehicleId, Schedule]:

@@ -52,7 +52,10 @@ def assigned_trip(api: httpx.Client) -> dict:
         "now_s": 0.0,
         "batches": [
             {"batch_no": 0, "now_s": 0.0, "assigned": {}, "rejected": [], "reassigned": {},
-             "duration_s": first["batches"][0]["duration_s"], "repositioning_s": None},
+             "duration_s": first["batches"][0]["duration_s"], "repositioning_s": None,
+             "solver": {"assignment_ilps": 0, "assignment_time_limit": 0,
+                        "assignment_feasible": 0, "assignment_unknown": 0,
+                        "bundle_cap_vehicles": 0, "candidate_cap_vehicles": 0}},
         ],
         "schedules": {},
         "orders": [],

@@ -32,6 +32,7 @@ from services.domain import Schedule, ServiceParams, Stop, StopKind
 from services.ids import NodeId, RequestId, VehicleId
 from services.rng import derive_rng
 from services.scenario import Scenario
+from services.solver_counts import empty_block, merge
 from services.state.protocol import FleetStore
 from services.state.records import RequestStatus
 from simulator_client.embedded import finish_run
@@ -167,7 +168,8 @@ def decode_answer(raw: dict[str, Any]) -> ClockAnswer:
 
     batches = tuple(
         BatchDecisions(b["batch_no"], b["now_s"], rid_map(b["assigned"]),
-                       tuple(RequestId(r) for r in b["rejected"]), rid_map(b["reassigned"]))
+                       tuple(RequestId(r) for r in b["rejected"]), rid_map(b["reassigned"]),
+                       solver=b.get("solver", {}))
         for b in raw["batches"]
     )  # fmt: skip
     schedules: dict[VehicleId, Schedule] = {
@@ -210,6 +212,7 @@ def play(
     events: list[Event] = world.initial_events()
     unreported: list[Event] = []
     vehicle_of: dict[RequestId, VehicleId] = {}
+    solver = empty_block()
     batches = math.ceil((end_s - start_s) / batch_s) + 1
     for k in range(batches):
         t = start_s + k * batch_s
@@ -230,6 +233,8 @@ def play(
         table.update((r.id, r) for r in new)
         answer = api.step(t)
         assert [b.now_s for b in answer.batches] == [t]
+        for b in answer.batches:
+            merge(solver, b.solver)
         events.extend(decisions(answer, new, vehicle_of))
         unreported = world.apply_schedules(answer.schedules, table)
         events.extend(unreported)
@@ -246,7 +251,7 @@ def play(
         events.extend(world.advance(now_s))
     return finish_run(
         events, world=world, final_s=now_s, scenario=sc, assignment_step_s=[],
-        repositioning_step_s=[], meta={},
+        repositioning_step_s=[], meta={}, solver=solver,
     )  # fmt: skip
 
 

@@ -215,7 +215,7 @@ def assert_same_run(replayed: Path, embedded: Path) -> None:
         assert (replayed / name).read_text() == (embedded / name).read_text(), name
 
 
-@pytest.mark.parametrize("repositioning", ["react", "qt"])
+@pytest.mark.parametrize("repositioning", ["react", "qt", "hor"])
 def test_replay_through_the_services_equals_the_embedded_run(
     services, repositioning, tmp_path, tmp_path_factory
 ):
@@ -228,6 +228,10 @@ def test_replay_through_the_services_equals_the_embedded_run(
     s.finish(s.replay(out))
     assert store.acked_tick("repositioner") == 3  # ticks 07:00, 07:15, 07:30, 07:45
     assert_same_run(out, simulated(repositioning, tmp_path_factory))
+    solver = json.loads((out / "kpis.json").read_text())["solver"]
+    assert solver["assignment_ilps"] > 0  # the dispatcher's counts reached the replay
+    if repositioning == "hor":  # and the worker's, through the orders stream
+        assert solver["hor_solves"] == 4
 
 
 def test_a_worker_killed_mid_run_is_restarted_and_the_run_is_the_same(

@@ -126,6 +126,7 @@ class Wire:
                 reassigned={int(r): int(v) for r, v in b.reassigned.items()},
                 duration_s=b.duration_s,
                 repositioning_s=b.repositioning_s,
+                solver=dict(b.solver),
             )
             for b in answer.batches
         ]

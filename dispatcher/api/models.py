@@ -227,6 +227,9 @@ class BatchPublic(BaseModel):
     """Wall time of the assignment call (timing KPIs only)."""
     repositioning_s: float | None
     """At a repositioning tick: wall time waiting for the worker's acknowledgement."""
+    solver: dict[str, float] = {}
+    """Counts of the solvers' shortcuts in this batch (and, at a tick, the worker's): summed by
+    the replay into kpis.json's `solver` block (names in `services.solver_counts`)."""
 
 
 class OrderPublic(BaseModel):

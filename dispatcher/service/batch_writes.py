@@ -10,7 +10,7 @@ The writes are the changed vehicles (a non-empty schedule ends a repositioning l
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 from dispatcher.types import BatchResult
 from services.domain import Request, Schedule
@@ -35,6 +35,8 @@ class BatchDecisions:
     """Wall time of the assignment call alone (timing KPIs only)."""
     repositioning_s: float | None = None
     """At a tick: wall time waiting for the repositioner's acknowledgement."""
+    solver: Mapping[str, float] = field(default_factory=dict)
+    """The batch's solver counts and, at a tick, the worker's (`services.solver_counts`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,7 +96,9 @@ def batch_writes(
         )
         schedules[vid] = schedule
     updates = _status_updates(now_s, assigned, rejected, reassigned, eta, held)
-    decisions = BatchDecisions(batch_no, now_s, assigned, rejected, reassigned)
+    decisions = BatchDecisions(
+        batch_no, now_s, assigned, rejected, reassigned, solver=result.stats.solver_counts()
+    )
     return BatchWrites(vehicles, updates, schedules, decisions)
 
 

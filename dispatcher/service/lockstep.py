@@ -295,14 +295,19 @@ class Lockstep:
             )
         waited_s = time.perf_counter() - t0
         batches = [b for b in self.store.read_orders() if b.tick <= tick]
-        orders = next((b.orders for b in batches if b.tick == tick), ())
+        pushed = next((b for b in batches if b.tick == tick), None)
+        orders = () if pushed is None else pushed.orders
+        worker_counts = {} if pushed is None else pushed.solver
         applied = self._apply_orders(orders, t)
         if batches:
             self.store.ack_orders(batches[-1].stream_id)
         self._ticks_done.add(tick)
         acc.orders.extend(applied)
         acc.batches = [
-            replace(b, repositioning_s=waited_s) if b.batch_no == k else b for b in acc.batches
+            replace(b, repositioning_s=waited_s, solver={**b.solver, **worker_counts})
+            if b.batch_no == k
+            else b
+            for b in acc.batches
         ]
         self.counters.orders_applied(len(applied))
 

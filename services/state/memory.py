@@ -23,6 +23,8 @@ from services.state.records import (
     VehicleRecord,
     orders_from_json,
     orders_to_json,
+    solver_from_json,
+    solver_to_json,
 )
 
 
@@ -216,16 +218,19 @@ class MemoryFleetStore:
 
     # -- repositioning orders --------------------------------------------------------------------
 
-    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+    def push_orders(
+        self, tick: int, orders: Iterable[OrderLike], *, solver: Mapping[str, float] | None = None
+    ) -> bool:
         stream_id = rules.orders_stream_id(tick)
         # through the codec, so the orders read back are what the Redis store would give
         stored = orders_from_json(orders_to_json(orders))
+        counts = solver_from_json(solver_to_json(solver or {}))
         with self._lock:
             last = self._orders[-1].tick if self._orders else None
             if any(b.tick == tick for b in self._orders):
                 return False
             rules.check_push_tick(tick, last)
-            self._orders.append(OrderBatch(stream_id, tick, stored))
+            self._orders.append(OrderBatch(stream_id, tick, stored, counts))
             return True
 
     def read_orders(self, after_id: str | None = None) -> list[OrderBatch]:

@@ -260,8 +260,11 @@ class FleetStore(Protocol):
 
     # -- repositioning orders (repositioner -> dispatcher) ---------------------------------------
 
-    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+    def push_orders(
+        self, tick: int, orders: Iterable[OrderLike], *, solver: Mapping[str, float] | None = None
+    ) -> bool:
         """Append a tick's orders (possibly none) to the orders stream; False if already there.
+        `solver`: the worker's solver counts of the tick, read back as `OrderBatch.solver`.
 
         Stream ids are `f"{tick}-1"`: ordered by tick and free of server clocks, so two runs
         give the same ids. A tick below the last one pushed raises `ClockError`.

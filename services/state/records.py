@@ -12,7 +12,7 @@ deterministic.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
@@ -239,6 +239,8 @@ class OrderBatch:
     stream_id: str
     tick: int
     orders: tuple[OrderRecord, ...] = field(default=())
+    solver: dict[str, float] = field(default_factory=dict)
+    """The worker's solver counts of the tick (`services.solver_counts`), pushed with them."""
 
 
 def orders_to_json(orders: Iterable[OrderLike]) -> str:
@@ -252,6 +254,21 @@ def orders_from_json(text: str | bytes) -> tuple[OrderRecord, ...]:
         OrderRecord(VehicleId(int(o["vehicle_id"])), NodeId(int(o["target_node"])))
         for o in orjson.loads(text)
     )
+
+
+def solver_to_json(counts: Mapping[str, float]) -> str:
+    """A tick's solver counts (`services.solver_counts`): names to finite numbers."""
+    return _dumps({str(k): _number(k, v) for k, v in sorted(counts.items())})
+
+
+def solver_from_json(text: str | bytes) -> dict[str, float]:
+    return {str(k): v for k, v in orjson.loads(text).items()}
+
+
+def _number(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"solver count {name}={value!r}: must be a finite number")
+    return value
 
 
 # -- domain types (defined in services.domain, so codecs are functions here) ---------------------

@@ -43,6 +43,8 @@ from services.state.records import (
     VehicleRecord,
     orders_from_json,
     orders_to_json,
+    solver_from_json,
+    solver_to_json,
 )
 from services.state.redis_cache import DEFAULT_REQUEST_CACHE_ENTRIES, FleetCache, RequestCache
 from services.state.redis_codec import DEFAULT_MEMO_ENTRIES, DecodeMemo, int_or_none, text, to_int
@@ -337,9 +339,12 @@ class RedisFleetStore:
     # -- repositioning orders --------------------------------------------------------------------
 
     @_backend
-    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+    def push_orders(
+        self, tick: int, orders: Iterable[OrderLike], *, solver: Mapping[str, float] | None = None
+    ) -> bool:
         stream_id = rules.orders_stream_id(tick)
         orders_text = orders_to_json(orders)
+        solver_text = solver_to_json(solver or {})
         stream = self.keys.orders
 
         def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
@@ -349,6 +354,8 @@ class RedisFleetStore:
             last_tick = rules.parse_stream_id(text(last[0][0]))[0] if last else None
             rules.check_push_tick(tick, last_tick)
             fields = {"tick": tick, "orders": orders_text}
+            if solver:  # no field for a tick without counts (the key layout stays as it was)
+                fields["solver"] = solver_text
             return True, lambda p: p.xadd(stream, fields, id=stream_id)
 
         return self._atomic("push_orders", [stream], body)
@@ -362,7 +369,12 @@ class RedisFleetStore:
         for entry_id, raw in entries:
             fields = {text(k): v for k, v in raw.items()}
             batches.append(
-                OrderBatch(text(entry_id), int(fields["tick"]), orders_from_json(fields["orders"]))
+                OrderBatch(
+                    text(entry_id),
+                    int(fields["tick"]),
+                    orders_from_json(fields["orders"]),
+                    solver_from_json(fields.get("solver", b"{}")),  # absent: no counts
+                )
             )
         return batches
 
