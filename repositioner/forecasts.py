@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from services.zones import Zoning
 
 DAY_S = 86_400.0
-FORECAST_NAMES = ("perfect", "myopic", "historical")
+FORECAST_NAMES = ("perfect", "myopic", "historical", "learned")
 
 
 def bin_count(horizon_s: float, bin_s: float) -> int:
@@ -230,9 +230,10 @@ def make_forecast(
     bin_s: float = 900.0,
     interval_s: float = 900.0,
     day_s: float = DAY_S,
-) -> PerfectForecast | MyopicForecast | HistoricalForecast:
-    """Forecast by name: "perfect" (needs `requests`, this day's), "myopic", or "historical"
-    (needs `other_days`: one request list per other day, averaged)."""
+) -> Any:
+    """Forecast by name: "perfect" (needs `requests`, this day's), "myopic", "historical"
+    (needs `other_days`: one request list per other day, averaged) or "learned" (fitted on
+    `other_days`, corrected by today's level: `repositioner.forecast_learned`)."""
     key = name.strip().lower()
     if key == "perfect":
         return PerfectForecast(requests, zoning, bin_s=bin_s)
@@ -243,4 +244,10 @@ def make_forecast(
             raise ValueError("forecast 'historical' needs other_days (one request list per day)")
         first, *more = other_days
         return HistoricalForecast(first, zoning, bin_s=bin_s, day_s=day_s, more_days=more)
+    if key == "learned":
+        from repositioner.forecast_learned import LearnedForecast  # it builds on this module
+
+        if not other_days:
+            raise ValueError("forecast 'learned' needs other_days (one request list per day)")
+        return LearnedForecast(other_days, zoning, bin_s=bin_s, interval_s=interval_s, day_s=day_s)
     raise ValueError(f"unknown forecast {name!r}; valid names: {', '.join(FORECAST_NAMES)}")

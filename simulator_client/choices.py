@@ -44,8 +44,8 @@ def make_forecast_for(args: argparse.Namespace, scenario: Scenario) -> Forecast 
     """The forecast the chosen algorithm uses (None for algorithms that use none)."""
     if args.repositioning in ("none", "react"):
         return None
-    if args.forecast == "historical":
+    if args.forecast in ("historical", "learned"):
         trips, _report = load_trips(history_trips_path(args), scenario.network, seed=args.seed)
         other = make_requests(trips, scenario.network, scenario.params)
-        return make_forecast("historical", zoning=scenario.zoning, other_days=[other])
+        return make_forecast(args.forecast, zoning=scenario.zoning, other_days=[other])
     return make_forecast(args.forecast, zoning=scenario.zoning, requests=scenario.requests)

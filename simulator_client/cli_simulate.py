@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     from simulator_client.kpis import RunResult
 
 REPOSITIONING = ("none", "react", "qt", "hor", "sampling")
-FORECASTS = ("perfect", "myopic", "historical")
+FORECASTS = ("perfect", "myopic", "historical", "learned")
 
 
 def add_simulate_parser(sub: Any) -> None:
@@ -64,8 +64,8 @@ def add_simulate_parser(sub: Any) -> None:
         "--history-trips",
         type=Path,
         default=None,
-        help="historical forecast: trips export of another day (default: the other "
-        "taxi day in data/chicago)",
+        help="historical and learned forecasts: trips export of another day (default: the "
+        "other taxi day in data/chicago)",
     )
     r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
     r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
