@@ -21,6 +21,8 @@ from ortools.linear_solver import pywraplp
 # gap was reached by all 24 in at most 2.8 s each (95 nodes); a 0.5% gap in at most 10.6 s; 0.1%
 # not within 20 s for 7 of them. The former limit of 10 nodes stopped at gaps of up to 1.07%.
 # A gap limit keeps the result independent of machine speed (SCIP runs single-threaded).
+# The price: ε's tie-break (1e-6 per second of move, ~1e-4 of the objective) is below a 1% gap,
+# so at the default gap ties in w λ are not guaranteed to go to the shorter move (mip_gap=0 is).
 DEFAULT_HOR_GAP = 0.01
 DEFAULT_HOR_TIME_LIMIT_S = 60.0
 _CAP_SLACK = 1e-9

@@ -1,8 +1,8 @@
 """Properties of the comparison algorithms (ALGORITHMS.md "QT", "Hor") and of the myopic window.
 
 - Hor: the weighted supply cap Σ_o w_od β_od ≤ μ λ_d (eq. 25) holds over *all* origins of a
-  destination, the program's optimum is found (checked against brute force on small cases), and
-  ties in w λ go to the shorter move (the ε term).
+  destination, the program's optimum is found (checked against brute force on small cases,
+  solved to a zero gap), and ties in w λ go to the shorter move (the ε term).
 - QT: flows are rounded half up (0.5 -> 1, 1.5 -> 2, 2.5 -> 3), not down and not to even.
 - The myopic forecast sees the requests of [now - interval, now), in the embedded run and in the
   snapshot the services' worker reads from the store.
@@ -47,6 +47,7 @@ def hor(cost, idle, lam, mu):
         horizon_s=H,
         mu=mu,
         epsilon_per_s=EPS,
+        mip_gap=0.0,  # the program's own optimum (the default stops at a stated 1 % gap)
     )
 
 
