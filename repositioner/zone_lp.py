@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from ortools.linear_solver import pywraplp
 
-# Hor is a multiple-knapsack problem: on the Chicago day's 48 zones neither SCIP nor CP-SAT
+# Hor is a multiple-knapsack problem: on the Chicago zones neither SCIP nor CP-SAT
 # proves optimality in minutes (the LP bound stays up to ~1% above the best packing). Measured
 # on the 24 calls of 06:00-12:00 of the default day (fleet 200, perfect forecast): a 1% relative
 # gap was reached by all 24 in at most 2.8 s each (95 nodes); a 0.5% gap in at most 10.6 s; 0.1%
