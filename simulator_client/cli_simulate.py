@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from simulator_client.kpis import RunResult
 
 REPOSITIONING = ("none", "react", "qt", "hor", "sampling")
-FORECASTS = ("perfect", "myopic", "historical")
+FORECASTS = ("perfect", "myopic", "historical", "learned")
 
 
 def add_simulate_parser(sub: Any) -> None:
@@ -66,8 +66,8 @@ def add_simulate_parser(sub: Any) -> None:
         "--history-trips",
         type=Path,
         default=None,
-        help="historical forecast: trips export of another day (default: the other "
-        "taxi day in data/chicago)",
+        help="historical and learned forecasts: trips export of another day (default: the "
+        "other taxi day in data/chicago)",
     )
     r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
     r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
@@ -131,6 +131,7 @@ def write_and_show(
     """A run's outputs to `out` (with run.json when `args` are given: the command's arguments
     and its wall time since `started_s`), its KPIs to stdout (JSON, or a table and where the
     files went); the command's exit status."""
+    from services.solver_counts import warning_line
     from simulator_client.kpis import format_kpi_table, write_outputs
     from simulator_client.outputs import run_record
 
@@ -149,4 +150,10 @@ def write_and_show(
     else:
         print(format_kpi_table(result.kpis))  # noqa: T201
         sys.stderr.write(f"outputs in {out}\n")
+    warning = warning_line(result.kpis.get("solver"))
+    if warning is not None:  # with the summary; on stderr when stdout is JSON for a script
+        if as_json:
+            sys.stderr.write(warning + "\n")
+        else:
+            print(warning)  # noqa: T201
     return 0
