@@ -138,6 +138,8 @@ class StoreCase:
     """Time left of a heartbeat as the backend sees it (Redis: PTTL), None if none."""
     expire_heartbeat: Callable[[str], None]
     """Let a heartbeat's time run out, without sleeping."""
+    lose_run: Callable[[], None]
+    """Lose every key of the run, as a Redis restarted without persistence does."""
 
 
 def _memory_case() -> StoreCase:
@@ -156,7 +158,7 @@ def _memory_case() -> StoreCase:
             clock.now_s = max(clock.now_s, expires)
 
     # one process's memory does not survive a restart; the same object is the closest stand-in
-    return StoreCase("memory", store, lambda: store, ttl_ms, expire)
+    return StoreCase("memory", store, lambda: store, ttl_ms, expire, store.lose_run)
 
 
 def _redis_case(client: redis.Redis, prefix: str) -> StoreCase:
@@ -170,7 +172,14 @@ def _redis_case(client: redis.Redis, prefix: str) -> StoreCase:
         # an expiry time in the past: Redis deletes the key now, as it would when the TTL ran out
         client.pexpireat(store.keys.health(process), 1)
 
-    return StoreCase("redis", store, lambda: RedisFleetStore(client, prefix=prefix), ttl_ms, expire)
+    return StoreCase(
+        "redis",
+        store,
+        lambda: RedisFleetStore(client, prefix=prefix),
+        ttl_ms,
+        expire,
+        lambda: delete_prefix(client, prefix),
+    )
 
 
 @pytest.fixture(params=["memory", pytest.param("redis", marks=pytest.mark.redis)])

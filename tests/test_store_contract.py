@@ -29,6 +29,7 @@ from services.state.protocol import (
     DuplicateRequest,
     FleetStore,
     IllegalTransition,
+    RunLost,
     StaleWrite,
     UnknownRequest,
     UnknownVehicle,
@@ -583,10 +584,13 @@ RUN = {"start_s": "21600.0", "end_s": "32400.0", "scenario": "chicago", "seed": 
 
 def test_the_first_claim_sets_the_run_and_later_claims_get_it(case: StoreCase) -> None:
     store = case.store
-    assert store.claim_run(RUN) == RUN
+    stored = store.claim_run(RUN)
+    incarnation = stored.pop("incarnation")
+    assert stored == RUN and len(incarnation) == 16
     other = {"start_s": "0.0", "end_s": "32400.0", "repositioning_interval_s": "900.0"}
-    assert store.claim_run(other) == RUN  # unchanged: no key of `other` was added
-    assert case.reopen().claim_run({"seed": "1"}) == RUN
+    run = {**RUN, "incarnation": incarnation}
+    assert store.claim_run(other) == run  # unchanged: no key of `other` was added
+    assert case.reopen().claim_run({"seed": "1"}) == run
     assert rules.settings_mismatch(RUN, other, who="this worker") == (
         "start_s: this worker has 0.0, the run has 21600.0"
     )
@@ -598,7 +602,8 @@ def test_claims_at_once_all_get_one_claims_settings(case: StoreCase) -> None:
     claims = [{**RUN, "seed": str(i)} for i in range(8)]
     with ThreadPoolExecutor(len(stores)) as pool:
         got = list(pool.map(lambda sc: sc[0].claim_run(sc[1]), zip(stores, claims, strict=True)))
-    assert got[0] in claims and all(g == got[0] for g in got)
+    assert all(g == got[0] for g in got)
+    assert {k: v for k, v in got[0].items() if k != "incarnation"} in claims
 
 
 def test_a_claim_names_str_settings(store: FleetStore) -> None:
@@ -606,7 +611,9 @@ def test_a_claim_names_str_settings(store: FleetStore) -> None:
         store.claim_run({})
     with pytest.raises(ValueError, match="setting 'start_s'=0.0: names and values must be str"):
         store.claim_run({"start_s": 0.0})  # type: ignore[dict-item]
-    assert store.claim_run(RUN) == RUN  # a refused claim stored nothing
+    with pytest.raises(ValueError, match="setting 'incarnation': the store sets it"):
+        store.claim_run({**RUN, "incarnation": "mine"})
+    assert store.claim_run(RUN).keys() == {*RUN, "incarnation"}  # a refused claim stored nothing
 
 
 def test_settings_mismatch_compares_the_keys_both_name() -> None:
@@ -680,3 +687,102 @@ def test_stored_numbers_must_be_finite(store: FleetStore) -> None:
     with pytest.raises(ValueError, match="time_s=nan: a stored time or distance must be finite"):
         store.upsert_vehicle(vehicle(0, time_s=float("nan")))
     assert store.vehicles() == []
+
+
+# -- stored answers and the run's identity ---------------------------------------------------------
+
+
+def test_a_batch_and_a_tick_are_stored_with_their_answers(case: StoreCase) -> None:
+    store = case.store
+    v = store.upsert_vehicle(vehicle(0))
+    assert store.answers([0, 1], [0]) == ([None, None], [None])
+    assert store.commit_batch(0, vehicles=[with_schedule(v, 0)], answer='{"b": 0}') is True
+    assert store.commit_batch(0, answer='{"other": 1}') is False  # the first answer stays
+    store.push_orders(0, [RepositionOrder(VehicleId(0), NodeId(5))])
+    moved = replace(store.get_vehicle(VehicleId(0)), repositioning=(NodeId(5), 300.0))
+    assert store.commit_tick(0, vehicles=[moved], answer='{"t": 0}', cursor="0-1") is True
+    again = case.reopen()
+    assert again.answers([0, 1], [0, 1]) == (['{"b": 0}', None], ['{"t": 0}', None])
+    assert again.orders_cursor() == "0-1"  # moved with the vehicles, in the same write
+    assert again.get_vehicle(VehicleId(0)).repositioning == (NodeId(5), 300.0)
+    # a tick committed before writes nothing, whatever the call holds
+    stale = replace(moved, repositioning=(NodeId(6), 1.0))
+    assert again.commit_tick(0, vehicles=[stale], answer="x", cursor="0-1") is False
+    assert again.get_vehicle(VehicleId(0)).repositioning == (NodeId(5), 300.0)
+
+
+def test_a_tick_commit_is_all_or_nothing(store: FleetStore) -> None:
+    v = store.upsert_vehicle(vehicle(0))
+    store.push_orders(0, [])
+    store.upsert_vehicle(replace(v, plan=replace(v.plan, time_s=5.0)))  # written meanwhile
+    with pytest.raises(StaleWrite):
+        store.commit_tick(0, vehicles=[v], answer="a", cursor="0-1")
+    with pytest.raises(ValueError, match="'3-1' is not in the orders stream"):
+        store.commit_tick(0, answer="a", cursor="3-1")
+    assert store.answers([], [0]) == ([], [None]) and store.orders_cursor() == "0-0"
+
+
+def test_finish_step_moves_the_clock_and_keeps_the_span(case: StoreCase) -> None:
+    store = case.store
+    assert store.last_step() is None
+    store.finish_step(120.0, float("-inf"))
+    store.finish_step(180.0, 120.0)
+    assert case.reopen().last_step() == (120.0, 180.0)
+    assert case.reopen().get_clock() == 180.0
+    with pytest.raises(ClockError):
+        store.finish_step(60.0, 180.0)
+    assert store.last_step() == (120.0, 180.0)
+
+
+def test_push_orders_acknowledges_in_the_same_write(case: StoreCase) -> None:
+    store = case.store
+    assert store.push_orders(0, [], ack="repositioner") is True
+    assert case.reopen().acked_tick("repositioner") == 0
+    # pushed before, not acknowledged (an older worker): the ack is written, the push is not
+    store.push_orders(1, [RepositionOrder(VehicleId(1), NodeId(2))])
+    assert store.push_orders(1, [], ack="repositioner") is False
+    assert store.acked_tick("repositioner") == 1
+    assert [len(b.orders) for b in store.read_orders()] == [0, 1]
+
+
+def test_a_lost_run_is_refused_and_nothing_is_created_again(case: StoreCase) -> None:
+    store = case.store
+    store.claim_run(RUN)
+    store.upsert_vehicle(vehicle(0))
+    assert store.next_request_ids(3) == [0, 1, 2]
+    store.check_run()
+    case.lose_run()
+    lost = "the store lost run .*: Redis restarted without persistence?"
+    writes = [
+        lambda: store.next_request_ids(2),
+        lambda: store.add_request(new_record(3)),
+        lambda: store.upsert_vehicle(vehicle(1)),
+        lambda: store.commit_batch(0, answer="{}"),
+        lambda: store.commit_updates(vehicles=[vehicle(2)]),
+        lambda: store.set_clock(60.0),
+        lambda: store.finish_step(60.0, 0.0),
+        lambda: store.ack_tick("dispatcher", 0),
+        lambda: store.push_orders(0, [], ack="repositioner"),
+        lambda: store.heartbeat("repositioner", ttl_s=5.0),
+        store.check_run,
+    ]
+    for write in writes:
+        with pytest.raises(RunLost, match=lost):
+            write()
+    fresh = case.reopen()  # a process that never joined the run sees an empty store
+    assert fresh.vehicles() == [] and fresh.get_clock() is None
+    assert fresh.acked_tick("repositioner") is None and not fresh.alive("repositioner")
+    fresh.claim_run(RUN)  # the run started again, from zero: nothing above wrote the counter
+    assert fresh.next_request_id() == 0
+
+
+def test_a_run_started_again_is_another_incarnation(case: StoreCase) -> None:
+    if case.kind == "memory":
+        pytest.skip("one process's memory has one store object: no other process can restart it")
+    store = case.store
+    first = store.claim_run(RUN)["incarnation"]
+    case.lose_run()
+    second = case.reopen().claim_run(RUN)["incarnation"]
+    assert second != first
+    with pytest.raises(RunLost, match=f"it is incarnation {second}, this process joined {first}"):
+        store.set_clock(1.0)

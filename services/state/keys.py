@@ -17,14 +17,20 @@ refuses a ':' in the run name for that reason. Layout (`{p}` is the prefix):
     {p}:vehicle_revisions       hash   vehicle id -> its revision (written with the vehicle):
                                        the key every vehicle write WATCHes and checks, and
                                        what vehicles() reads to fetch only changed records
-    {p}:batch:{n}               string present once batch n is committed
+    {p}:batch:{n}               string batch n's answer (json), written with the batch: present
+                                       once batch n is committed ("1" if stored without one)
+    {p}:tick:{j}                string tick j's answer (json: the orders applied), written with
+                                       the vehicles it sent: present once tick j is applied
+    {p}:step                    string the last lockstep step answered: "from_s now_s" (reprs)
     {p}:clock                   string simulation clock, float repr
     {p}:ack:{process}           string last tick the process acknowledged
     {p}:orders                  stream orders per tick: entry id "{tick}-1", fields tick, orders
     {p}:orders:cursor           string the dispatcher's position in {p}:orders
     {p}:health:{process}        string heartbeat, SET with PX (expires by itself)
     {p}:run                     hash   the run's settings (name -> str value), written once, whole,
-                                       by the first claim_run (WATCH, MULTI/EXEC), never changed
+                                       by the first claim_run (WATCH, MULTI/EXEC), never changed;
+                                       with the run's random `incarnation`, which every write of
+                                       a store that claimed the run WATCHes and checks
 """
 
 from __future__ import annotations
@@ -88,6 +94,13 @@ class Keys:
 
     def batch(self, batch_no: int) -> str:
         return f"{self.prefix}:batch:{int(batch_no)}"
+
+    def tick(self, tick: int) -> str:
+        return f"{self.prefix}:tick:{int(tick)}"
+
+    @property
+    def step(self) -> str:
+        return f"{self.prefix}:step"
 
     @property
     def clock(self) -> str:

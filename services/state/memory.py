@@ -36,24 +36,48 @@ class MemoryFleetStore:
         self._by_client: dict[str, RequestId] = {}
         self._request_counter = 0
         self._vehicles: dict[VehicleId, VehicleRecord] = {}
-        self._batches: set[int] = set()
+        self._batches: dict[int, str | None] = {}
+        """Committed batch -> its stored answer."""
+        self._ticks: dict[int, str] = {}
+        """Committed tick -> its stored answer."""
+        self._step: tuple[float, float] | None = None
         self._clock: float | None = None
         self._acks: dict[str, int] = {}
         self._orders: list[OrderBatch] = []
         self._cursor = rules.START_CURSOR
         self._health: dict[str, float] = {}
         self._run: dict[str, str] | None = None
+        self._incarnation: str | None = None
+        """The run's incarnation this store joined (claim_run)."""
+
+    def _check(self) -> None:
+        """Under the lock: the run joined is still there (always, in one process's memory,
+        unless `lose_run` dropped it)."""
+        found = None if self._run is None else self._run.get(rules.INCARNATION)
+        rules.check_incarnation("memory", found, self._incarnation)
+
+    def lose_run(self) -> None:
+        """Forget everything, as a Redis restarted without persistence does (tests)."""
+        joined = self._incarnation
+        self.__init__(monotonic=self._monotonic)  # type: ignore[misc]
+        self._incarnation = joined
+
+    def check_run(self) -> None:
+        with self._lock:
+            self._check()
 
     # -- requests --------------------------------------------------------------------------------
 
     def next_request_id(self) -> RequestId:
         with self._lock:
+            self._check()
             self._request_counter += 1
             return RequestId(self._request_counter - 1)
 
     def next_request_ids(self, count: int) -> list[RequestId]:
         rules.check_count("count", count)
         with self._lock:
+            self._check()
             first = self._request_counter
             self._request_counter += count
         return [RequestId(i) for i in range(first, first + count)]
@@ -64,6 +88,7 @@ class MemoryFleetStore:
     def add_requests(self, records: Sequence[RequestRecord]) -> list[tuple[RequestRecord, bool]]:
         new = [_new_request(r) for r in records]
         with self._lock:
+            self._check()
             stored = {
                 r.client_request_id: self._requests[self._by_client[r.client_request_id]]
                 for r in new
@@ -96,6 +121,7 @@ class MemoryFleetStore:
 
     def set_request_status(self, update: StatusUpdate) -> RequestRecord:
         with self._lock:
+            self._check()
             record = self.get_request(update.request_id)
             new = rules.apply_update(record, update, vehicle_known=self._vehicles.__contains__)
             if new is None:
@@ -118,6 +144,7 @@ class MemoryFleetStore:
 
     def upsert_vehicle(self, record: VehicleRecord) -> VehicleRecord:
         with self._lock:
+            self._check()
             new = rules.next_revision(
                 self._vehicles.get(record.id), _normalized_vehicle(record), create=True
             )
@@ -145,16 +172,18 @@ class MemoryFleetStore:
         requests: Sequence[StatusUpdate] = (),
         clock_s: float | None = None,
         ack: tuple[str, int] | None = None,
+        answer: str | None = None,
     ) -> bool:
         rules.check_count("batch_no", batch_no)
         checked_ack = rules.check_ack(ack)
         with self._lock:
+            self._check()
             stored_tick = None if checked_ack is None else self._acks.get(checked_ack[0])
             step = rules.plan_lockstep(self._clock, clock_s, stored_tick, checked_ack)
             first = batch_no not in self._batches
             if first:
                 self._commit(vehicles, requests, "commit_batch: ")  # raises before any write
-                self._batches.add(batch_no)
+                self._batches[batch_no] = answer
             self._apply_lockstep(step, checked_ack)
             return first
 
@@ -172,7 +201,46 @@ class MemoryFleetStore:
         requests: Sequence[StatusUpdate] = (),
     ) -> None:
         with self._lock:
+            self._check()
             self._commit(vehicles, requests, "commit_updates: ")
+
+    def commit_tick(
+        self,
+        tick: int,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        answer: str,
+        cursor: str | None = None,
+    ) -> bool:
+        rules.check_count("tick", tick)
+        with self._lock:
+            self._check()
+            if tick in self._ticks:
+                return False
+            if cursor is not None:
+                self._check_cursor(cursor)
+            self._commit(vehicles, (), "commit_tick: ")  # raises before any write
+            self._ticks[tick] = answer
+            if cursor is not None:
+                self._move_cursor(cursor)
+            return True
+
+    def answers(
+        self, batch_nos: Sequence[int], ticks: Sequence[int]
+    ) -> tuple[list[str | None], list[str | None]]:
+        with self._lock:
+            return [self._batches.get(k) for k in batch_nos], [self._ticks.get(j) for j in ticks]
+
+    def finish_step(self, now_s: float, from_s: float) -> None:
+        with self._lock:
+            self._check()
+            new = rules.next_clock(self._clock, now_s)
+            if new is not None:
+                self._clock = new
+            self._step = (float(from_s), float(now_s))
+
+    def last_step(self) -> tuple[float, float] | None:
+        return self._step
 
     def _commit(
         self, vehicles: Sequence[VehicleRecord], requests: Sequence[StatusUpdate], context: str
@@ -200,6 +268,7 @@ class MemoryFleetStore:
 
     def set_clock(self, now_s: float) -> None:
         with self._lock:
+            self._check()
             new = rules.next_clock(self._clock, now_s)
             if new is not None:
                 self._clock = new
@@ -207,6 +276,7 @@ class MemoryFleetStore:
     def ack_tick(self, process: str, tick: int) -> None:
         rules.check_process(process)
         with self._lock:
+            self._check()
             new = rules.next_ack(process, self._acks.get(process), tick)
             if new is not None:
                 self._acks[process] = new
@@ -216,17 +286,25 @@ class MemoryFleetStore:
 
     # -- repositioning orders --------------------------------------------------------------------
 
-    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+    def push_orders(
+        self, tick: int, orders: Iterable[OrderLike], *, ack: str | None = None
+    ) -> bool:
         stream_id = rules.orders_stream_id(tick)
         # through the codec, so the orders read back are what the Redis store would give
         stored = orders_from_json(orders_to_json(orders))
+        if ack is not None:
+            rules.check_process(ack)
         with self._lock:
+            self._check()
             last = self._orders[-1].tick if self._orders else None
-            if any(b.tick == tick for b in self._orders):
-                return False
-            rules.check_push_tick(tick, last)
-            self._orders.append(OrderBatch(stream_id, tick, stored))
-            return True
+            new_ack = None if ack is None else rules.next_ack(ack, self._acks.get(ack), tick)
+            pushed = not any(b.tick == tick for b in self._orders)
+            if pushed:
+                rules.check_push_tick(tick, last)
+                self._orders.append(OrderBatch(stream_id, tick, stored))
+            if ack is not None and new_ack is not None:
+                self._acks[ack] = new_ack
+            return pushed
 
     def read_orders(self, after_id: str | None = None) -> list[OrderBatch]:
         with self._lock:
@@ -234,12 +312,20 @@ class MemoryFleetStore:
             return [b for b in self._orders if rules.parse_stream_id(b.stream_id) > after]
 
     def ack_orders(self, stream_id: str) -> None:
-        position = rules.parse_stream_id(stream_id)
+        rules.parse_stream_id(stream_id)
         with self._lock:
-            if not any(b.stream_id == stream_id for b in self._orders):
-                raise ValueError(f"ack_orders: stream_id={stream_id!r} is not in the orders stream")
-            if position > rules.parse_stream_id(self._cursor):
-                self._cursor = stream_id
+            self._check()
+            self._check_cursor(stream_id)
+            self._move_cursor(stream_id)
+
+    def _check_cursor(self, stream_id: str) -> None:
+        rules.parse_stream_id(stream_id)
+        if not any(b.stream_id == stream_id for b in self._orders):
+            raise ValueError(f"ack_orders: stream_id={stream_id!r} is not in the orders stream")
+
+    def _move_cursor(self, stream_id: str) -> None:
+        if rules.parse_stream_id(stream_id) > rules.parse_stream_id(self._cursor):
+            self._cursor = stream_id
 
     def orders_cursor(self) -> str:
         return self._cursor
@@ -250,7 +336,8 @@ class MemoryFleetStore:
         mine = rules.check_run_settings(settings)
         with self._lock:
             if self._run is None:
-                self._run = mine
+                self._run = {**mine, rules.INCARNATION: rules.new_incarnation()}
+            self._incarnation = self._run.get(rules.INCARNATION)
             return dict(self._run)
 
     # -- health ----------------------------------------------------------------------------------
@@ -259,6 +346,7 @@ class MemoryFleetStore:
         rules.check_process(process)
         ttl = rules.check_ttl(ttl_s)
         with self._lock:
+            self._check()
             self._health[process] = self._monotonic() + ttl
 
     def alive(self, process: str) -> bool:

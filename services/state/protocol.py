@@ -27,6 +27,8 @@ Exceptions (messages name the field and the value):
      +-- ClockError          (also a ValueError)  clock or tick moved backwards, or not finite
      +-- WriteConflict                            Redis: watched keys kept changing; gave up
      +-- BackendError                             Redis failed (connection, timeout, server)
+     +-- RunLost                                  the run's keys are gone, or another
+                                                  incarnation's (Redis lost its data)
 
 Malformed arguments (a negative tick, an empty process name, a bad stream id) raise a plain
 `ValueError`.
@@ -119,6 +121,19 @@ class BackendError(StoreError):
     """The storage behind the store failed; the underlying error is the `__cause__`."""
 
 
+class RunLost(StoreError):
+    """The run this store joined (`claim_run`) is gone from the storage, or was started again:
+    its incarnation is not the one claimed. Nothing can go on: the store refuses every write."""
+
+    def __init__(self, run: str, *, found: str | None, mine: str) -> None:
+        self.run, self.found, self.mine = run, found, mine
+        if found is None:
+            why = "Redis restarted without persistence?"
+        else:
+            why = f"it is incarnation {found}, this process joined {mine}: deleted and restarted?"
+        super().__init__(f"the store lost run {run!r}: {why}")
+
+
 class FleetStore(Protocol):
     """Shared fleet state. Times are simulation seconds; ids are ints."""
 
@@ -209,6 +224,7 @@ class FleetStore(Protocol):
         requests: Sequence[StatusUpdate] = (),
         clock_s: float | None = None,
         ack: tuple[str, int] | None = None,
+        answer: str | None = None,
     ) -> bool:
         """Write a batch's vehicle updates and status changes all together, or nothing.
 
@@ -223,7 +239,39 @@ class FleetStore(Protocol):
         batch was committed before (they only move forward, so a retry is safe). A refused clock
         or ack (`ClockError`: backwards or not finite; `ValueError`: a bad process or tick)
         refuses the whole call: nothing is written.
+
+        `answer` (the batch's encoded answer, what `POST /clock` says of it) is stored with the
+        batch, in the same write, and read back by `answers`: a batch is never committed without
+        it, so a step retried after a crash answers the same.
         """
+        ...
+
+    def commit_tick(
+        self,
+        tick: int,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        answer: str,
+        cursor: str | None = None,
+    ) -> bool:
+        """The repositioning orders of `tick` applied: the vehicles (checked as `commit_updates`
+        checks them), the tick's encoded `answer` and the orders `cursor` (as `ack_orders`), in
+        one write. False (nothing written) if the tick was committed before."""
+        ...
+
+    def answers(
+        self, batch_nos: Sequence[int], ticks: Sequence[int]
+    ) -> tuple[list[str | None], list[str | None]]:
+        """The stored answers of `batch_nos` and of `ticks` (None: not committed), in one read."""
+        ...
+
+    def finish_step(self, now_s: float, from_s: float) -> None:
+        """A lockstep step answered: the clock to `now_s` (as `set_clock`) and the step's span
+        `(from_s, now_s]` (`last_step`), in one write."""
+        ...
+
+    def last_step(self) -> tuple[float, float] | None:
+        """`(from_s, now_s)` of the last `finish_step`, None before the first."""
         ...
 
     def commit_updates(
@@ -260,11 +308,15 @@ class FleetStore(Protocol):
 
     # -- repositioning orders (repositioner -> dispatcher) ---------------------------------------
 
-    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+    def push_orders(
+        self, tick: int, orders: Iterable[OrderLike], *, ack: str | None = None
+    ) -> bool:
         """Append a tick's orders (possibly none) to the orders stream; False if already there.
 
         Stream ids are `f"{tick}-1"`: ordered by tick and free of server clocks, so two runs
-        give the same ids. A tick below the last one pushed raises `ClockError`.
+        give the same ids. A tick below the last one pushed raises `ClockError`. `ack` (a
+        process name) records `ack_tick(ack, tick)` in the same write (also when the orders
+        were there), so no crash falls between the push and the acknowledgement.
         """
         ...
 
@@ -287,8 +339,12 @@ class FleetStore(Protocol):
     # -- the run's settings ----------------------------------------------------------------------
 
     def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
-        """The run's settings: `settings` if none were stored (they are now, atomically), else
-        the stored ones, unchanged (whatever `settings` holds).
+        """The run's settings: `settings` if none were stored (they are now, atomically, with a
+        random `incarnation` id), else the stored ones, unchanged (whatever `settings` holds).
+
+        The store joins the run's incarnation: from then on every write checks that the run is
+        still that one (`RunLost` if its keys are gone or another incarnation's), and so does
+        `check_run`. A setting may not be named `incarnation`.
 
         Every process of a run claims the settings it runs with (slice, intervals, scenario,
         seed) and compares the answer (`rules.settings_mismatch`): whichever starts first sets
@@ -296,10 +352,16 @@ class FleetStore(Protocol):
         """
         ...
 
+    def check_run(self) -> None:
+        """`RunLost` if the run this store claimed is gone or another incarnation; nothing
+        before a `claim_run` (a store that joined no run checks nothing)."""
+        ...
+
     # -- health ----------------------------------------------------------------------------------
 
     def heartbeat(self, process: str, *, ttl_s: float) -> None:
-        """`process` is alive for the next `ttl_s` seconds of wall-clock time."""
+        """`process` is alive for the next `ttl_s` seconds of wall-clock time (`RunLost`, and
+        nothing written, if the run this store claimed is lost)."""
         ...
 
     def alive(self, process: str) -> bool:

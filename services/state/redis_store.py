@@ -119,6 +119,8 @@ class RedisFleetStore:
 
     @_backend
     def next_request_id(self) -> RequestId:
+        if self._tx.incarnation is not None:
+            return self._reserve_ids(1)[0]
         return RequestId(int(self._r.incr(self.keys.request_counter)) - 1)
 
     @_backend
@@ -126,8 +128,22 @@ class RedisFleetStore:
         rules.check_count("count", count)
         if count == 0:
             return []
+        if self._tx.incarnation is not None:
+            return self._reserve_ids(count)
         end = int(self._r.incrby(self.keys.request_counter, count))
         return [RequestId(i) for i in range(end - count, end)]
+
+    def _reserve_ids(self, count: int) -> list[RequestId]:
+        """`count` ids in a transaction that checks the run first: a store that lost the run
+        does not hand out ids from 0 again."""
+        key = self.keys.request_counter
+
+        def body(pipe: Pipeline) -> tuple[list[RequestId], Writer | None]:
+            first = int_or_none(pipe.get(key)) or 0
+            ids = [RequestId(i) for i in range(first, first + count)]
+            return ids, lambda p: p.incrby(key, count)
+
+        return self._atomic("next_request_ids", [key], body)
 
     @_backend
     def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
@@ -265,10 +281,64 @@ class RedisFleetStore:
         requests: Sequence[StatusUpdate] = (),
         clock_s: float | None = None,
         ack: tuple[str, int] | None = None,
+        answer: str | None = None,
     ) -> bool:
         rules.check_count("batch_no", batch_no)
         step = Step(clock_s, rules.check_ack(ack))
-        return self._commit(self.keys.batch(batch_no), vehicles, requests, "commit_batch", step)
+        key = self.keys.batch(batch_no)
+        return self._commit(key, vehicles, requests, "commit_batch", step, answer or "1")
+
+    @_backend
+    def commit_tick(
+        self,
+        tick: int,
+        *,
+        vehicles: Sequence[VehicleRecord] = (),
+        answer: str,
+        cursor: str | None = None,
+    ) -> bool:
+        rules.check_count("tick", tick)
+        if cursor is not None:
+            rules.parse_stream_id(cursor)
+            # stream entries are never deleted: checked once, before the transaction
+            if not self._r.xrange(self.keys.orders, cursor, cursor):
+                raise ValueError(f"commit_tick: cursor={cursor!r} is not in the orders stream")
+        step = Step(None, None, cursor)
+        return self._commit(self.keys.tick(tick), vehicles, (), "commit_tick", step, answer)
+
+    @_backend
+    def answers(
+        self, batch_nos: Sequence[int], ticks: Sequence[int]
+    ) -> tuple[list[str | None], list[str | None]]:
+        keys = [*map(self.keys.batch, batch_nos), *map(self.keys.tick, ticks)]
+        if not keys:
+            return [], []
+        values = [None if v is None else text(v) for v in self._r.mget(keys)]
+        n = len(batch_nos)
+        return values[:n], values[n:]
+
+    @_backend
+    def finish_step(self, now_s: float, from_s: float) -> None:
+        keys = self.keys
+        step_text = rules.encode_step(from_s, now_s)
+
+        def body(pipe: Pipeline) -> tuple[None, Writer | None]:
+            value = pipe.get(keys.clock)
+            new = rules.next_clock(None if value is None else float(value), now_s)
+
+            def write(p: Pipeline) -> None:
+                if new is not None:
+                    p.set(keys.clock, repr(new))
+                p.set(keys.step, step_text)
+
+            return None, write
+
+        self._atomic("finish_step", [keys.clock, keys.step], body)
+
+    @_backend
+    def last_step(self) -> tuple[float, float] | None:
+        value = self._r.get(self.keys.step)
+        return None if value is None else rules.decode_step(text(value))
 
     @_backend
     def commit_updates(
@@ -287,10 +357,11 @@ class RedisFleetStore:
         requests: Sequence[StatusUpdate],
         what: str,
         step: Step,
+        batch_value: str = "1",
     ) -> bool:
         """`Transactions.commit`, then the records written go into the caches."""
         committed, written, written_requests = self._tx.commit(
-            batch_key, vehicles, requests, what, step
+            batch_key, vehicles, requests, what, step, batch_value
         )
         self._fleet.remember(written)
         self._remember_requests(written_requests)
@@ -337,21 +408,37 @@ class RedisFleetStore:
     # -- repositioning orders --------------------------------------------------------------------
 
     @_backend
-    def push_orders(self, tick: int, orders: Iterable[OrderLike]) -> bool:
+    def push_orders(
+        self, tick: int, orders: Iterable[OrderLike], *, ack: str | None = None
+    ) -> bool:
         stream_id = rules.orders_stream_id(tick)
         orders_text = orders_to_json(orders)
         stream = self.keys.orders
+        ack_key = None if ack is None else self.keys.ack(rules.check_process(ack))
 
         def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
-            if pipe.xrange(stream, stream_id, stream_id):
+            new_ack = None
+            if ack is not None and ack_key is not None:
+                new_ack = rules.next_ack(ack, int_or_none(pipe.get(ack_key)), tick)
+            pushed = not pipe.xrange(stream, stream_id, stream_id)
+            if pushed:
+                last = pipe.xrevrange(stream, count=1)
+                last_tick = rules.parse_stream_id(text(last[0][0]))[0] if last else None
+                rules.check_push_tick(tick, last_tick)
+            if not pushed and new_ack is None:
                 return False, None
-            last = pipe.xrevrange(stream, count=1)
-            last_tick = rules.parse_stream_id(text(last[0][0]))[0] if last else None
-            rules.check_push_tick(tick, last_tick)
             fields = {"tick": tick, "orders": orders_text}
-            return True, lambda p: p.xadd(stream, fields, id=stream_id)
 
-        return self._atomic("push_orders", [stream], body)
+            def write(p: Pipeline) -> None:
+                if pushed:
+                    p.xadd(stream, fields, id=stream_id)
+                if new_ack is not None and ack_key is not None:
+                    p.set(ack_key, new_ack)
+
+            return pushed, write
+
+        watch = [stream] if ack_key is None else [stream, ack_key]
+        return self._atomic("push_orders", watch, body)
 
     @_backend
     def read_orders(self, after_id: str | None = None) -> list[OrderBatch]:
@@ -400,16 +487,30 @@ class RedisFleetStore:
             stored = {text(k): text(v) for k, v in pipe.hgetall(key).items()}
             if stored:
                 return stored, None
-            return mine, lambda p: p.hset(key, mapping=dict(mine))
+            new = {**mine, rules.INCARNATION: rules.new_incarnation()}
+            return new, lambda p: p.hset(key, mapping=new)
 
-        return self._atomic("claim_run", [key], body)
+        self._tx.incarnation = None  # (re)joining: the claim itself checks nothing
+        stored = self._tx.run("claim_run", [key], body)
+        self._tx.incarnation = stored.get(rules.INCARNATION)
+        return stored
+
+    @_backend
+    def check_run(self) -> None:
+        if self._tx.incarnation is not None:
+            self._tx.check_run(self._r.hget(self.keys.run, rules.INCARNATION))
 
     # -- health ----------------------------------------------------------------------------------
 
     @_backend
     def heartbeat(self, process: str, *, ttl_s: float) -> None:
         ttl_ms = max(1, round(rules.check_ttl(ttl_s) * 1000.0))
-        self._r.set(self.keys.health(rules.check_process(process)), "1", px=ttl_ms)
+        key = self.keys.health(rules.check_process(process))
+        if self._tx.incarnation is None:
+            self._r.set(key, "1", px=ttl_ms)
+            return
+        # checked: a heartbeat does not write into a store that lost the run
+        self._atomic("heartbeat", [], lambda pipe: (None, lambda p: p.set(key, "1", px=ttl_ms)))
 
     @_backend
     def alive(self, process: str) -> bool:

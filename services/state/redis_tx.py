@@ -9,6 +9,12 @@ one in Lua. A write is queued only after every check passed, so a refused write 
 result, after which the write reads again and re-checks (e.g. a batch re-committed by another
 dispatcher then returns False), up to `max_attempts` times before `WriteConflict`.
 
+Run identity: once the store joined a run (`claim_run`: `incarnation` is set), every transaction
+also WATCHes `{p}:run` and reads the run's incarnation after the WATCH (in the read round trip
+of `commit` and `add_requests`, its own one in the others): a run whose keys are gone (Redis
+restarted without persistence) or that was started again raises `RunLost` before anything is
+written, so nothing is re-created from zero in a store that lost the run.
+
 Vehicle writes WATCH one key, `{p}:vehicle_revisions` (every vehicle write updates it), and
 check revisions there without decoding the records (`Transactions.commit`). A batch with a
 clock or an ack WATCHes the clock and ack keys too and writes them in the same MULTI/EXEC.
@@ -116,16 +122,19 @@ def queue_requests(p: Pipeline, keys: Keys, writes: Sequence[RequestWrite]) -> N
 
 
 class Step(NamedTuple):
-    """The clock and ack a `commit_batch` moves with its batch (None: leave it)."""
+    """The clock, ack and orders cursor a commit moves with its batch (None: leave it)."""
 
     clock_s: float | None
     ack: tuple[str, int] | None
     """(process, tick), checked by `rules.check_ack`."""
+    cursor: str | None = None
+    """The orders stream position (`ack_orders`; only forward), for `commit_tick`."""
 
     def keys(self, keys: Keys) -> list[str]:
-        """The keys the step reads and writes: the clock's, then the ack's."""
+        """The keys the step reads and writes: the clock's, the ack's, then the cursor's."""
         clock = [] if self.clock_s is None else [keys.clock]
-        return clock + ([] if self.ack is None else [keys.ack(self.ack[0])])
+        cursor = [] if self.cursor is None else [keys.orders_cursor]
+        return clock + ([] if self.ack is None else [keys.ack(self.ack[0])]) + cursor
 
 
 class CommitReads(NamedTuple):
@@ -140,6 +149,8 @@ class CommitReads(NamedTuple):
     clock_s: float | None
     tick: int | None
     """The stored ack of the step's process."""
+    cursor: str | None = None
+    """The stored orders cursor (when the step moves it)."""
 
 
 def lockstep_writer(keys: Keys, lockstep: rules.LockstepPlan, step: Step) -> Writer:
@@ -152,6 +163,14 @@ def lockstep_writer(keys: Keys, lockstep: rules.LockstepPlan, step: Step) -> Wri
             p.set(keys.ack(step.ack[0]), lockstep.tick)
 
     return write
+
+
+def cursor_moves(step: Step, stored: str | None) -> bool:
+    """Does the step move the orders cursor forward from `stored`?"""
+    if step.cursor is None:
+        return False
+    current = rules.START_CURSOR if stored is None else stored
+    return rules.parse_stream_id(step.cursor) > rules.parse_stream_id(current)
 
 
 # -- the transactions ----------------------------------------------------------------------------
@@ -178,15 +197,39 @@ class Transactions:
         self._keys = keys
         self._vehicle_memo, self._request_memo = memos
         self._max_attempts = max_attempts
+        self.incarnation: str | None = None
+        """The run's incarnation the store joined (`claim_run`); None: check nothing."""
 
-    def run(self, what: str, watch: Sequence[str], body: Body[T]) -> T:
+    def check_run(self, found: Any) -> None:
+        """`RunLost` unless `found` (the stored incarnation, as read) is the one joined."""
+        value = None if found is None else text(found)
+        rules.check_incarnation(rules.run_name(self._keys.prefix), value, self.incarnation)
+
+    def _execute_checked(self, reads: Pipeline) -> list[Any]:
+        """Execute a read pipeline, with the run's incarnation read last and checked (once a
+        run is joined); the other results."""
+        if self.incarnation is None:
+            return list(reads.execute())
+        reads.hget(self._keys.run, rules.INCARNATION)
+        *results, found = reads.execute()
+        self.check_run(found)
+        return results
+
+    def run(
+        self, what: str, watch: Sequence[str], body: Body[T], *, guard_read: bool = True
+    ) -> T:
         """WATCH `watch`, let `body` read (and raise), then EXEC its writer if it returned one;
         again on a `WatchError`, up to `max_attempts` times (then `WriteConflict` naming
-        `what`)."""
+        `what`). Once a run is joined, `{p}:run` is WATCHed too and (`guard_read`; else the
+        body reads it) its incarnation checked before the body runs."""
+        guarded = self.incarnation is not None
+        watched = [*watch, self._keys.run] if guarded else list(watch)
         for _ in range(self._max_attempts):
             with self._r.pipeline(transaction=True) as pipe:
                 try:
-                    pipe.watch(*watch)
+                    pipe.watch(*watched)
+                    if guarded and guard_read:
+                        self.check_run(pipe.hget(self._keys.run, rules.INCARNATION))
                     result, write = body(pipe)
                     if write is not None:
                         pipe.multi()
@@ -222,7 +265,7 @@ class Transactions:
 
             return (results, writes), write
 
-        return self.run(what, watch, body)
+        return self.run(what, watch, body, guard_read=False)
 
     def _stored_for_new(
         self, client_ids: Sequence[str], request_ids: Sequence[RequestId]
@@ -238,7 +281,7 @@ class Transactions:
                 reads.get(keys.client(cid))
             for rid in request_ids:
                 reads.exists(keys.request(rid))
-            results = reads.execute()
+            results = self._execute_checked(reads)
         n = len(client_ids)
         stored_ids = {rid for rid, found in zip(request_ids, results[n:], strict=True) if found}
         known = [(c, r) for c, r in zip(client_ids, results[:n], strict=True) if r is not None]
@@ -262,6 +305,7 @@ class Transactions:
         requests: Sequence[StatusUpdate],
         what: str,
         step: Step,
+        batch_value: str = "1",
     ) -> CommitAnswer:
         """One atomic write of vehicles and status changes; with `batch_key`, once only; with
         `step`, the clock and ack too (also when the batch was committed before).
@@ -285,6 +329,7 @@ class Transactions:
             write_step = lockstep_writer(keys, lockstep, step)
             if stored.committed:
                 return (False, [], []), (write_step if lockstep.writes else None)
+            move_cursor = cursor_moves(step, stored.cursor)
             plan = rules.plan_batch(
                 dict(zip(vehicle_ids, stored.revisions, strict=True)),
                 dict(zip(request_ids, stored.requests, strict=True)),
@@ -314,12 +359,14 @@ class Transactions:
                     p.hset(keys.vehicle_revisions, mapping=new_revisions)
                 queue_requests(p, keys, request_writes)
                 for key in batch_watch:
-                    p.set(key, "1")
+                    p.set(key, batch_value)
                 write_step(p)
+                if move_cursor:
+                    p.set(keys.orders_cursor, step.cursor)
 
             return (True, written, request_writes), write
 
-        return self.run(what, watch, body)
+        return self.run(what, watch, body, guard_read=False)
 
     def _read_for_commit(
         self,
@@ -340,12 +387,13 @@ class Transactions:
                 reads.hmget(keys.vehicle_revisions, [str(int(v)) for v in vehicle_ids])
             for key in step.keys(keys):
                 reads.get(key)
-            results = iter(reads.execute())
+            results = iter(self._execute_checked(reads))
         committed = bool(next(results)) if batch_key is not None else False
         requests = [next(results) for _ in request_ids]
         revisions = next(results) if vehicle_ids else []
         clock = next(results) if step.clock_s is not None else None
         tick = next(results) if step.ack is not None else None
+        cursor = next(results) if step.cursor is not None else None
         return CommitReads(
             committed,
             [self._request_memo.or_none(found) for found, _ in requests],
@@ -353,4 +401,5 @@ class Transactions:
             [int_or_none(r) for r in revisions],
             None if clock is None else float(clock),
             int_or_none(tick),
+            None if cursor is None else text(cursor),
         )

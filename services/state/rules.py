@@ -16,6 +16,7 @@ from services.state.protocol import (
     ClockError,
     DuplicateRequest,
     IllegalTransition,
+    RunLost,
     StaleWrite,
     UnknownRequest,
     UnknownVehicle,
@@ -328,10 +329,36 @@ def settings_mismatch(
     return "; ".join(differ) if differ else None
 
 
+INCARNATION = "incarnation"
+"""The run's identity in its settings: a random id the first `claim_run` stores."""
+
+
+def new_incarnation() -> str:
+    """A fresh random run identity (16 hex digits)."""
+    import secrets
+
+    return secrets.token_hex(8)
+
+
+def check_incarnation(run: str, found: str | None, mine: str | None) -> None:
+    """`RunLost` if the stored incarnation `found` (None: the run's keys are gone) is not the
+    one this store joined (`mine`; None: it joined none, nothing to check)."""
+    if mine is not None and found != mine:
+        raise RunLost(run, found=found, mine=mine)
+
+
+def run_name(prefix: str) -> str:
+    """The run's name in messages: the key prefix without `ridepool:`."""
+    return prefix.removeprefix("ridepool:")
+
+
 def check_run_settings(settings: Mapping[str, str]) -> dict[str, str]:
-    """`claim_run`'s argument as stored: a non-empty mapping of non-empty str names to str."""
+    """`claim_run`'s argument as stored: a non-empty mapping of non-empty str names to str
+    (not `incarnation`: the store sets it)."""
     if not settings:
         raise ValueError("claim_run: settings={}: name at least one setting")
+    if INCARNATION in settings:
+        raise ValueError(f"claim_run: setting {INCARNATION!r}: the store sets it, not a process")
     for name, value in settings.items():
         if not isinstance(name, str) or not name or not isinstance(value, str):
             raise ValueError(
@@ -339,3 +366,13 @@ def check_run_settings(settings: Mapping[str, str]) -> dict[str, str]:
                 "(names not empty)"
             )
     return dict(settings)
+
+
+def encode_step(from_s: float, now_s: float) -> str:
+    """The stored span of the last lockstep step: both floats' repr."""
+    return f"{float(from_s)!r} {float(now_s)!r}"
+
+
+def decode_step(text: str) -> tuple[float, float]:
+    from_s, now_s = text.split()
+    return float(from_s), float(now_s)
