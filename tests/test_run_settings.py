@@ -63,7 +63,8 @@ def worker_args(*options: str) -> object:
 def test_the_dispatcher_claims_its_settings_and_restarts_on_them(sc) -> None:
     store = MemoryFleetStore()
     create_app(settings(), store=store, scenario=sc)
-    assert store.claim_run({"start_s": "-1.0"}) == DISPATCHER_RUN
+    stored = store.claim_run({"start_s": "-1.0"})
+    assert {k: v for k, v in stored.items() if k != "incarnation"} == DISPATCHER_RUN
     create_app(settings(), store=store, scenario=sc)  # a restarted dispatcher: the same run
 
 
