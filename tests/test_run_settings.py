@@ -127,7 +127,8 @@ def test_a_worker_of_another_slice_is_refused_whoever_starts_first(sc) -> None:
     assert mine == {k: v for k, v in DISPATCHER_RUN.items() if k != "batch_interval_s"}
     store = MemoryFleetStore()
     create_app(settings(), store=store, scenario=sc)  # the dispatcher first
-    assert claim_or_refuse(store, mine, who="this worker") == DISPATCHER_RUN
+    stored = claim_or_refuse(store, mine, who="this worker")
+    assert stored == {**DISPATCHER_RUN, "incarnation": stored["incarnation"]}
     with pytest.raises(RunMismatch, match=r"^start_s: this worker has 21600\.0, the run has 0\.0"):
         claim_or_refuse(store, theirs, who="this worker")
     store = MemoryFleetStore()
