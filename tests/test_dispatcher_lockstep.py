@@ -253,17 +253,18 @@ def test_live_mode_follows_the_wall_clock(store: FleetStore) -> None:
         core.advance_clock(120.0)
 
 
-class _AckOrdersFailsOnce:
-    """A store whose first `ack_orders` of tick 1 fails after its orders were applied."""
+class _TickAnswerLostOnce:
+    """A store whose first `commit_tick` of tick 1 commits, then fails (the answer is lost)."""
 
     def __init__(self, store: FleetStore) -> None:
         self._store, self.failed = store, False
 
-    def ack_orders(self, stream_id: str) -> None:
-        if stream_id == "1-1" and not self.failed:  # tick 1's
+    def commit_tick(self, tick: int, **kw: object) -> bool:
+        done = self._store.commit_tick(tick, **kw)  # type: ignore[arg-type]
+        if tick == 1 and not self.failed:
             self.failed = True
-            raise BackendError("ack_orders: Redis failed: connection reset (injected)")
-        self._store.ack_orders(stream_id)
+            raise BackendError("commit_tick: Redis failed: connection reset (injected)")
+        return done
 
     def __getattr__(self, name: str) -> object:
         return getattr(self._store, name)
@@ -279,16 +280,61 @@ def test_a_tick_retried_after_a_lost_answer_answers_with_its_orders(store: Fleet
         store.ack_tick("repositioner", tick)
         return True
 
-    flaky = _AckOrdersFailsOnce(store)
-    core = DispatcherCore(
-        flaky, sc, assignment_config=AssignmentConfig(), start_s=0.0, end_s=600.0,
-        repositioning_interval_s=60.0, wait_for_ack=wait,
-    )  # fmt: skip
+    flaky = _TickAnswerLostOnce(store)
+
+    def dispatcher() -> DispatcherCore:
+        return DispatcherCore(
+            flaky, sc, assignment_config=AssignmentConfig(), start_s=0.0, end_s=600.0,
+            repositioning_interval_s=60.0, wait_for_ack=wait,
+        )  # fmt: skip
+
+    core = dispatcher()
     core.register_vehicle(VehicleId(2), NodeId(2), time_s=0.0)
     core.advance_clock(0.0)
     with pytest.raises(BackendError, match="injected"):
-        core.advance_clock(60.0)  # the orders were applied, then the ack failed
+        core.advance_clock(60.0)  # the orders were applied, then the answer was lost
     assert store.get_vehicle(VehicleId(2)).repositioning == (5, 60.0 + 300.0)
     answer = core.advance_clock(60.0)  # the client retries the step
     assert [(o.vehicle_id, o.target_node) for o in answer.orders] == [(2, 5)]
+    assert [b.batch_no for b in answer.batches] == [1]
+    again = dispatcher().advance_clock(60.0)  # a restarted dispatcher answers the same
+    assert again.orders == answer.orders and again.schedules == answer.schedules
+    assert [b.assigned for b in again.batches] == [b.assigned for b in answer.batches]
     assert store.orders_cursor() == "1-1"
+
+
+class _Killed(Exception):
+    """Stands for a kill -9 of the dispatcher at a point (the process's memory is gone)."""
+
+
+def test_a_dispatcher_killed_waiting_at_a_tick_answers_the_batch_after_a_restart(
+    store: FleetStore,
+) -> None:
+    sc = _one_request_scenario()
+    calls: list[int] = []
+
+    def wait(tick: int, timeout_s: float) -> bool:
+        calls.append(tick)
+        if tick == 1 and calls.count(1) == 1:
+            raise _Killed  # the batch of tick 1 is committed; the worker has not acked yet
+        store.push_orders(tick, [], ack="repositioner")
+        return True
+
+    def dispatcher() -> DispatcherCore:
+        return DispatcherCore(
+            store, sc, assignment_config=AssignmentConfig(), start_s=0.0, end_s=600.0,
+            repositioning_interval_s=60.0, wait_for_ack=wait,
+        )  # fmt: skip
+
+    core = dispatcher()
+    core.register_vehicle(VehicleId(2), NodeId(2), time_s=0.0)
+    core.advance_clock(0.0)
+    core.add_request(origin=NodeId(1), destination=NodeId(4), time_s=30.0)
+    with pytest.raises(_Killed):
+        core.advance_clock(60.0)
+    assert store.acked_tick("dispatcher") == 1  # batch 1 committed before the kill
+    answer = dispatcher().advance_clock(60.0)  # a new process; the client retries
+    assert [b.batch_no for b in answer.batches] == [1]
+    assert [dict(b.assigned) for b in answer.batches] == [{0: 2}]
+    assert list(answer.schedules) == [2]
+    assert calls == [0, 1, 1]

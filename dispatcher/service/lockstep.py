@@ -5,15 +5,19 @@ the requests up to end_s); tick j is at batch k = 15 j while its time is before 
 
   batch k   vehicles, pending requests (time <= t) and the requests the vehicles hold, from the
             store -> `assign_batch` -> `commit_batch(k)`: schedules, status changes, the clock
-            at t and the ack `("dispatcher", k)` in one atomic write (the worker's signal)
+            at t, the ack `("dispatcher", k)` (the worker's signal) and the batch's answer in
+            one atomic write
   tick j    wait for `ack_tick("repositioner", j)` (`wait_for_ack`, with a timeout) -> the
-            orders of tick j from the stream -> vehicles still idle start repositioning
-            (atomic) -> `ack_orders`: the tick is done, for a restarted dispatcher too
+            orders of tick j from the stream -> `commit_tick(j)`: vehicles still idle start
+            repositioning, the tick's answer and the orders cursor in one atomic write
 
-A restarted dispatcher resumes from the store: every batch at or before the stored clock is
-committed, and a tick is done once the orders cursor reached it. A tick whose ack timed out
-raises `AckTimeout` after its batch committed; the accumulated answer is kept, so the next
-`advance` waits again and answers with that batch's decisions too.
+No answer lives only in memory (`dispatcher.service.answers`): the answer of a step at `now_s`
+is put together from the stored answers of the batches and ticks in its span `(from_s, now_s]`,
+`from_s` being the previous step's `now_s` (the span is stored with the step's last batch, or
+by `finish_step`). So a step retried after a crash anywhere, of this process or a restarted one,
+runs what is left of its span (a batch, a tick whose ack timed out) and answers as the first
+attempt would have. A restarted dispatcher resumes from the store: every batch at or before the
+stored clock is committed, and a tick is done once its answer is stored.
 """
 
 from __future__ import annotations
@@ -22,17 +26,19 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
+from dispatcher.service import answers as codec
+from dispatcher.service.answers import BatchAnswer, StepAnswer, TickAnswer
 from dispatcher.service.batch_writes import BatchDecisions, batch_writes
 from dispatcher.service.counters import Counters
 from dispatcher.service.errors import AckTimeout, BadInput, Conflict
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
 from services.domain import Request, Schedule
+from services.faults import fault_point
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import Timing
-from services.state import rules
 from services.state.protocol import FleetStore, StaleWrite
 from services.state.records import OrderRecord, RequestRecord, RequestStatus, VehicleRecord
 
@@ -64,17 +70,6 @@ class ClockAnswer:
     """The new schedule of every vehicle whose schedule changed (the last batch's, if several)."""
     orders: tuple[OrderRecord, ...]
     """Repositioning orders applied (vehicles still idle, target not their node), in order."""
-
-
-@dataclass(slots=True)
-class _Answer:
-    batches: list[BatchDecisions] = field(default_factory=list)
-    schedules: dict[VehicleId, Schedule] = field(default_factory=dict)
-    orders: list[OrderRecord] = field(default_factory=list)
-
-    def finish(self, now_s: float) -> ClockAnswer:
-        schedules = dict(sorted(self.schedules.items()))
-        return ClockAnswer(now_s, tuple(self.batches), schedules, tuple(self.orders))
 
 
 class Lockstep:
@@ -122,9 +117,12 @@ class Lockstep:
         self.last_batch = None if self.clock_s is None else self.batch_at(self.clock_s)
         self._acked = store.acked_tick(PROCESS)
         """Our last ack as stored (we are its only writer)."""
-        self._pending: _Answer | None = None
-        self._last_answer: ClockAnswer | None = None
         self._ticks_done: set[int] = set()
+        self._last_step: tuple[float, float] | None = store.last_step()
+        """(from_s, now_s) of the last step answered, as stored."""
+        self._batch_answers: dict[int, BatchAnswer] = {}
+        self._tick_answers: dict[int, TickAnswer] = {}
+        """Answers this process stored (the rest is read back from the store)."""
 
     # -- the grid --------------------------------------------------------------------------------
 
@@ -153,28 +151,90 @@ class Lockstep:
     # -- replay and live steps -------------------------------------------------------------------
 
     def advance(self, now_s: float, *, fleet: Sequence[VehicleRecord] | None = None) -> ClockAnswer:
-        """Run the batches due up to `now_s`; `fleet` (every vehicle as stored, in id order) is
-        what the first of them plans on, instead of reading it again."""
+        """Run what is left of the step's span up to `now_s`; the step's answer. `fleet` (every
+        vehicle as stored, in id order) is what the first batch plans on, instead of reading it
+        again."""
         self.check_forward(now_s)
+        from_s = self._step_from(now_s)
+        span = self._span(from_s, now_s)
+        self._finish_last_batch()
         due = self.due(now_s)
-        if not due and self._pending is None and not self._tick_unfinished():
-            last = self._last_answer
-            if last is not None and last.now_s == now_s:
-                return last  # a retried step gets the first answer again
-            self.set_clock(now_s)
-            self._last_answer = ClockAnswer(now_s, (), {}, ())
-            return self._last_answer
-        acc = self._pending = self._pending or _Answer()
-        self._finish_last_batch(acc)
         for k in due:
-            self._run_batch(k, acc, fleet)
+            last = k == due[-1]
+            self._run_batch(k, fleet, span=(from_s, now_s) if last else None, step_s=now_s)
             fleet = None  # the batch changed it: the next one reads it again
             if self.is_tick(k):
-                self._run_tick(k, acc)
-        self.set_clock(now_s)
-        self._pending = None
-        self._last_answer = acc.finish(now_s)
-        return self._last_answer
+                self._run_tick(k)
+        for k in span:  # a tick whose ack timed out, or a restart's (after the batches ran)
+            if self.is_tick(k):
+                self._run_tick(k)
+        answer = self._compose(span, now_s)
+        if self._last_step != (from_s, now_s):
+            self.store.finish_step(now_s, from_s)
+            self._stepped(from_s, now_s)
+        fault_point("dispatcher.step.answer")
+        return answer
+
+    def _step_from(self, now_s: float) -> float:
+        """The start of the span of the step at `now_s`: the previous step's `now_s` (a retried
+        step: the span it had), -inf before the first."""
+        last = self._last_step
+        if last is None:
+            return -math.inf
+        from_s, marked_s = last
+        return from_s if now_s == marked_s else marked_s
+
+    def _span(self, from_s: float, now_s: float) -> range:
+        """The batches with time in (from_s, now_s]."""
+        lo = self.batch_at(from_s)
+        hi = self.batch_at(now_s)
+        return range(0 if lo is None else lo + 1, -1 if hi is None else hi + 1)
+
+    def _stepped(self, from_s: float, now_s: float) -> None:
+        self._last_step = (from_s, now_s)
+        if self.clock_s is None or now_s > self.clock_s:
+            self.clock_s = now_s
+        # answers before this span are not asked for again (a retry asks for this span)
+        first = self._span(from_s, now_s).start
+        for k in [k for k in self._batch_answers if k < first]:
+            del self._batch_answers[k]
+        for j in [j for j in self._tick_answers if j < first // self.per_tick]:
+            del self._tick_answers[j]
+
+    def _compose(self, span: range, now_s: float) -> ClockAnswer:
+        """The step's answer from the answers of its batches and ticks (read what is missing)."""
+        ticks = [k // self.per_tick for k in span if self.is_tick(k)]
+        want_b = [k for k in span if k not in self._batch_answers]
+        want_t = [j for j in ticks if j not in self._tick_answers]
+        if want_b or want_t:
+            got_b, got_t = self.store.answers(want_b, want_t)
+            for k, text in zip(want_b, got_b, strict=True):
+                if text is not None and text != "1":  # "1": stored by an older dispatcher
+                    self._batch_answers[k] = codec.decode_batch(text)
+            for j, text in zip(want_t, got_t, strict=True):
+                if text is not None:
+                    self._tick_answers[j] = codec.decode_tick(text)
+        acc = StepAnswer()
+        for k in span:
+            batch = self._batch_answers.get(k)
+            if batch is None:
+                log.warning("batch %d: no stored answer (an older dispatcher?): not answered", k)
+                continue
+            acc.add_batch(batch)
+            tick = self._tick_answers.get(k // self.per_tick) if self.is_tick(k) else None
+            if tick is not None:
+                acc.add_tick(k, tick)
+        schedules = dict(sorted(acc.schedules.items()))
+        return ClockAnswer(now_s, tuple(acc.batches), schedules, tuple(acc.orders))
+
+    def stored_answer(self, k: int) -> ClockAnswer | None:
+        """The answer of a step of batch `k` alone (its batch and tick), None if `k` is not
+        committed or its tick not applied: what a resuming client replays."""
+        if not 0 <= k <= self.last_k:
+            return None
+        answer = self._compose(range(k, k + 1), self.batch_time(k))
+        tick_open = self.is_tick(k) and k // self.per_tick not in self._tick_answers
+        return None if not answer.batches or tick_open else answer
 
     def check_forward(self, now_s: float) -> None:
         """`BadInput` if `now_s` is behind the clock (it only goes on)."""
@@ -184,13 +244,16 @@ class Lockstep:
 
     def run_live(self, now_s: float) -> ClockAnswer:
         """The batches due by `now_s`, then whatever orders the worker pushed (no waiting)."""
-        acc = _Answer()
+        acc = StepAnswer()
         for k in self.due(now_s):
-            self._run_batch(k, acc)
+            self._run_batch(k)
+            if k in self._batch_answers:
+                acc.add_batch(self._batch_answers.pop(k))
         for batch in self.store.read_orders():
             acc.orders.extend(self._apply_orders(batch.orders, now_s))
             self.store.ack_orders(batch.stream_id)
-        return acc.finish(now_s)
+        schedules = dict(sorted(acc.schedules.items()))
+        return ClockAnswer(now_s, tuple(acc.batches), schedules, tuple(acc.orders))
 
     def set_clock(self, t: float) -> None:
         if self.clock_s is None or t > self.clock_s:
@@ -200,8 +263,15 @@ class Lockstep:
     # -- one batch -------------------------------------------------------------------------------
 
     def _run_batch(
-        self, k: int, acc: _Answer, fleet: Sequence[VehicleRecord] | None = None
+        self,
+        k: int,
+        fleet: Sequence[VehicleRecord] | None = None,
+        *,
+        span: tuple[float, float] | None = None,
+        step_s: float | None = None,
     ) -> None:
+        """Plan and commit batch k with its answer; `span` (the step's, for its last batch)
+        and the clock at `step_s` go in the same write."""
         t = self.batch_time(k)
         for attempt in range(STALE_RETRIES):
             # a given fleet is current unless the commit finds a vehicle written meanwhile
@@ -217,12 +287,21 @@ class Lockstep:
             result = self.assign(inp, timing=self.timing, params=self.params, config=self.config)
             duration_s = time.perf_counter() - t0
             writes = batch_writes(k, t, records, new, held, table, result, self.timing)
-            clock_s = t if self.clock_s is None or t > self.clock_s else None
+            to_s = t if span is None or step_s is None else max(t, step_s)
+            clock_s = to_s if self.clock_s is None or to_s > self.clock_s else None
             ack = (PROCESS, k) if self._acked is None or self._acked < k else None
+            answer = BatchAnswer(replace(writes.decisions, duration_s=duration_s), writes.schedules)
+            fault_point("dispatcher.batch.planned")
             try:
-                # the batch, the clock at its time and our ack: one atomic write (the signal)
+                # the batch, its answer, the clock and our ack: one atomic write (the signal)
                 committed = self.store.commit_batch(
-                    k, vehicles=writes.vehicles, requests=writes.updates, clock_s=clock_s, ack=ack
+                    k,
+                    vehicles=writes.vehicles,
+                    requests=writes.updates,
+                    clock_s=clock_s,
+                    ack=ack,
+                    answer=codec.encode_batch(answer),
+                    span=span,
                 )
             except StaleWrite as exc:
                 log.info("batch %d: %s; planning it again", k, exc)
@@ -230,17 +309,19 @@ class Lockstep:
             break
         else:
             raise Conflict(f"batch {k} at {t} s: vehicles kept changing while it was planned")
+        fault_point("dispatcher.batch.committed")
         if clock_s is not None:
             self.clock_s = clock_s
         if ack is not None:
             self._acked = k
+        if span is not None:
+            self._stepped(*span)
         if committed:
             d = writes.decisions
-            acc.batches.append(replace(d, duration_s=duration_s))
-            acc.schedules.update(writes.schedules)
+            self._batch_answers[k] = answer
             self.counters.batch_done(duration_s, assigned=len(d.assigned), rejected=len(d.rejected))
         else:
-            log.warning("batch %d was committed before (a restart?): not in this answer", k)
+            log.warning("batch %d was committed before (a restart?): its stored answer counts", k)
         self.last_batch = k
         self._signal(k)
 
@@ -262,28 +343,31 @@ class Lockstep:
 
     # -- ticks -----------------------------------------------------------------------------------
 
-    def _finish_last_batch(self, acc: _Answer) -> None:
-        """After a timed-out tick or a restart: signal the last batch again, finish its tick."""
+    def _finish_last_batch(self) -> None:
+        """After a timed-out tick or a restart: signal the last batch again, finish its tick
+        (before a later batch changes the fleet)."""
         k = self.last_batch
         if k is not None:
             self._signal(k)
             if self.is_tick(k):
-                self._run_tick(k, acc)
+                self._run_tick(k)
 
     def _tick_done(self, tick: int) -> bool:
-        if tick in self._ticks_done:
+        if tick in self._ticks_done or tick in self._tick_answers:
             return True
-        return rules.parse_stream_id(self.store.orders_cursor()) >= (tick, 1)
+        stored = self.store.answers([], [tick])[1][0]
+        if stored is None:
+            return False
+        self._tick_answers[tick] = codec.decode_tick(stored)
+        self._ticks_done.add(tick)
+        return True
 
-    def _tick_unfinished(self) -> bool:
-        k = self.last_batch
-        return k is not None and self.is_tick(k) and not self._tick_done(k // self.per_tick)
-
-    def _run_tick(self, k: int, acc: _Answer) -> None:
+    def _run_tick(self, k: int) -> None:
         tick, t = k // self.per_tick, self.batch_time(k)
         if self._tick_done(tick):
             return
         t0 = time.perf_counter()
+        fault_point("dispatcher.tick.waiting")
         if not self.wait_for_ack(tick, self.ack_timeout_s):
             alive = self.store.alive(REPOSITIONER)
             raise AckTimeout(
@@ -296,15 +380,26 @@ class Lockstep:
         waited_s = time.perf_counter() - t0
         batches = [b for b in self.store.read_orders() if b.tick <= tick]
         orders = next((b.orders for b in batches if b.tick == tick), ())
-        applied = self._apply_orders(orders, t)
-        if batches:
-            self.store.ack_orders(batches[-1].stream_id)
+        cursor = batches[-1].stream_id if batches else None
+        for _ in range(STALE_RETRIES):
+            writes, applied = self._order_writes(orders, t)
+            answer = TickAnswer(tuple(applied), waited_s)
+            try:
+                # the vehicles sent, the tick's answer and the orders cursor: one atomic write
+                committed = self.store.commit_tick(
+                    tick, vehicles=writes, answer=codec.encode_tick(answer), cursor=cursor
+                )
+            except StaleWrite as exc:
+                log.info("tick %d: %s; applying its orders again", tick, exc)
+                continue
+            break
+        else:
+            raise Conflict(f"tick {tick}: vehicles kept changing while its orders were applied")
+        fault_point("dispatcher.tick.committed")
         self._ticks_done.add(tick)
-        acc.orders.extend(applied)
-        acc.batches = [
-            replace(b, repositioning_s=waited_s) if b.batch_no == k else b for b in acc.batches
-        ]
-        self.counters.orders_applied(len(applied))
+        if committed:  # else another dispatcher's answer is stored: `_compose` reads it
+            self._tick_answers[tick] = answer
+            self.counters.orders_applied(len(applied))
 
     def _poll_ack(self, tick: int, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -317,38 +412,49 @@ class Lockstep:
             time.sleep(ACK_POLL_S)
 
     def _apply_orders(self, orders: Sequence[OrderRecord], now_s: float) -> list[OrderRecord]:
-        """Send the vehicles still idle, as `World.start_repositioning`; the orders applied.
-
-        An order whose vehicle already has exactly that leg (the tick ran before, and its
-        answer was lost with the `ack_orders` that failed after) counts as applied again, so a
-        retried tick answers with its orders and the world still gets them."""
+        """Send the vehicles still idle, as `World.start_repositioning` (live mode: no tick
+        answer to store); the orders applied."""
         if not orders:
             return []
-        n = self.network.node_count
         for _ in range(STALE_RETRIES):
-            records = {r.id: r for r in self.store.vehicles()}
-            writes: dict[VehicleId, VehicleRecord] = {}
-            applied: list[OrderRecord] = []
-            for order in sorted(orders, key=lambda o: o.vehicle_id):
-                rec = writes.get(order.vehicle_id) or records.get(order.vehicle_id)
-                target = int(order.target_node)
-                if rec is None or not 0 <= target < n:
-                    log.warning("order %s names an unknown vehicle or node: skipped", order)
-                    continue
-                plan = rec.plan.at(now_s)
-                arrival_s = plan.time_s + self.timing.tt(plan.node, target)
-                leg = (NodeId(target), arrival_s)
-                if rec.id not in writes and rec.repositioning == leg and not plan.schedule:
-                    applied.append(OrderRecord(rec.id, NodeId(target)))  # applied before
-                    continue
-                if not rec.is_idle or target == plan.node:
-                    continue  # as the world: idle vehicles only, and never to where they are
-                writes[rec.id] = replace(rec, repositioning=leg)
-                applied.append(OrderRecord(rec.id, NodeId(target)))
+            writes, applied = self._order_writes(orders, now_s)
             try:
-                self.store.commit_updates(vehicles=list(writes.values()))
+                self.store.commit_updates(vehicles=writes)
             except StaleWrite as exc:
                 log.info("repositioning orders: %s; applying them again", exc)
                 continue
             return applied
         raise Conflict("repositioning orders: vehicles kept changing while they were applied")
+
+    def _order_writes(
+        self, orders: Sequence[OrderRecord], now_s: float
+    ) -> tuple[list[VehicleRecord], list[OrderRecord]]:
+        """The vehicles `orders` send (idle ones, not to where they are, as the world) at the
+        revision read, and the orders applied.
+
+        An order whose vehicle already has exactly that leg (the orders were applied before, in
+        live mode by a call whose `ack_orders` failed after) counts as applied again, so the
+        world still gets it."""
+        if not orders:
+            return [], []
+        n = self.network.node_count
+        records = {r.id: r for r in self.store.vehicles()}
+        writes: dict[VehicleId, VehicleRecord] = {}
+        applied: list[OrderRecord] = []
+        for order in sorted(orders, key=lambda o: o.vehicle_id):
+            rec = writes.get(order.vehicle_id) or records.get(order.vehicle_id)
+            target = int(order.target_node)
+            if rec is None or not 0 <= target < n:
+                log.warning("order %s names an unknown vehicle or node: skipped", order)
+                continue
+            plan = rec.plan.at(now_s)
+            arrival_s = plan.time_s + self.timing.tt(plan.node, target)
+            leg = (NodeId(target), arrival_s)
+            if rec.id not in writes and rec.repositioning == leg and not plan.schedule:
+                applied.append(OrderRecord(rec.id, NodeId(target)))  # applied before
+                continue
+            if not rec.is_idle or target == plan.node:
+                continue  # as the world: idle vehicles only, and never to where they are
+            writes[rec.id] = replace(rec, repositioning=leg)
+            applied.append(OrderRecord(rec.id, NodeId(target)))
+        return list(writes.values()), applied

@@ -173,6 +173,7 @@ class MemoryFleetStore:
         clock_s: float | None = None,
         ack: tuple[str, int] | None = None,
         answer: str | None = None,
+        span: tuple[float, float] | None = None,
     ) -> bool:
         rules.check_count("batch_no", batch_no)
         checked_ack = rules.check_ack(ack)
@@ -185,6 +186,8 @@ class MemoryFleetStore:
                 self._commit(vehicles, requests, "commit_batch: ")  # raises before any write
                 self._batches[batch_no] = answer
             self._apply_lockstep(step, checked_ack)
+            if span is not None:
+                self._step = (float(span[0]), float(span[1]))
             return first
 
     def _apply_lockstep(self, step: rules.LockstepPlan, ack: tuple[str, int] | None) -> None:

@@ -225,6 +225,7 @@ class FleetStore(Protocol):
         clock_s: float | None = None,
         ack: tuple[str, int] | None = None,
         answer: str | None = None,
+        span: tuple[float, float] | None = None,
     ) -> bool:
         """Write a batch's vehicle updates and status changes all together, or nothing.
 
@@ -242,7 +243,9 @@ class FleetStore(Protocol):
 
         `answer` (the batch's encoded answer, what `POST /clock` says of it) is stored with the
         batch, in the same write, and read back by `answers`: a batch is never committed without
-        it, so a step retried after a crash answers the same.
+        it, so a step retried after a crash answers the same. `span=(from_s, now_s)` records
+        the lockstep step as `finish_step` does (`last_step`), in the same write (also when the
+        batch was committed before).
         """
         ...
 

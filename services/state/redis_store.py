@@ -282,9 +282,11 @@ class RedisFleetStore:
         clock_s: float | None = None,
         ack: tuple[str, int] | None = None,
         answer: str | None = None,
+        span: tuple[float, float] | None = None,
     ) -> bool:
         rules.check_count("batch_no", batch_no)
-        step = Step(clock_s, rules.check_ack(ack))
+        span_text = None if span is None else rules.encode_step(*span)
+        step = Step(clock_s, rules.check_ack(ack), span=span_text)
         key = self.keys.batch(batch_no)
         return self._commit(key, vehicles, requests, "commit_batch", step, answer or "1")
 

@@ -129,6 +129,8 @@ class Step(NamedTuple):
     """(process, tick), checked by `rules.check_ack`."""
     cursor: str | None = None
     """The orders stream position (`ack_orders`; only forward), for `commit_tick`."""
+    span: str | None = None
+    """The lockstep step's span to record (`rules.encode_step`), for `commit_batch`."""
 
     def keys(self, keys: Keys) -> list[str]:
         """The keys the step reads and writes: the clock's, the ack's, then the cursor's."""
@@ -161,6 +163,8 @@ def lockstep_writer(keys: Keys, lockstep: rules.LockstepPlan, step: Step) -> Wri
             p.set(keys.clock, repr(lockstep.clock_s))
         if lockstep.tick is not None and step.ack is not None:
             p.set(keys.ack(step.ack[0]), lockstep.tick)
+        if step.span is not None:
+            p.set(keys.step, step.span)
 
     return write
 
@@ -328,7 +332,8 @@ class Transactions:
             )
             write_step = lockstep_writer(keys, lockstep, step)
             if stored.committed:
-                return (False, [], []), (write_step if lockstep.writes else None)
+                writes = lockstep.writes or step.span is not None
+                return (False, [], []), (write_step if writes else None)
             move_cursor = cursor_moves(step, stored.cursor)
             plan = rules.plan_batch(
                 dict(zip(vehicle_ids, stored.revisions, strict=True)),
