@@ -112,4 +112,3 @@ def _schedule(raw: Sequence[Sequence[Any]]) -> Schedule:
 
 def _pairs(raw: Sequence[Sequence[int]]) -> dict[RequestId, VehicleId]:
     return {RequestId(int(r)): VehicleId(int(v)) for r, v in raw}
-

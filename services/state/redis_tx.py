@@ -219,9 +219,7 @@ class Transactions:
         self.check_run(found)
         return results
 
-    def run(
-        self, what: str, watch: Sequence[str], body: Body[T], *, guard_read: bool = True
-    ) -> T:
+    def run(self, what: str, watch: Sequence[str], body: Body[T], *, guard_read: bool = True) -> T:
         """WATCH `watch`, let `body` read (and raise), then EXEC its writer if it returned one;
         again on a `WatchError`, up to `max_attempts` times (then `WriteConflict` naming
         `what`). Once a run is joined, `{p}:run` is WATCHed too and (`guard_read`; else the
