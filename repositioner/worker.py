@@ -7,9 +7,14 @@ the batch at the tick's time and the worker's own ack is below j. The worker the
 snapshot from the store (`repositioner.store_snapshot`), runs the algorithm with
 `derive_rng(seed, "repositioning", j)`, pushes the orders of tick j and acknowledges j.
 
-Restarts lose nothing: the dispatcher waits for the ack before it changes the fleet again, so a
-worker killed before `ack_tick` finds the same store state when it comes back and recomputes the
-same orders (`push_orders` is idempotent on the tick, so a push that did land is not doubled).
+Restarts lose nothing: the orders of tick j and the ack of j are one write (`push_orders(j, ...,
+ack="repositioner")`), and the dispatcher waits for the ack before it changes the fleet again,
+so a worker killed before that write finds the same store state when it comes back and
+recomputes the same orders; killed after it, it goes on at tick j + 1.
+
+A lost store stops the worker: once it claimed the run, every write checks the run's
+incarnation, and so does each heartbeat (every third of its TTL) and the first call after the
+store failed (a reconnect); `RunLost` ends `run_forever` (the command exits 1 with one line).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from repositioner.base import Context, FleetSnapshot, RepositionOrder
 from repositioner.store_snapshot import snapshot_from_store
+from services.faults import fault_point
 from services.rng import derive_rng
 from services.schedules import Timing
 from services.state.protocol import BackendError
@@ -143,7 +149,8 @@ class RepositionerWorker:
         """
         now = time.monotonic()
         if now - self._last_beat >= self.heartbeat_ttl_s / 3.0:
-            self.store.heartbeat(PROCESS, ttl_s=self.heartbeat_ttl_s)
+            self.store.heartbeat(PROCESS, ttl_s=self.heartbeat_ttl_s)  # checks the run too
+            self.store.check_run()  # the idle poll's reads alone would not see a lost run
             self._last_beat = now
         if self._next is None or self.is_due(self._next):
             self._next = self.next_tick()
@@ -171,11 +178,13 @@ class RepositionerWorker:
         t0 = time.perf_counter()
         snapshot = self.snapshot(tick)
         t1 = time.perf_counter()
+        fault_point("worker.tick.snapshot")
         rng = derive_rng(self.seed, "repositioning", tick)
         orders = self.algorithm(snapshot, self.forecast, self.context, rng)  # type: ignore[arg-type]
         step_s = time.perf_counter() - t1
-        self.store.push_orders(tick, orders)
-        self.store.ack_tick(PROCESS, tick)
+        fault_point("worker.tick.planned")
+        self.store.push_orders(tick, orders, ack=PROCESS)  # the orders and our ack: one write
+        fault_point("worker.tick.pushed")
         return TickReport(tick, snapshot.now_s, tuple(orders), len(snapshot.idle), step_s, t1 - t0)
 
     # -- the production loop ---------------------------------------------------------------------
@@ -206,6 +215,7 @@ class RepositionerWorker:
                 except BackendError as exc:  # Redis restarting or unreachable: try again
                     log.warning("store failed, retrying in %.1f s: %s", retry_s, exc)
                     stop.wait(retry_s)
+                    self._last_beat = -math.inf  # reconnecting: check the run at once
                     continue
                 if exit_when_done and self.done():
                     return

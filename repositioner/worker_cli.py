@@ -166,8 +166,10 @@ def cmd_repositioner(args: argparse.Namespace) -> int:
     """Check the options, connect (PING), claim the run's settings (`RunMismatch`, one
     `ridepool: error:` line, if the run has others), build the scenario, run the worker."""
     from services.state.keys import Keys
+    from services.state.protocol import RunLost
     from services.state.redis_store import RedisFleetStore
     from services.state.run_settings import claim_or_refuse
+    from simulator_client.cli import _stderr
 
     if args.check_health:
         return 0 if check_health(args.redis_url, args.run) else 1
@@ -188,6 +190,9 @@ def cmd_repositioner(args: argparse.Namespace) -> int:
         mine = worker_run_settings(args, start_s, end_s)
         claim_or_refuse(store, mine, who="this worker", run=args.run)
         _run_worker(args, store, start_s, end_s, keys.prefix)
+    except RunLost as exc:  # nothing to go on with: never re-create the run from zero
+        _stderr(f"ridepool: error: {exc} (the worker stops)")
+        return 1
     finally:
         client.close()
     return 0

@@ -13,6 +13,14 @@ t = start + 60 k (docs/SERVICES.md):
 After the last batch the world drains locally, as embedded (no clock steps), and what it did is
 reported in one last bulk call; the event log, KPIs and tables come from the same `finish_run`.
 
+Resuming (`resume=True`, `ridepool replay --resume`): a client that died leaves the run in the
+store. A new one rebuilds the world to the store's clock by playing the same deterministic world
+through the batches the dispatcher committed before its last one, applying the answers stored
+with them (`GET /clock/answers`) instead of posting steps (its new requests are posted again:
+their client request ids give back the stored ids); then it posts the last committed batch's
+step again (the dispatcher answers a repeat as the first time) and goes on. The world, the log
+and the reports are then those of a run that never stopped.
+
 Ids: the world and the event log keep the scenario's request ids and dense node ids, so the log is
 the embedded one; the wire carries the dispatcher's request ids (allocated in posting order, so
 the mapping preserves order) and the network's external node ids.
@@ -71,6 +79,7 @@ def run_replay(
     forecast_name: str | None = None,
     max_drain_s: float = DEFAULT_MAX_DRAIN_S,
     overlap: bool = True,
+    resume: bool = False,
 ) -> RunResult:
     """Play [start_s, end_s) of `scenario` through the dispatcher behind `api`.
 
@@ -81,7 +90,8 @@ def run_replay(
 
     The dispatcher (and its repositioner worker) must run the same scenario, slice and seed; the
     labels (`assignment_config`, `repositioning_*`, `forecast_name`) only go into the KPIs' meta,
-    as `ridepool simulate` writes them.
+    as `ridepool simulate` writes them. `resume` continues the run the services hold (see the
+    module's docstring) instead of refusing a dispatcher that has run batches.
     """
     params = scenario.params
     batch_s = params.batch_interval_s
@@ -94,15 +104,19 @@ def run_replay(
         scenario.network, fleet_size=fleet_size, params=params, start_s=start_s, seed=seed
     )
     run = _Replay(scenario, world, api, combined=overlap)
-    run.check_fresh(start_s, end_s, repositioning_interval_s)
-    run.register_fleet()
+    if resume:
+        replayed = run.stored_steps(run.check_resumable(start_s, end_s, repositioning_interval_s))
+    else:
+        run.check_fresh(start_s, end_s, repositioning_interval_s)
+        replayed = []
+    run.register_fleet(existing_ok=resume)
     batches = math.ceil((end_s - start_s) / batch_s) + 1  # the last one collects up to end_s
     bar = _progress_bar(batches, progress)
     try:
         for k in range(batches):
             now_s = start_s + k * batch_s
             tick = k % per_tick == 0 and now_s < end_s
-            run.batch(now_s, end_s, tick=tick)
+            run.batch(now_s, end_s, tick=tick, stored=replayed[k] if k < len(replayed) else None)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(run.status(now_s), refresh=False)
@@ -214,7 +228,56 @@ class _Replay:
                 "--repositioning-interval-s (or start the services with the replay's)"
             )
 
-    def register_fleet(self) -> None:
+    def check_resumable(self, start_s: float, end_s: float, repositioning_interval_s: float) -> int:
+        """The dispatcher runs in replay mode on this replay's slice (`ReplayError` else); the
+        number of batches to replay from their stored answers (those before its last one)."""
+        clock = self.api.get_clock()
+        mode = clock.get("mode")
+        if mode is not None and mode != "replay":
+            raise ReplayError(
+                f"the dispatcher at {self.api.base_url} runs in {mode!r} mode; the replay needs "
+                "a dispatcher in replay mode"
+            )
+        self._check_same_run(
+            clock,
+            {
+                "start_s": start_s,
+                "end_s": end_s,
+                "repositioning_interval_s": repositioning_interval_s,
+            },
+        )
+        last = clock.get("batch_no")
+        return 0 if last is None else int(last)
+
+    def stored_steps(self, count: int) -> list[dict[str, Any]]:
+        """The stored answers of the first `count` batches (`ReplayError` if some are missing)."""
+        out: list[dict[str, Any]] = []
+        while len(out) < count:
+            got = self.api.stored_answers(len(out), min(1000, count - len(out)))
+            if not got:
+                raise ReplayError(
+                    f"the dispatcher at {self.api.base_url} has no stored answer of batch "
+                    f"{len(out)} (committed by a dispatcher that did not store answers?): "
+                    "cannot resume; replay into a fresh run"
+                )
+            out.extend(got)
+        return out[:count]
+
+    def register_fleet(self, *, existing_ok: bool = False) -> None:
+        """Register the world's fleet (one call); `existing_ok`: a fleet the dispatcher holds
+        already (a resumed run) is kept if its ids are this one's."""
+        if existing_ok:
+            have = sorted(int(v["vehicle_id"]) for v in self.api.vehicles())
+            mine = sorted(int(p.id) for p in self.world.plans())
+            if have and have != mine:
+                raise ReplayError(
+                    f"the dispatcher at {self.api.base_url} holds {len(have)} vehicles, not "
+                    f"this replay's {len(mine)} (--fleet): cannot resume"
+                )
+            if have:
+                for plan in self.world.plans():
+                    self.reported[int(plan.id)] = (int(plan.node), plan.time_s)
+                return
         items = []
         for plan in self.world.plans():
             self.reported[int(plan.id)] = (int(plan.node), plan.time_s)
@@ -230,7 +293,11 @@ class _Replay:
 
     # -- one batch -------------------------------------------------------------------------------
 
-    def batch(self, now_s: float, end_s: float, *, tick: bool) -> None:
+    def batch(
+        self, now_s: float, end_s: float, *, tick: bool, stored: Mapping[str, Any] | None = None
+    ) -> None:
+        """One lockstep step; `stored`: its answer as the dispatcher stored it (a resumed run:
+        nothing is posted but the new requests, again, for their ids)."""
         world_events = self.world.advance(now_s)
         new: list[Request] = []
         while self.next < len(self.requests) and self.requests[self.next].time_s <= now_s:
@@ -241,6 +308,10 @@ class _Replay:
         self.events.extend(sorted(world_events + [RequestReceived.of(r) for r in new], key=_t))
         reports = self._reports(self.unreported + world_events)
         items = self._request_items(new)
+        if stored is not None:
+            self._map_ids(new, self.api.add_requests(items) if items else [])
+            self._apply(now_s, new, dict(stored), 0.0, tick=tick)
+            return
         if not self.combined:
             self.api.post_events(reports)  # step 1
             self._map_ids(new, self.api.add_requests(items) if items else [])  # step 2
@@ -252,6 +323,18 @@ class _Replay:
         else:
             answer = self.api.advance_clock(now_s)
         round_trip_s = time.perf_counter() - t0
+        self._apply(now_s, new, answer, round_trip_s, tick=tick)
+
+    def _apply(
+        self,
+        now_s: float,
+        new: list[Request],
+        answer: Mapping[str, Any],
+        round_trip_s: float,
+        *,
+        tick: bool,
+    ) -> None:
+        """Step 4: the answer's decisions into the log, its schedules and orders to the world."""
         new.sort(key=lambda r: r.id)
         table = self.world.active_requests()
         table.update((r.id, r) for r in new)

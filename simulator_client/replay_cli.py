@@ -43,6 +43,13 @@ def add_replay_parser(sub: Any) -> None:
         help="send a batch's vehicle reports in a call of their own, then its requests, then the "
         "clock (default: reports and requests ride on POST /clock; the result is the same)",
     )
+    g.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run the services hold (a replay that died): rebuild the world to "
+        "the dispatcher's clock from the answers stored with its batches, then go on; the "
+        "outputs are those of a run that never stopped (give the same options as the first)",
+    )
     a = p.add_argument_group("labels")
     a.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")
     add_repositioning_options(p)
@@ -61,7 +68,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
-    _check_out(args.out)  # before the run: a run cannot be replayed into the same services again
+    _check_out(args.out)  # before the run: a fresh run cannot be replayed into the same services
     start_s, end_s = slice_s(args)
     uses_forecast = args.repositioning not in ("none", "react")
     try:
@@ -81,6 +88,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 repositioning_params=repositioning_params(args),
                 forecast_name=args.forecast if uses_forecast else None,
                 overlap=not args.sequential,
+                resume=args.resume,
             )
     except ReplayError as exc:
         _stderr(f"ridepool: error: {exc}")

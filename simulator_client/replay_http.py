@@ -8,13 +8,14 @@ same process. httpx errors are re-raised as ours, with the method, URL and the s
      +-- DispatcherUnreachable      no connection or no answer in time (cause: the httpx error)
      +-- DispatcherRejected         4xx: the dispatcher refused what we sent (status, detail)
      +-- DispatcherFailed           5xx, or an answer that is not the JSON we expect
+          +-- RunLost               503 "run_lost": the store lost the run (never repeated)
 
 The calls that are safe to repeat are repeated with the same body while the failure is one a
 repeat can outlast, for up to `retry_for_s` in all (one line on stderr per retry):
 
     POST /clock                     504 (the repositioner's ack timed out: at once, the server
                                     waited), 503 (Redis) and no connection (a restart): backoff
-    POST /vehicles/bulk, /requests/bulk, /vehicles/events
+    POST /vehicles/bulk, /requests/bulk, /vehicles/events, and the GETs
                                     503 and no connection, with backoff
 
 Backoff: 0.5 s, doubling, at most 10 s. A 4xx, a 500 and a malformed answer are raised at once.
@@ -67,6 +68,11 @@ class DispatcherFailed(ReplayError):
         """The HTTP status of an unexpected answer; None for an answer that does not decode."""
 
 
+class RunLost(DispatcherFailed):
+    """The dispatcher's store lost the run (Redis restarted without persistence?): a repeat
+    cannot help, and nothing must be posted again from zero."""
+
+
 class DispatcherClient:
     """Typed calls of the dispatcher API; every answer is checked and decoded.
 
@@ -112,10 +118,30 @@ class DispatcherClient:
     # -- calls -----------------------------------------------------------------------------------
 
     def health(self) -> dict[str, Any]:
+        """`GET /healthz`, once (to fail fast)."""
         return self._call("GET", "/healthz")  # type: ignore[no-any-return]
 
     def get_clock(self) -> dict[str, Any]:
-        return self._call("GET", "/clock")  # type: ignore[no-any-return]
+        return self._get("/clock")  # type: ignore[no-any-return]
+
+    def vehicles(self) -> list[dict[str, Any]]:
+        """`GET /vehicles`: every vehicle as stored."""
+        answer = self._get("/vehicles")
+        if not isinstance(answer, list):
+            raise DispatcherFailed(f"GET {self.base_url}/vehicles: the answer is not a list")
+        return answer
+
+    def stored_answers(self, first_batch: int, count: int) -> list[dict[str, Any]]:
+        """`GET /clock/answers`: the answers stored with batches `first_batch` on (at most
+        `count`; fewer past the last batch committed with its tick applied)."""
+        path = f"/clock/answers?first_batch={int(first_batch)}&count={int(count)}"
+        answer = self._get(path)
+        if not isinstance(answer, dict) or not isinstance(answer.get("answers"), list):
+            raise DispatcherFailed(f"GET {self.base_url}{path}: answer lacks 'answers'")
+        return answer["answers"]  # type: ignore[no-any-return]
+
+    def _get(self, path: str) -> Any:
+        return self._retrying(lambda: self._call("GET", path))[0]
 
     def add_vehicle(
         self, vehicle_id: int, *, node: int, time_s: float, capacity_seats: int
@@ -303,6 +329,8 @@ class DispatcherClient:
             raise DispatcherRejected(
                 f"{what} answered {code}: {_say(detail)}", status_code=code, detail=detail
             )
+        if code == BUSY and _error_code(response) == "run_lost":
+            raise RunLost(f"{what} answered {code}: {_say(_detail(response))}", status_code=code)
         if code not in expect:
             raise DispatcherFailed(
                 f"{what} answered {code}: {_say(_detail(response))}", status_code=code
@@ -317,6 +345,8 @@ class DispatcherClient:
 
 def _retry_wait_s(exc: ReplayError, backoff_s: float, *, on_ack_timeout: bool) -> float | None:
     """Seconds to wait before repeating the call that raised `exc`; None: do not repeat it."""
+    if isinstance(exc, RunLost):
+        return None
     if isinstance(exc, DispatcherUnreachable):
         return backoff_s
     code = getattr(exc, "status_code", None)
@@ -345,6 +375,14 @@ def _gave_up(exc: ReplayError, attempts: int, elapsed_s: float, retry_for_s: flo
 def _stderr(message: str) -> None:
     sys.stderr.write(message + "\n")
     sys.stderr.flush()
+
+
+def _error_code(response: httpx.Response) -> Any:
+    try:
+        body = response.json()
+    except ValueError:
+        return None
+    return body.get("error") if isinstance(body, dict) else None
 
 
 def _detail(response: httpx.Response) -> Any:

@@ -206,3 +206,66 @@ def test_each_batch_plans_on_the_worlds_view_though_resting_vehicles_are_not_rep
 def test_a_position_is_news_unless_the_dispatcher_plans_it_the_same(last, now, expected, why):
     node, time_s = now
     assert is_news(last, node, time_s, 160.0) is expected, why
+
+
+class _ClientKilled(Exception):
+    """Stands for a kill -9 of the replay client (nothing after it runs)."""
+
+
+class _DiesAfter(httpx.BaseTransport):
+    """Forwards calls; the `n`-th call of `path` reaches the dispatcher, then the client dies
+    (the answer is lost with it)."""
+
+    def __init__(self, inner: httpx.BaseTransport, path: str, n: int) -> None:
+        self.inner, self.path, self.n = inner, path, n
+
+    def handle_request(self, request: httpx.Request) -> httpx.Response:
+        response = self.inner.handle_request(request)
+        if request.method == "POST" and request.url.path == self.path:
+            self.n -= 1
+            if self.n == 0:
+                raise _ClientKilled
+        return response
+
+
+def _uninterrupted(sc):
+    store = MemoryFleetStore()
+    api, _ = services(sc, store)
+    with api:
+        return run_replay(
+            sc, api, fleet_size=FLEET, start_s=0.0, end_s=END_S, seed=SEED,
+            repositioning_interval_s=INTERVAL_S, progress=False,
+        )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("path", "n"),
+    [("/clock", 1), ("/clock", 4), ("/clock", 6), ("/clock", 31), ("/vehicles/events", 1)],
+    ids=["first-batch", "batch-3", "at-tick-1", "last-batch", "final-report"],
+)
+def test_a_resumed_replay_equals_an_uninterrupted_one(sc, path, n):
+    expected = _uninterrupted(sc)
+    store = MemoryFleetStore()
+    api, _ = services(sc, store)
+    api._http._transport = _DiesAfter(api._http._transport, path, n)
+    same = {"start_s": 0.0, "end_s": END_S, "repositioning_interval_s": INTERVAL_S}
+    with api, pytest.raises(_ClientKilled):
+        run_replay(sc, api, fleet_size=FLEET, seed=SEED, progress=False, **same)
+    again, _ = services(sc, store)  # a restarted dispatcher and worker on the same store, too
+    with again:
+        got = run_replay(
+            sc, again, fleet_size=FLEET, seed=SEED, progress=False, resume=True, **same
+        )
+    assert got.events == expected.events
+    assert deterministic_kpis(got.kpis) == deterministic_kpis(expected.kpis)
+    assert len(store.requests(RequestStatus.DELIVERED)) == got.kpis["served"]
+
+
+def test_resume_refuses_another_fleet(sc):
+    store = MemoryFleetStore()
+    api, _ = services(sc, store)
+    same = {"start_s": 0.0, "end_s": END_S, "repositioning_interval_s": INTERVAL_S}
+    with api:
+        run_replay(sc, api, fleet_size=FLEET, seed=SEED, progress=False, **same)
+        with pytest.raises(ReplayError, match="holds 3 vehicles, not this replay's 4"):
+            run_replay(sc, api, fleet_size=4, seed=SEED, progress=False, resume=True, **same)

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI
 
-from dispatcher.api import routes_clock, routes_requests, routes_vehicles
+from dispatcher.api import routes_clock, routes_requests, routes_resume, routes_vehicles
 from dispatcher.api.convert import Wire
 from dispatcher.api.errors import install_error_handlers
 from dispatcher.api.settings import DispatcherSettings
@@ -123,6 +123,7 @@ def create_app(
     install_error_handlers(app)
     for module in (routes_requests, routes_vehicles, routes_clock):
         app.include_router(module.router)
+    app.include_router(routes_resume.router)
     return app
 
 

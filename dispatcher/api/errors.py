@@ -21,6 +21,7 @@ from services.state.protocol import (
     ClockError,
     DuplicateRequest,
     IllegalTransition,
+    RunLost,
     StaleWrite,
     UnknownRequest,
     UnknownVehicle,
@@ -58,6 +59,13 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     for exc_type, status in STATUS:
         app.add_exception_handler(exc_type, _handler(status))
+    app.add_exception_handler(RunLost, _run_lost)
+
+
+async def _run_lost(request: Request, exc: Exception) -> JSONResponse:
+    """503 with one line, and `"error": "run_lost"`: a client must not wait for it to pass."""
+    log.error("%s %s: %s", request.method, request.url.path, exc)
+    return JSONResponse({"detail": str(exc), "error": "run_lost"}, status_code=503)
 
 
 def _handler(status: int) -> Any:

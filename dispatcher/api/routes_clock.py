@@ -41,8 +41,8 @@ def advance_clock(body: ClockAdvance, core: CoreDep, wire: WireDep) -> ClockAnsw
 
 @router.get("/healthz")
 def health(core: CoreDep, request: Request) -> Health:
-    """Alive, and the store answers (a Redis round trip)."""
-    core.store.get_clock()
+    """Alive, the store answers and still holds the run (503 `run_lost` if it lost it)."""
+    core.store.check_run()
     return Health(status="ok", store=type(core.store).__name__, run=request.app.state.run)
 
 

@@ -135,6 +135,7 @@ class DispatcherCore:
         return self.start_s if clock is None else clock
 
     def clock(self) -> ClockState:
+        self.store.check_run()  # not the clock of a run the store lost (`RunLost`)
         k = self.lockstep.last_batch
         last_s = None if k is None else self.lockstep.batch_time(k)
         return ClockState(
@@ -187,6 +188,19 @@ class DispatcherCore:
             fleet = None if reports is None else self._apply_events_locked(reports)[1]
             outcomes = self.intake.add(requests) if requests else []
             return self.lockstep.advance(now, fleet=fleet), outcomes
+
+    def stored_answers(self, first: int, last: int) -> list[ClockAnswer]:
+        """The stored answers of batches `first`..`last`, each as the answer of a step of its
+        own (its batch and tick), up to the first not committed or whose tick is not applied:
+        what `ridepool replay --resume` replays its world with."""
+        with self._lock:
+            out = []
+            for k in range(max(0, first), last + 1):
+                answer = self.lockstep.stored_answer(k)
+                if answer is None:
+                    break
+                out.append(answer)
+            return out
 
     def run_live(self) -> ClockAnswer:
         """Live mode: the batches due by the wall clock, then any orders the worker pushed."""
