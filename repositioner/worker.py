@@ -178,13 +178,13 @@ class RepositionerWorker:
         t0 = time.perf_counter()
         snapshot = self.snapshot(tick)
         t1 = time.perf_counter()
-        fault_point("worker.tick.snapshot")
+        fault_point("worker.tick.snapshot", tick)
         rng = derive_rng(self.seed, "repositioning", tick)
         orders = self.algorithm(snapshot, self.forecast, self.context, rng)  # type: ignore[arg-type]
         step_s = time.perf_counter() - t1
-        fault_point("worker.tick.planned")
+        fault_point("worker.tick.planned", tick)
         self.store.push_orders(tick, orders, ack=PROCESS)  # the orders and our ack: one write
-        fault_point("worker.tick.pushed")
+        fault_point("worker.tick.pushed", tick)
         return TickReport(tick, snapshot.now_s, tuple(orders), len(snapshot.idle), step_s, t1 - t0)
 
     # -- the production loop ---------------------------------------------------------------------

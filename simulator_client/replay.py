@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 from dispatcher.types import AssignmentConfig
 from services.domain import Request, Schedule, Stop, StopKind
+from services.faults import fault_point
 from services.ids import NodeId, RequestId, VehicleId
 from services.state.rules import settings_mismatch
 from simulator_client.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
@@ -126,6 +127,7 @@ def run_replay(
             now_s += batch_s
             drained.extend(world.advance(now_s))
         run.events.extend(drained)
+        fault_point("replay.drained", 0)
         # one last report, so the store ends as the world did (every request delivered)
         api.post_events(run._reports(run.unreported + drained))
     finally:
@@ -298,6 +300,7 @@ class _Replay:
     ) -> None:
         """One lockstep step; `stored`: its answer as the dispatcher stored it (a resumed run:
         nothing is posted but the new requests, again, for their ids)."""
+        fault_point("replay.step.start", self._batch_no(now_s))
         world_events = self.world.advance(now_s)
         new: list[Request] = []
         while self.next < len(self.requests) and self.requests[self.next].time_s <= now_s:
@@ -323,6 +326,7 @@ class _Replay:
         else:
             answer = self.api.advance_clock(now_s)
         round_trip_s = time.perf_counter() - t0
+        fault_point("replay.step.answered", self._batch_no(now_s))
         self._apply(now_s, new, answer, round_trip_s, tick=tick)
 
     def _apply(
@@ -351,6 +355,9 @@ class _Replay:
             started = self.world.start_repositioning(self._orders(answer["orders"]))
             self.events.extend(started)
             self.unreported = self.unreported + started
+
+    def _batch_no(self, now_s: float) -> int:
+        return round((now_s - self.world.start_s) / self.scenario.params.batch_interval_s)
 
     def _request_items(self, new: Sequence[Request]) -> list[dict[str, Any]]:
         """Step 2: the new requests as the wire takes them, in scenario order."""

@@ -172,7 +172,7 @@ class Lockstep:
         if self._last_step != (from_s, now_s):
             self.store.finish_step(now_s, from_s)
             self._stepped(from_s, now_s)
-        fault_point("dispatcher.step.answer")
+        fault_point("dispatcher.step.answer", self.last_batch)
         return answer
 
     def _step_from(self, now_s: float) -> float:
@@ -291,7 +291,7 @@ class Lockstep:
             clock_s = to_s if self.clock_s is None or to_s > self.clock_s else None
             ack = (PROCESS, k) if self._acked is None or self._acked < k else None
             answer = BatchAnswer(replace(writes.decisions, duration_s=duration_s), writes.schedules)
-            fault_point("dispatcher.batch.planned")
+            fault_point("dispatcher.batch.planned", k)
             try:
                 # the batch, its answer, the clock and our ack: one atomic write (the signal)
                 committed = self.store.commit_batch(
@@ -309,7 +309,7 @@ class Lockstep:
             break
         else:
             raise Conflict(f"batch {k} at {t} s: vehicles kept changing while it was planned")
-        fault_point("dispatcher.batch.committed")
+        fault_point("dispatcher.batch.committed", k)
         if clock_s is not None:
             self.clock_s = clock_s
         if ack is not None:
@@ -367,7 +367,7 @@ class Lockstep:
         if self._tick_done(tick):
             return
         t0 = time.perf_counter()
-        fault_point("dispatcher.tick.waiting")
+        fault_point("dispatcher.tick.waiting", tick)
         if not self.wait_for_ack(tick, self.ack_timeout_s):
             alive = self.store.alive(REPOSITIONER)
             raise AckTimeout(
@@ -395,7 +395,7 @@ class Lockstep:
             break
         else:
             raise Conflict(f"tick {tick}: vehicles kept changing while its orders were applied")
-        fault_point("dispatcher.tick.committed")
+        fault_point("dispatcher.tick.committed", tick)
         self._ticks_done.add(tick)
         if committed:  # else another dispatcher's answer is stored: `_compose` reads it
             self._tick_answers[tick] = answer
