@@ -20,8 +20,11 @@ x-ridepool: &ridepool
 services:
   redis:
     image: redis:7-alpine
-    command: ["redis-server", "--save", "", "--appendonly", "no"]
-    # keeps nothing on disk: after a restart, start a new run (another RIDEPOOL_RUN)
+    command: ["redis-server", "--save", "", "--appendonly", "yes", "--appendfsync", "everysec"]
+    # an append-only file in the `redis` volume, fsynced every second: a restarted Redis keeps
+    # the runs (README "Redis persistence"); a store that lost a run is refused, not refilled
+    volumes:
+      - redis:/data
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "redis-cli", "ping"]
@@ -143,3 +146,4 @@ services:
 
 volumes:
   cache:
+  redis:

@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 from urllib.parse import urlparse
@@ -60,6 +61,13 @@ def add_up_parser(sub: Any) -> None:
     u = p.add_argument_group("up")
     u.add_argument(
         "--no-redis", action="store_true", help="never start redis-server (use --redis-url's)"
+    )
+    u.add_argument(
+        "--redis-dir",
+        type=Path,
+        default=None,
+        help="where the redis-server started here keeps its append-only file (default: "
+        "<cache>/redis-<port>; a restart resumes the runs it holds)",
     )
     u.add_argument(
         "--startup-timeout-s",
@@ -228,15 +236,27 @@ def worker_alive(redis_url: str, run: str) -> bool:
     return check_health(redis_url, run)
 
 
-def redis_child(url: str) -> Child | None:
-    """A `redis-server` child for a local `url`, or None (remote URL / no binary)."""
+REDIS_PERSISTENCE = ["--save", "", "--appendonly", "yes", "--appendfsync", "everysec"]
+"""Redis keeps an append-only file, fsynced every second (no RDB snapshots): a restarted Redis
+has every write it acknowledged unless the machine itself crashed inside that second (the
+README's "Redis persistence"). docker-compose.yml runs the same flags."""
+
+
+def redis_child(url: str, data_dir: Path | None = None) -> Child | None:
+    """A `redis-server` child for a local `url` keeping its AOF in `data_dir` (default
+    `<cache>/redis-<port>`), or None (remote URL / no binary)."""
     parsed = urlparse(url)
     exe = shutil.which("redis-server")
     if exe is None or parsed.scheme != "redis" or (parsed.hostname or "") not in LOCAL_HOSTS:
         return None
     port = parsed.port or 6379
-    argv = [exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
-    return Child("redis", argv)
+    if data_dir is None:
+        from services.cache import cache_dir
+
+        data_dir = cache_dir() / f"redis-{port}"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    argv = [exe, "--port", str(port), "--bind", "127.0.0.1", *REDIS_PERSISTENCE]
+    return Child("redis", [*argv, "--dir", str(data_dir)])
 
 
 # -- the command ----------------------------------------------------------------------------------
@@ -264,7 +284,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     out = sys.stderr
     try:
         if not redis_answers(args.redis_url):
-            server = None if args.no_redis else redis_child(args.redis_url)
+            server = None if args.no_redis else redis_child(args.redis_url, args.redis_dir)
             if server is None:
                 _stderr(
                     f"ridepool: error: no Redis answers at {args.redis_url} and none can be "

@@ -28,6 +28,7 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 import httpx
 import pytest
@@ -150,6 +151,7 @@ class RedisServer:
     persistent: bool
     port: int = field(default_factory=_free_port)
     popen: subprocess.Popen[bytes] | None = None
+    log: IO[bytes] | None = None
 
     @property
     def url(self) -> str:
@@ -162,8 +164,8 @@ class RedisServer:
             persistence = ["--appendonly", "no"]
         argv = [exe, "--port", str(self.port), "--bind", "127.0.0.1", "--save", ""]
         argv += [*persistence, "--dir", str(self.folder)]
-        log = open(self.folder / "redis.log", "ab")  # noqa: SIM115 (closed with the process)
-        self.popen = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        self.log = open(self.folder / "redis.log", "ab")  # noqa: SIM115 (closed in kill)
+        self.popen = subprocess.Popen(argv, stdout=self.log, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 20.0
         while True:
             try:
@@ -179,6 +181,8 @@ class RedisServer:
         assert self.popen is not None
         self.popen.kill()  # SIGKILL: no shutdown save, only what the AOF holds
         self.popen.wait()
+        if self.log is not None:
+            self.log.close()
 
     def client(self) -> redis.Redis:
         return redis.Redis.from_url(self.url, socket_timeout=5.0)
@@ -281,7 +285,7 @@ def test_processes_killed_at_every_kill_point_and_restarted_give_the_same_run(
         time.sleep(0.05)
     fired = [f for p in procs for f in p.fired]
     assert sorted(fired) == sorted(f for fs in faults.values() for f in fs), _logs(procs)
-    assert redis_killed and len(fired) + 1 == planned == 15
+    assert redis_killed and len(fired) + 1 == planned == 12  # 11 kill points and Redis
     for p in procs:
         text = p.log.read_text(errors="replace")
         for f in p.fired:

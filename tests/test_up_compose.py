@@ -51,6 +51,12 @@ def test_compose_services_wait_on_health_and_replay_is_one_shot():
     for name in ("redis", "dispatcher", "repositioner"):
         assert services[name]["healthcheck"]["test"]
     assert services["dispatcher"]["depends_on"] == {"redis": {"condition": "service_healthy"}}
+    from simulator_client.up import REDIS_PERSISTENCE
+
+    redis_command = services["redis"]["command"]
+    assert redis_command[1:] == REDIS_PERSISTENCE and services["redis"]["volumes"] == [
+        "redis:/data"
+    ]
     replay = services["replay"]
     assert replay["profiles"] == ["replay"] and replay["restart"] == "no"
     assert replay["depends_on"] == {
@@ -65,10 +71,13 @@ def test_compose_services_wait_on_health_and_replay_is_one_shot():
     assert parsed(health)["check_health"] is True
 
 
-def test_up_starts_redis_only_for_a_local_url(monkeypatch):
+def test_up_starts_redis_only_for_a_local_url(monkeypatch, tmp_path):
     monkeypatch.setattr("shutil.which", lambda name: "/usr/bin/redis-server")
-    child = redis_child("redis://127.0.0.1:6400/0")
+    child = redis_child("redis://127.0.0.1:6400/0", tmp_path / "r")
     assert child is not None and child.argv[:3] == ["/usr/bin/redis-server", "--port", "6400"]
+    flags = " ".join(child.argv)
+    assert "--appendonly yes --appendfsync everysec" in flags and (tmp_path / "r").is_dir()
+    assert child.argv[-2:] == ["--dir", str(tmp_path / "r")]
     assert redis_child("redis://redis.example:6379/0") is None
     monkeypatch.setattr("shutil.which", lambda name: None)
     assert redis_child("redis://localhost:6379/0") is None

@@ -11,8 +11,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 Seconds = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite JSON number (an int is fine, a string is not)."""
-Id = Annotated[int, Field(strict=True, ge=0)]
-Node = Annotated[int, Field(strict=True)]
+Id = Annotated[int, Field(strict=True, ge=0, lt=2**63)]
+"""A vehicle or request id: it must fit a signed 64-bit int (what Redis scores and orjson hold)."""
+Node = Annotated[int, Field(strict=True, ge=-(2**63), lt=2**63)]
 
 
 class _In(BaseModel):

@@ -29,7 +29,7 @@ from dispatcher.service.lockstep import (
     Lockstep,
     WaitForAck,
 )
-from dispatcher.service.vehicle_events import VehicleEvent, apply_events
+from dispatcher.service.vehicle_events import VehicleEvent, apply_events, check_times
 from dispatcher.types import AssignmentConfig
 from services.domain import VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
@@ -332,6 +332,7 @@ class DispatcherCore:
                 raise BadInput(f"{name}vehicle_id={vid}: named twice in one call")
             seen.add(vid)
             for j, e in enumerate(events):
+                check_times(e, f"{name}events[{j}]", self.start_s, self.end_s)
                 node = getattr(e, "node", None)
                 if node is not None:
                     self._node(f"{name}events[{j}].node", node)

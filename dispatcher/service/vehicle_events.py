@@ -4,7 +4,13 @@ The dispatcher keeps each vehicle's `VehiclePlan` as `World.plans()` gives it (d
 the planning position from `position` reports; on-board requests with their ride deadline
 (pick-up departure + max ride time, the float operation `SimVehicle` does); the schedule minus
 the stops reported served. Every report is safe to repeat: a pick-up or drop-off already applied,
-or a repositioning end of a vehicle that is not repositioning, changes nothing.
+or a repositioning end of a vehicle already resting where that end left it, changes nothing.
+
+What the stored state contradicts is refused (`Conflict`, naming vehicle, request and times): a
+pick-up of a request the vehicle was not given or before the request was made, a drop-off of a
+request not on board or before its pick-up, a repositioning end of a vehicle that is not
+repositioning, and events that go back in time (a pick-up, drop-off or repositioning end before
+an earlier one of the same report). `check_times` keeps every time within the run's day.
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
-from dispatcher.service.errors import Conflict
+from dispatcher.service.errors import BadInput, Conflict
 from services.domain import Schedule, StopKind
 from services.ids import NodeId, RequestId
 from services.state.records import RequestRecord, RequestStatus, StatusUpdate, VehicleRecord
@@ -49,6 +55,28 @@ class RepositioningEndReport:
 
 VehicleEvent = PositionReport | PickupReport | DropoffReport | RepositioningEndReport
 
+AFTER_END_S = 86400.0
+"""Events may come this long after the slice's end (the world drains its last trips)."""
+
+
+def check_times(event: VehicleEvent, field: str, start_s: float, end_s: float) -> None:
+    """`BadInput` naming the field unless the event's times lie in the run's day, [start_s,
+    end_s + AFTER_END_S], and a pick-up departs at or after it began."""
+    times = [("time_s", float(event.time_s))]
+    if isinstance(event, PickupReport):
+        times.append(("departure_s", float(event.departure_s)))
+    for name, t in times:
+        if not start_s <= t <= end_s + AFTER_END_S:
+            raise BadInput(
+                f"{field}.{name}={t!r}: outside the run's day [{start_s!r}, "
+                f"{end_s + AFTER_END_S!r}] (the slice start to a day after its end)"
+            )
+    if isinstance(event, PickupReport) and event.departure_s < event.time_s:
+        raise BadInput(
+            f"{field}.departure_s={event.departure_s!r}: before the pick-up's time_s "
+            f"{event.time_s!r}"
+        )
+
 
 def apply_events(
     record: VehicleRecord,
@@ -70,16 +98,35 @@ def apply_events(
     deadlines = dict(plan.ride_deadline_s)
     repositioning = record.repositioning
     updates: list[StatusUpdate] = []
+    picked_s: dict[RequestId, float] = {}
+    last: tuple[str, float] | None = None
+    """The last event of this report that happened (pick-up, drop-off, repositioning end)."""
     for j, e in enumerate(events):
         field = f"{where}events[{j}]"
         if isinstance(e, PositionReport):
             node, time_s = e.node, float(e.time_s)
-        elif isinstance(e, RepositioningEndReport):
+            continue
+        if isinstance(e, RepositioningEndReport):
+            if repositioning is None:
+                if e.node == node:
+                    continue  # reported before: the vehicle rests where that end left it
+                raise Conflict(
+                    f"{field}: vehicle {vid} is not repositioning (repositioning_ended at node "
+                    f"{e.node}, time_s={e.time_s!r}; it is at node {node} since {time_s!r})"
+                )
+            last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
             repositioning = None
         elif isinstance(e, PickupReport):
             stored = requests[e.request_id]
             if e.request_id in deadlines or _served_by(stored, vid, RequestStatus.PICKED_UP):
                 continue  # reported before
+            if e.time_s < stored.request.time_s:
+                raise Conflict(
+                    f"{field}.time_s={e.time_s!r}: vehicle {vid} cannot pick up request "
+                    f"{e.request_id} before it was made ({stored.request.time_s!r})"
+                )
+            last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
+            picked_s[e.request_id] = float(e.time_s)
             if stored.status is not RequestStatus.ASSIGNED or stored.vehicle_id != vid:
                 raise Conflict(
                     f"{field}.request_id={e.request_id}: vehicle {vid} cannot pick up request "
@@ -100,6 +147,13 @@ def apply_events(
                     f"{field}.request_id={e.request_id}: request {e.request_id} is not on board "
                     f"vehicle {vid} (it is {stored.status.value})"
                 )
+            picked = picked_s.get(e.request_id, stored.entered_s(RequestStatus.PICKED_UP))
+            if picked is not None and e.time_s < picked:
+                raise Conflict(
+                    f"{field}.time_s={e.time_s!r}: vehicle {vid} cannot drop off request "
+                    f"{e.request_id} before its pick-up at {picked!r}"
+                )
+            last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
             schedule = _without(schedule, e.request_id, StopKind.DROPOFF, field, vid)
             del deadlines[e.request_id]
             updates.append(
@@ -115,6 +169,16 @@ def apply_events(
         schedule=schedule,
     )
     return replace(record, plan=new_plan, repositioning=repositioning), updates
+
+
+def _in_order(last: tuple[str, float] | None, field: str, t: float, vid: int) -> tuple[str, float]:
+    """`(field, t)` if `t` is not before the report's `last` event, else `Conflict`."""
+    if last is not None and t < last[1]:
+        raise Conflict(
+            f"{field}={t!r}: vehicle {vid}'s events go back in time ({last[0]}={last[1]!r} "
+            "came first)"
+        )
+    return field, t
 
 
 def _served_by(record: RequestRecord, vid: int, status: RequestStatus) -> bool:
