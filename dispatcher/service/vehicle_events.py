@@ -107,14 +107,14 @@ def apply_events(
             node, time_s = e.node, float(e.time_s)
             continue
         if isinstance(e, RepositioningEndReport):
+            last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
             if repositioning is None:
                 if e.node == node:
                     continue  # reported before: the vehicle rests where that end left it
                 raise Conflict(
-                    f"{field}: vehicle {vid} is not repositioning (repositioning_ended at node "
-                    f"{e.node}, time_s={e.time_s!r}; it is at node {node} since {time_s!r})"
+                    f"{field}: vehicle {vid} is not repositioning (repositioning_ended at "
+                    f"time_s={e.time_s!r}, elsewhere than where it rests since {time_s!r})"
                 )
-            last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
             repositioning = None
         elif isinstance(e, PickupReport):
             stored = requests[e.request_id]
