@@ -52,8 +52,7 @@ def test_a_drop_off_before_its_pick_up_is_refused_naming_both_times(api, store) 
     assigned_trip(api)  # request 0 on vehicle 0, pick-up at node 101
     detail = refused(events(api, picked_up(160.0), dropped_off(150.0)), 409)
     assert detail == (
-        "events[1].time_s=150.0: vehicle 0 cannot drop off request 0 before its "
-        "pick-up at 160.0"
+        "events[1].time_s=150.0: vehicle 0 cannot drop off request 0 before its pick-up at 160.0"
     )
     ok(events(api, picked_up(160.0)))
     detail = refused(events(api, dropped_off(100.0)), 409)  # against the stored pick-up
@@ -65,8 +64,7 @@ def test_a_pick_up_before_the_request_or_departing_before_it_began_is_refused(ap
     assigned_trip(api)  # request 0 made at 30 s
     detail = refused(events(api, picked_up(20.0)), 409)
     assert detail == (
-        "events[0].time_s=20.0: vehicle 0 cannot pick up request 0 before it was "
-        "made (30.0)"
+        "events[0].time_s=20.0: vehicle 0 cannot pick up request 0 before it was made (30.0)"
     )
     detail = refused(events(api, picked_up(160.0, departure_s=150.0)), 422)
     assert detail == "events[0].departure_s=150.0: before the pick-up's time_s 160.0"
