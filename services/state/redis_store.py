@@ -429,7 +429,7 @@ class RedisFleetStore:
                 rules.check_push_tick(tick, last_tick)
             if not pushed and new_ack is None:
                 return False, None
-            fields = {"tick": tick, "orders": orders_text}
+            fields: dict[Any, Any] = {"tick": tick, "orders": orders_text}
 
             def write(p: Pipeline) -> None:
                 if pushed:

@@ -364,7 +364,7 @@ class Transactions:
                 for key in batch_watch:
                     p.set(key, batch_value)
                 write_step(p)
-                if move_cursor:
+                if move_cursor and step.cursor is not None:
                     p.set(keys.orders_cursor, step.cursor)
 
             return (True, written, request_writes), write
