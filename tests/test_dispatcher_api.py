@@ -312,3 +312,24 @@ def test_cancel_before_pick_up(api: httpx.Client, store: FleetStore) -> None:
     step(api, 180.0)  # from node 105, node 101 is 400 s away: more than the wait allows
     assert ok(api.get("/requests/2"))["status"] == "rejected"
     assert "status='rejected'" in refused(api.delete("/requests/2"), 409)
+
+
+def test_a_store_that_lost_the_run_answers_503_run_lost_not_unknown(sc) -> None:
+    from services.state.memory import MemoryFleetStore
+
+    store = MemoryFleetStore()
+    with sync_client(app_for(store, sc)) as api:
+        ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
+        store.lose_run()
+        lost = "the store lost run 'memory': Redis restarted without persistence?"
+        for response in (
+            api.post("/vehicles/0/events", json={"events": [position(101, 10.0)]}),
+            api.get("/vehicles/0"),
+            api.get("/healthz"),
+            api.get("/clock"),
+            api.post("/clock", json={"now_s": 60.0}),
+            api.post("/requests", json=trip()),
+        ):
+            assert response.status_code == 503, response.text
+            assert response.json() == {"detail": lost, "error": "run_lost"}
+        assert store.vehicles() == [] and store.get_clock() is None  # nothing written again

@@ -72,9 +72,26 @@ def _handler(status: int) -> Any:
     async def handle(request: Request, exc: Exception) -> JSONResponse:
         if status >= 500:
             log.warning("%s %s: %s", request.method, request.url.path, exc)
+        elif (lost := _lost_run(request)) is not None:
+            # an unknown vehicle or request in a store that lost the run: say that, not 4xx
+            return await _run_lost(request, lost)
         return JSONResponse({"detail": str(exc)}, status_code=status)
 
     return handle
+
+
+def _lost_run(request: Request) -> RunLost | None:
+    """The store's `RunLost`, if it lost the run (read only when a call is refused)."""
+    core = getattr(request.app.state, "core", None)
+    if core is None:
+        return None
+    try:
+        core.store.check_run()
+    except RunLost as exc:
+        return exc
+    except Exception:  # the store failing is not this answer's business
+        return None
+    return None
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
