@@ -89,8 +89,8 @@ def test_no_tick_at_or_after_the_slice_end():
     assert w.run_once() is False and w.done()
 
 
-class DiesAtAck:
-    """A store that fails at `ack_tick` once: a worker killed between push and ack."""
+class DiesAtPush:
+    """A store that fails at `push_orders` once: a worker killed before its push-and-ack."""
 
     def __init__(self, inner) -> None:
         self.inner, self.armed = inner, True
@@ -98,22 +98,22 @@ class DiesAtAck:
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def ack_tick(self, process, tick):
+    def push_orders(self, tick, orders, **kw):
         if self.armed:
             self.armed = False
             raise SystemExit("killed")
-        self.inner.ack_tick(process, tick)
+        return self.inner.push_orders(tick, orders, **kw)
 
 
 def test_a_restarted_worker_redoes_the_unacked_tick_with_the_same_result():
     store, first, second = fleet_store(), SendAllToFive(), SendAllToFive()
     store.ack_tick("dispatcher", 0)
     with pytest.raises(SystemExit):
-        worker(DiesAtAck(store), first).run_once()
-    assert store.acked_tick("repositioner") is None and len(store.read_orders()) == 1
+        worker(DiesAtPush(store), first).run_once()
+    assert store.acked_tick("repositioner") is None and store.read_orders() == []
     assert worker(store, second).run_once() is True  # a new process on the same store
-    assert store.acked_tick("repositioner") == 0
-    assert len(store.read_orders()) == 1  # the push was not doubled
+    assert store.acked_tick("repositioner") == 0  # pushed and acked in one write
+    assert len(store.read_orders()) == 1
     (snap_a, draw_a), (snap_b, draw_b) = first.seen[0], second.seen[0]
     assert snap_a == snap_b and draw_a == draw_b  # same snapshot, same random stream
 
