@@ -238,8 +238,8 @@ def worker_alive(redis_url: str, run: str) -> bool:
 
 REDIS_PERSISTENCE = ["--save", "", "--appendonly", "yes", "--appendfsync", "everysec"]
 """Redis keeps an append-only file, fsynced every second (no RDB snapshots): a restarted Redis
-has every write it acknowledged unless the machine itself crashed inside that second (the
-README's "Redis persistence"). docker-compose.yml runs the same flags."""
+has the writes it acknowledged but those of the last second if the machine crashed, or of up to
+2 s if its disk was slow (README, "Redis persistence"). docker-compose.yml runs the same flags."""
 
 
 def redis_child(url: str, data_dir: Path | None = None) -> Child | None:

@@ -2,7 +2,9 @@
 
 A short slice (chicago 07:00-07:45, 46 batches, React repositioning: ticks at 07:00, 07:15,
 07:30) runs through `ridepool dispatcher`, `ridepool repositioner` and `ridepool replay` on a
-redis-server of the test's own with AOF (`appendfsync everysec`). A seeded random schedule arms
+redis-server of the test's own with AOF (`appendfsync always`: with `everysec` a Redis killed
+while its disk is slow loses the writes of up to 2 s it had acknowledged, as this test saw once
+on a loaded machine: request ids handed out again). A seeded random schedule arms
 kill points (`services.faults`, `RIDEPOOL_FAULT_POINT=name@key`) in each process: the dispatcher
 mid-batch (planned, not committed), between commit and answer, at a tick while it waits, after
 a tick's commit and with a step's answer ready; the worker mid-tick (after its snapshot, with its
@@ -159,7 +161,7 @@ class RedisServer:
 
     def start(self) -> None:
         exe = "redis-server"
-        persistence = ["--appendonly", "yes", "--appendfsync", "everysec"]
+        persistence = ["--appendonly", "yes", "--appendfsync", "always"]
         if not self.persistent:
             persistence = ["--appendonly", "no"]
         argv = [exe, "--port", str(self.port), "--bind", "127.0.0.1", "--save", ""]
