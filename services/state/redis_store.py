@@ -139,11 +139,15 @@ class RedisFleetStore:
         key = self.keys.request_counter
 
         def body(pipe: Pipeline) -> tuple[list[RequestId], Writer | None]:
-            first = int_or_none(pipe.get(key)) or 0
+            # the counter and the run's incarnation in one round trip, after the WATCH
+            with self._r.pipeline(transaction=False) as reads:
+                reads.get(key)
+                (value,) = self._tx.execute_checked(reads)
+            first = int_or_none(value) or 0
             ids = [RequestId(i) for i in range(first, first + count)]
             return ids, lambda p: p.incrby(key, count)
 
-        return self._atomic("next_request_ids", [key], body)
+        return self._tx.run("next_request_ids", [key], body, guard_read=False)
 
     @_backend
     def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:

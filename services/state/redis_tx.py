@@ -209,7 +209,7 @@ class Transactions:
         value = None if found is None else text(found)
         rules.check_incarnation(rules.run_name(self._keys.prefix), value, self.incarnation)
 
-    def _execute_checked(self, reads: Pipeline) -> list[Any]:
+    def execute_checked(self, reads: Pipeline) -> list[Any]:
         """Execute a read pipeline, with the run's incarnation read last and checked (once a
         run is joined); the other results."""
         if self.incarnation is None:
@@ -283,7 +283,7 @@ class Transactions:
                 reads.get(keys.client(cid))
             for rid in request_ids:
                 reads.exists(keys.request(rid))
-            results = self._execute_checked(reads)
+            results = self.execute_checked(reads)
         n = len(client_ids)
         stored_ids = {rid for rid, found in zip(request_ids, results[n:], strict=True) if found}
         known = [(c, r) for c, r in zip(client_ids, results[:n], strict=True) if r is not None]
@@ -390,7 +390,7 @@ class Transactions:
                 reads.hmget(keys.vehicle_revisions, [str(int(v)) for v in vehicle_ids])
             for key in step.keys(keys):
                 reads.get(key)
-            results = iter(self._execute_checked(reads))
+            results = iter(self.execute_checked(reads))
         committed = bool(next(results)) if batch_key is not None else False
         requests = [next(results) for _ in request_ids]
         revisions = next(results) if vehicle_ids else []
