@@ -26,16 +26,17 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import TYPE_CHECKING, Literal
 
 from dispatcher.service import answers as codec
+from dispatcher.service.answer_book import AnswerBook, ClockAnswer, finish
 from dispatcher.service.answers import BatchAnswer, StepAnswer, TickAnswer
-from dispatcher.service.batch_writes import BatchDecisions, batch_writes
+from dispatcher.service.batch_writes import batch_writes
 from dispatcher.service.counters import Counters
 from dispatcher.service.errors import AckTimeout, BadInput, Conflict
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
-from services.domain import Request, Schedule
+from services.domain import Request
 from services.faults import fault_point
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import Timing
@@ -58,18 +59,6 @@ AssignFn = Callable[..., BatchResult]
 """`assign(inp, *, timing, params, config) -> BatchResult`, as `dispatcher.batch.assign_batch`."""
 WaitForAck = Callable[[int, float], bool]
 """`(tick, timeout_s) -> acknowledged?`: blocks until the repositioner acked `tick` or time ran."""
-
-
-@dataclass(frozen=True, slots=True)
-class ClockAnswer:
-    """The answer of `POST /clock`: what changed, so the client applies it without more calls."""
-
-    now_s: float
-    batches: tuple[BatchDecisions, ...]
-    schedules: dict[VehicleId, Schedule]
-    """The new schedule of every vehicle whose schedule changed (the last batch's, if several)."""
-    orders: tuple[OrderRecord, ...]
-    """Repositioning orders applied (vehicles still idle, target not their node), in order."""
 
 
 class Lockstep:
@@ -120,9 +109,7 @@ class Lockstep:
         self._ticks_done: set[int] = set()
         self._last_step: tuple[float, float] | None = store.last_step()
         """(from_s, now_s) of the last step answered, as stored."""
-        self._batch_answers: dict[int, BatchAnswer] = {}
-        self._tick_answers: dict[int, TickAnswer] = {}
-        """Answers this process stored (the rest is read back from the store)."""
+        self.answers = AnswerBook(store, self.tick_of)
 
     # -- the grid --------------------------------------------------------------------------------
 
@@ -131,6 +118,10 @@ class Lockstep:
 
     def is_tick(self, k: int) -> bool:
         return self.repositioning and k % self.per_tick == 0 and self.batch_time(k) < self.end_s
+
+    def tick_of(self, k: int) -> int | None:
+        """The tick at batch k, None if k is not a tick."""
+        return k // self.per_tick if self.is_tick(k) else None
 
     def batch_at(self, t: float) -> int | None:
         """The last batch at or before `t`, None if `t` is before the first."""
@@ -168,7 +159,7 @@ class Lockstep:
         for k in span:  # a tick whose ack timed out, or a restart's (after the batches ran)
             if self.is_tick(k):
                 self._run_tick(k)
-        answer = self._compose(span, now_s)
+        answer = self.answers.compose(span, now_s)
         if self._last_step != (from_s, now_s):
             self.store.finish_step(now_s, from_s)
             self._stepped(from_s, now_s)
@@ -194,47 +185,15 @@ class Lockstep:
         self._last_step = (from_s, now_s)
         if self.clock_s is None or now_s > self.clock_s:
             self.clock_s = now_s
-        # answers before this span are not asked for again (a retry asks for this span)
         first = self._span(from_s, now_s).start
-        for k in [k for k in self._batch_answers if k < first]:
-            del self._batch_answers[k]
-        for j in [j for j in self._tick_answers if j < first // self.per_tick]:
-            del self._tick_answers[j]
-
-    def _compose(self, span: range, now_s: float) -> ClockAnswer:
-        """The step's answer from the answers of its batches and ticks (read what is missing)."""
-        ticks = [k // self.per_tick for k in span if self.is_tick(k)]
-        want_b = [k for k in span if k not in self._batch_answers]
-        want_t = [j for j in ticks if j not in self._tick_answers]
-        if want_b or want_t:
-            got_b, got_t = self.store.answers(want_b, want_t)
-            for k, text in zip(want_b, got_b, strict=True):
-                if text is not None and text != "1":  # "1": stored by an older dispatcher
-                    self._batch_answers[k] = codec.decode_batch(text)
-            for j, text in zip(want_t, got_t, strict=True):
-                if text is not None:
-                    self._tick_answers[j] = codec.decode_tick(text)
-        acc = StepAnswer()
-        for k in span:
-            batch = self._batch_answers.get(k)
-            if batch is None:
-                log.warning("batch %d: no stored answer (an older dispatcher?): not answered", k)
-                continue
-            acc.add_batch(batch)
-            tick = self._tick_answers.get(k // self.per_tick) if self.is_tick(k) else None
-            if tick is not None:
-                acc.add_tick(k, tick)
-        schedules = dict(sorted(acc.schedules.items()))
-        return ClockAnswer(now_s, tuple(acc.batches), schedules, tuple(acc.orders))
+        self.answers.forget_before(first, first // self.per_tick)
 
     def stored_answer(self, k: int) -> ClockAnswer | None:
         """The answer of a step of batch `k` alone (its batch and tick), None if `k` is not
         committed or its tick not applied: what a resuming client replays."""
         if not 0 <= k <= self.last_k:
             return None
-        answer = self._compose(range(k, k + 1), self.batch_time(k))
-        tick_open = self.is_tick(k) and k // self.per_tick not in self._tick_answers
-        return None if not answer.batches or tick_open else answer
+        return self.answers.one(k, self.batch_time(k))
 
     def check_forward(self, now_s: float) -> None:
         """`BadInput` if `now_s` is behind the clock (it only goes on)."""
@@ -247,13 +206,12 @@ class Lockstep:
         acc = StepAnswer()
         for k in self.due(now_s):
             self._run_batch(k)
-            if k in self._batch_answers:
-                acc.add_batch(self._batch_answers.pop(k))
+            if k in self.answers.batches:
+                acc.add_batch(self.answers.batches.pop(k))
         for batch in self.store.read_orders():
             acc.orders.extend(self._apply_orders(batch.orders, now_s))
             self.store.ack_orders(batch.stream_id)
-        schedules = dict(sorted(acc.schedules.items()))
-        return ClockAnswer(now_s, tuple(acc.batches), schedules, tuple(acc.orders))
+        return finish(acc, now_s)
 
     def set_clock(self, t: float) -> None:
         if self.clock_s is None or t > self.clock_s:
@@ -318,7 +276,7 @@ class Lockstep:
             self._stepped(*span)
         if committed:
             d = writes.decisions
-            self._batch_answers[k] = answer
+            self.answers.batches[k] = answer
             self.counters.batch_done(duration_s, assigned=len(d.assigned), rejected=len(d.rejected))
         else:
             log.warning("batch %d was committed before (a restart?): its stored answer counts", k)
@@ -353,14 +311,7 @@ class Lockstep:
                 self._run_tick(k)
 
     def _tick_done(self, tick: int) -> bool:
-        if tick in self._ticks_done or tick in self._tick_answers:
-            return True
-        stored = self.store.answers([], [tick])[1][0]
-        if stored is None:
-            return False
-        self._tick_answers[tick] = codec.decode_tick(stored)
-        self._ticks_done.add(tick)
-        return True
+        return tick in self._ticks_done or self.answers.tick(tick) is not None
 
     def _run_tick(self, k: int) -> None:
         tick, t = k // self.per_tick, self.batch_time(k)
@@ -397,8 +348,8 @@ class Lockstep:
             raise Conflict(f"tick {tick}: vehicles kept changing while its orders were applied")
         fault_point("dispatcher.tick.committed", tick)
         self._ticks_done.add(tick)
-        if committed:  # else another dispatcher's answer is stored: `_compose` reads it
-            self._tick_answers[tick] = answer
+        if committed:  # else another dispatcher's answer is stored: `compose` reads it
+            self.answers.ticks[tick] = answer
             self.counters.orders_applied(len(applied))
 
     def _poll_ack(self, tick: int, timeout_s: float) -> bool:
