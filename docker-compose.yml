@@ -32,12 +32,15 @@ services:
     command:
       - sh
       - -c
-      - exec redis-server --requirepass "$$RIDEPOOL_REDIS_PASSWORD" --save "" --appendonly no
+      - exec redis-server --requirepass "$$RIDEPOOL_REDIS_PASSWORD" --save "" --appendonly yes --appendfsync everysec
     environment:
       RIDEPOOL_REDIS_PASSWORD: ${RIDEPOOL_REDIS_PASSWORD:?set RIDEPOOL_REDIS_PASSWORD}
       REDISCLI_AUTH: ${RIDEPOOL_REDIS_PASSWORD:?set RIDEPOOL_REDIS_PASSWORD}
     # no `ports:`: Redis is reachable from the services' network only, never from the host
-    # keeps nothing on disk: after a restart, start a new run (another RIDEPOOL_RUN)
+    # an append-only file in the `redis` volume, fsynced every second: a restarted Redis keeps
+    # the runs (README "Redis persistence"); a store that lost a run is refused, not refilled
+    volumes:
+      - redis:/data
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "redis-cli", "ping"]
@@ -158,3 +161,4 @@ services:
 
 volumes:
   cache:
+  redis:

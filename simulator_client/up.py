@@ -30,6 +30,7 @@ from typing import Any
 
 from services.state.redis_url import password_of, redacted
 from simulator_client.up_children import (
+    REDIS_PERSISTENCE,
     Child,
     http_ok,
     ours,
@@ -43,7 +44,13 @@ from simulator_client.up_children import (
     write_state,
 )
 
-__all__ = ["add_down_parser", "add_up_parser", "redis_child", "service_argv"]
+__all__ = [
+    "REDIS_PERSISTENCE",
+    "add_down_parser",
+    "add_up_parser",
+    "redis_child",
+    "service_argv",
+]
 
 
 def add_up_parser(sub: Any) -> None:
@@ -98,6 +105,13 @@ def add_up_parser(sub: Any) -> None:
         "--foreground",
         action="store_true",
         help="stay and show the services' output; Ctrl-C stops them (default: return)",
+    )
+    u.add_argument(
+        "--redis-dir",
+        type=Path,
+        default=None,
+        help="where the redis-server started here keeps its append-only file (default: "
+        "<cache>/redis-<port>; a restart resumes the runs it holds)",
     )
     u.add_argument(
         "--startup-timeout-s",
@@ -276,7 +290,11 @@ def _start(
     out = sys.stderr
     log = None if args.foreground else folder
     if not redis_answers(args.redis_url):
-        server = None if args.no_redis else redis_child(args.redis_url, config_dir=folder)
+        server = (
+            None
+            if args.no_redis
+            else redis_child(args.redis_url, args.redis_dir, config_dir=folder)
+        )
         if server is None:
             raise _NoRedis(
                 f"no Redis answers at {redacted(args.redis_url)} and none can be started here "

@@ -143,16 +143,31 @@ def worker_alive(redis_url: str, run: str) -> bool:
     return check_health(redis_url, run)
 
 
-def redis_child(url: str, *, config_dir: Path | None = None) -> Child | None:
-    """A `redis-server` child for a local `url`, or None (remote URL / no binary). A password
-    in `url` becomes its `requirepass`, through a config file (mode 0600) in `config_dir`
-    rather than on the command line."""
+REDIS_PERSISTENCE = ["--save", "", "--appendonly", "yes", "--appendfsync", "everysec"]
+"""Redis keeps an append-only file, fsynced every second (no RDB snapshots): a restarted Redis
+has the writes it acknowledged but those of the last second if the machine crashed, or of up to
+2 s if its disk was slow (README, "Redis persistence"). docker-compose.yml runs the same flags."""
+
+
+def redis_child(
+    url: str, data_dir: Path | None = None, *, config_dir: Path | None = None
+) -> Child | None:
+    """A `redis-server` child for a local `url` keeping its AOF in `data_dir` (default
+    `<cache>/redis-<port>`), or None (remote URL / no binary). A password in `url` becomes its
+    `requirepass`, through a config file (mode 0600) in `config_dir` rather than on the
+    command line."""
     parsed = urlparse(url)
     exe = shutil.which("redis-server")
     if exe is None or parsed.scheme != "redis" or (parsed.hostname or "") not in LOCAL_HOSTS:
         return None
     port = parsed.port or 6379
-    argv = [exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
+    if data_dir is None:
+        from services.cache import cache_dir
+
+        data_dir = cache_dir() / f"redis-{port}"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    argv = [exe, "--port", str(port), "--bind", "127.0.0.1", *REDIS_PERSISTENCE]
+    argv += ["--dir", str(data_dir)]
     password = password_of(url)
     if password:
         if config_dir is None:

@@ -74,7 +74,11 @@ def worker_args(*options: str) -> object:
 def test_the_dispatcher_claims_its_settings_and_restarts_on_them(sc) -> None:
     store = MemoryFleetStore()
     create_app(settings(), store=store, scenario=sc)
-    assert store.claim_run({"start_s": "-1.0"}) == {**DISPATCHER_RUN, **NO_WORKER}
+    stored = store.claim_run({"start_s": "-1.0"})
+    assert {k: v for k, v in stored.items() if k != "incarnation"} == {
+        **DISPATCHER_RUN,
+        **NO_WORKER,
+    }
     create_app(settings(), store=store, scenario=sc)  # a restarted dispatcher: the same run
 
 
@@ -141,7 +145,8 @@ def test_a_worker_of_another_slice_is_refused_whoever_starts_first(sc) -> None:
     }
     store = MemoryFleetStore()
     create_app(settings(repositioning=True), store=store, scenario=sc)  # the dispatcher first
-    assert claim_or_refuse(store, mine, who="this worker") == {**DISPATCHER_RUN, **WORKER}
+    stored = claim_or_refuse(store, mine, who="this worker")
+    assert stored == {**DISPATCHER_RUN, **WORKER, "incarnation": stored["incarnation"]}
     with pytest.raises(RunMismatch, match=r"^start_s: this worker has 21600\.0, the run has 0\.0"):
         claim_or_refuse(store, theirs, who="this worker")
     store = MemoryFleetStore()
@@ -255,7 +260,9 @@ def test_a_replay_of_other_labels_is_refused_naming_each(sc) -> None:
     with DispatcherClient(
         "http://dispatcher.test", transport=SyncASGITransport(app), token=operator_token(app)
     ) as api:
-        assert api.get_run() == {
+        run = api.get_run()
+        run["settings"].pop("incarnation")
+        assert run == {
             "run": "settings-test",
             "settings": {**DISPATCHER_RUN, "repositioning": "sampling", "forecast": "myopic"},
         }

@@ -28,6 +28,7 @@ from dispatcher.api import (
     routes_clock,
     routes_network,
     routes_requests,
+    routes_resume,
     routes_run,
     routes_stream,
     routes_vehicles,
@@ -166,6 +167,7 @@ def create_app(
     for module in (routes_requests, routes_vehicles, routes_clock, routes_network, routes_run):
         app.include_router(module.router)
     app.include_router(routes_stream.router)
+    app.include_router(routes_resume.router)
     _tag_operations(app)
     return app
 

@@ -126,6 +126,8 @@ def authorize(
         raise NotReady("the dispatcher is starting (scenario and store not loaded yet)")
     record = authenticate(core.store.tokens, token)
     if record is None:
+        # a Redis restarted without persistence lost the tokens with the run: say that
+        core.store.check_run()  # RunLost -> 503 run_lost
         raise _unauthorized(BAD_TOKEN)
     principal = Principal.of(record)
     if principal.is_operator:

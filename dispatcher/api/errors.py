@@ -22,6 +22,7 @@ from services.state.protocol import (
     ClockError,
     DuplicateRequest,
     IllegalTransition,
+    RunLost,
     StaleWrite,
     UnknownRequest,
     UnknownVehicle,
@@ -60,17 +61,41 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     for exc_type, status in STATUS:
         app.add_exception_handler(exc_type, _handler(status))
+    app.add_exception_handler(RunLost, _run_lost)
+
+
+async def _run_lost(request: Request, exc: Exception) -> JSONResponse:
+    """503 with one line, and `"error": "run_lost"`: a client must not wait for it to pass."""
+    log.error("%s %s: %s", request.method, request.url.path, exc)
+    return JSONResponse({"detail": str(exc), "error": "run_lost"}, status_code=503)
 
 
 def _handler(status: int) -> Any:
     async def handle(request: Request, exc: Exception) -> JSONResponse:
         if status >= 500:
             log.warning("%s %s: %s", request.method, request.url.path, exc)
+        elif (lost := _lost_run(request)) is not None:
+            # an unknown vehicle or request in a store that lost the run: say that, not 4xx
+            return await _run_lost(request, lost)
         retry = getattr(exc, "retry_after_s", None)
         headers = None if retry is None else {"Retry-After": str(max(1, round(retry)))}
         return JSONResponse({"detail": str(exc)}, status_code=status, headers=headers)
 
     return handle
+
+
+def _lost_run(request: Request) -> RunLost | None:
+    """The store's `RunLost`, if it lost the run (read only when a call is refused)."""
+    core = getattr(request.app.state, "core", None)
+    if core is None:
+        return None
+    try:
+        core.store.check_run()
+    except RunLost as exc:
+        return exc
+    except Exception:  # the store failing is not this answer's business
+        return None
+    return None
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:

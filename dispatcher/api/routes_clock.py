@@ -33,7 +33,11 @@ def advance_clock(
             (VehicleId(v.vehicle_id), wire.events(v.events, f"vehicles[{i}]."))
             for i, v in enumerate(body.vehicles)
         ]
-    items = None if body.requests is None else parse_items(body.requests, wire, owner=who.token_id)
+    items = (
+        None
+        if body.requests is None
+        else parse_items(body.requests, wire, owner=who.token_id, operator=who.is_operator)
+    )
     step, stored = core.step(
         body.now_s, reports=reports, requests=[] if items is None else items.new
     )
@@ -53,9 +57,10 @@ def run_finished(request: Request, core: CoreDep) -> None:
 
 @router.get("/healthz")
 def health(core: CoreDep, request: Request) -> Health:
-    """Alive, and the store answers (a Redis round trip; else 503). `degraded` (still 200): a
-    live batch failed in the last 15 batches, or the live loop cannot reach the store."""
-    core.store.get_clock()
+    """Alive, the store answers and still holds the run (else 503; `run_lost` if it lost it).
+    `degraded` (still 200): a live batch failed in the last 15 batches, or the live loop cannot
+    reach the store."""
+    core.store.check_run()
     state = core.health_state()
     return Health(
         status=state.status,  # type: ignore[arg-type]  # "ok" or "degraded"

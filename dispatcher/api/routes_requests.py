@@ -46,6 +46,7 @@ def create_request(
         time_s=body.time_s,
         client_request_id=body.client_request_id,
         owner=who.token_id,
+        operator=who.is_operator,
     )
     if not created:
         response.status_code = status.HTTP_200_OK
@@ -57,7 +58,9 @@ def create_requests(
     body: RequestsBulk, core: CoreDep, wire: WireDep, who: PrincipalDep
 ) -> RequestsBulkAnswer:
     """Many requests in one call, in order; each one answered as `POST /requests` would."""
-    return RequestsBulkAnswer(results=add_items(body.requests, core, wire, owner=who.token_id))
+    return RequestsBulkAnswer(
+        results=add_items(body.requests, core, wire, owner=who.token_id, operator=who.is_operator)
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,8 +72,10 @@ class Items:
     new: list[NewRequest]
 
 
-def parse_items(items: Sequence[RequestCreate], wire: Wire, *, owner: str | None) -> Items:
-    """`owner`: the posting token's id (stored on each request)."""
+def parse_items(
+    items: Sequence[RequestCreate], wire: Wire, *, owner: str | None, operator: bool = False
+) -> Items:
+    """`owner`: the posting token's id (stored on each request); `operator`: posted by one."""
     refused: list[Outcome | None] = []
     new: list[NewRequest] = []
     for item in items:
@@ -81,7 +86,9 @@ def parse_items(items: Sequence[RequestCreate], wire: Wire, *, owner: str | None
             refused.append(exc)
             continue
         refused.append(None)
-        new.append(NewRequest(origin, destination, item.time_s, item.client_request_id, owner))
+        new.append(
+            NewRequest(origin, destination, item.time_s, item.client_request_id, owner, operator)
+        )
     return Items(refused, new)
 
 
@@ -93,10 +100,15 @@ def item_answers(items: Items, stored: Sequence[Outcome], wire: Wire) -> list[Re
 
 
 def add_items(
-    items: Sequence[RequestCreate], core: DispatcherCore, wire: Wire, *, owner: str | None
+    items: Sequence[RequestCreate],
+    core: DispatcherCore,
+    wire: Wire,
+    *,
+    owner: str | None,
+    operator: bool = False,
 ) -> list[RequestItemAnswer]:
     """Store `items` in order (one store transaction); each answered as `POST /requests` would."""
-    parsed = parse_items(items, wire, owner=owner)
+    parsed = parse_items(items, wire, owner=owner, operator=operator)
     return item_answers(parsed, core.add_requests(parsed.new), wire)
 
 

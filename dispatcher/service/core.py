@@ -32,7 +32,7 @@ from dispatcher.service.lockstep import (
     Lockstep,
     WaitForAck,
 )
-from dispatcher.service.vehicle_events import VehicleEvent, apply_events
+from dispatcher.service.vehicle_events import VehicleEvent, apply_events, check_times
 from dispatcher.types import AssignmentConfig
 from services.domain import VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
@@ -164,6 +164,7 @@ class DispatcherCore:
         return self.start_s if clock is None else clock
 
     def clock(self) -> ClockState:
+        self.store.check_run()  # not the clock of a run the store lost (`RunLost`)
         k = self.lockstep.last_batch
         last_s = None if k is None else self.lockstep.batch_time(k)
         return ClockState(
@@ -244,6 +245,19 @@ class DispatcherCore:
 
         return unlocked
 
+    def stored_answers(self, first: int, last: int) -> list[ClockAnswer]:
+        """The stored answers of batches `first`..`last`, each as the answer of a step of its
+        own (its batch and tick), up to the first not committed or whose tick is not applied:
+        what `ridepool replay --resume` replays its world with."""
+        with self._lock:
+            out = []
+            for k in range(max(0, first), last + 1):
+                answer = self.lockstep.stored_answer(k)
+                if answer is None:
+                    break
+                out.append(answer)
+            return out
+
     def run_live(self) -> ClockAnswer:
         """Live mode: the batches due by the clock, then any orders the worker pushed."""
         with self._lock:
@@ -282,10 +296,11 @@ class DispatcherCore:
         time_s: float | None = None,
         client_request_id: str | None = None,
         owner: str | None = None,
+        operator: bool = False,
     ) -> tuple[RequestRecord, bool]:
         """A new pending request, `(record, True)`; for a known client id, the stored one and
         False (`Conflict` if the repeat names another origin, destination or time)."""
-        item = NewRequest(origin, destination, time_s, client_request_id, owner)
+        item = NewRequest(origin, destination, time_s, client_request_id, owner, operator)
         (outcome,) = self.add_requests([item])
         if isinstance(outcome, DispatcherError):
             raise outcome
@@ -393,6 +408,7 @@ class DispatcherCore:
                 raise BadInput(f"{name}vehicle_id={vid}: named twice in one call")
             seen.add(vid)
             for j, e in enumerate(events):
+                check_times(e, f"{name}events[{j}]", self.start_s, self.end_s)
                 node = getattr(e, "node", None)
                 if node is not None:
                     self._node(f"{name}events[{j}].node", node)

@@ -38,6 +38,9 @@ class NewRequest:
     client_request_id: str | None = None
     owner: str | None = None
     """The posting token's id (stored on the request: a rider reads only its own)."""
+    operator: bool = False
+    """Posted by an operator, who may repeat any client's id (a resumed replay whose token
+    changed); others may repeat only their own."""
 
 
 AUTO_PREFIX = "auto:"
@@ -199,8 +202,9 @@ def _client_id_ok(cid: str) -> bool:
 
 def _same_or_conflict(record: RequestRecord, item: NewRequest) -> Outcome:
     """A repeated client request id must repeat its request, not name another one, and come
-    from the token that posted it (client ids are per token: another's is not shown)."""
-    if item.owner is not None and record.owner != item.owner:
+    from the token that posted it (client ids are per token: another's is not shown), or from an
+    operator."""
+    if item.owner is not None and not item.operator and record.owner != item.owner:
         return Conflict(
             f"client_request_id={item.client_request_id!r}: taken by another client; choose "
             "another (a UUID)"

@@ -14,6 +14,7 @@ from collections.abc import Collection
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
+from dispatcher.service.answers import BatchAnswer
 from dispatcher.service.batch_writes import BatchDecisions, batch_writes
 from dispatcher.service.errors import Conflict
 from dispatcher.service.live_plans import advance, expired
@@ -24,7 +25,7 @@ from services.state.protocol import StaleWrite
 from services.state.records import RequestRecord, RequestStatus, StatusUpdate, VehicleRecord
 
 if TYPE_CHECKING:
-    from dispatcher.service.lockstep import Lockstep, _Answer
+    from dispatcher.service.lockstep import Lockstep
 
 log = logging.getLogger(__name__)
 
@@ -35,10 +36,12 @@ class LiveBatch:
     no_show: tuple[RequestId, ...]
     returned: tuple[RequestId, ...]
     """Requests taken off late schedules and planned again as new ones."""
+    answer: BatchAnswer
+    """What the live step's answer says of the batch."""
 
 
 def run_live_batch(
-    ls: Lockstep, k: int, acc: _Answer, *, offline: Collection[VehicleId] = ()
+    ls: Lockstep, k: int, *, offline: Collection[VehicleId] = ()
 ) -> LiveBatch | None:
     """Batch `k` of a live run; None if it was committed before (a restart)."""
     from dispatcher.service.lockstep import PROCESS, STALE_RETRIES
@@ -81,12 +84,12 @@ def run_live_batch(
         log.warning("batch %d was committed before (a restart?)", k)
         return None
     d = replace(writes.decisions, duration_s=duration_s)
-    acc.batches.append(d)
-    acc.schedules.update(writes.schedules)
     ls.counters.batch_done(duration_s, assigned=len(d.assigned), rejected=len(d.rejected))
     if gone:
         ls.counters.request_entered(RequestStatus.NO_SHOW, len(gone))
-    return LiveBatch(d, tuple(gone), tuple(sorted(fleet.returned)))
+    return LiveBatch(
+        d, tuple(gone), tuple(sorted(fleet.returned)), BatchAnswer(d, writes.schedules)
+    )
 
 
 @dataclass(frozen=True, slots=True)
