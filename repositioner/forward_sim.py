@@ -38,7 +38,7 @@ import numpy as np
 from repositioner.sub_tours import SubTour, sub_tours
 from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import TIME_EPS_S, StopTime, Timing, best_insertion, stop_times
+from services.schedules import TIME_EPS_S, ScheduleArrays, Timing, best_insertion
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,23 +126,50 @@ def sample_requests(
 class _SimVehicle:
     """A simulated vehicle: its schedule, the plan that schedule is timed from, its position."""
 
-    __slots__ = ("plan", "schedule", "times", "free_s", "pos", "stamp", "path", "history")
+    __slots__ = (
+        "plan",
+        "schedule",
+        "arrays",
+        "arrival",
+        "begin",
+        "departure",
+        "free_s",
+        "pos",
+        "stamp",
+        "path",
+        "history",
+    )
 
     def __init__(
         self, plan: VehiclePlan, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing
     ) -> None:
-        self.plan = plan  # the position `times` are computed from
-        self.schedule = schedule
-        self.times: list[StopTime] = stop_times(plan, schedule, rq, tm)
         self.free_s = plan.time_s  # when the schedule last became empty
-        self.pos = plan  # planning position at step `stamp`
         self.stamp = -math.inf
-        self.path: tuple[np.ndarray, np.ndarray] | None = None  # nodes, times to the next stop
         self.history: list[Stop] = []  # served stops (kept for hypothetical vehicles' tours)
+        self._follow(plan, schedule, rq, tm)
+
+    def _follow(
+        self, plan: VehiclePlan, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing
+    ) -> None:
+        self.plan = plan  # the position the stop times are computed from
+        self.pos = plan  # planning position at step `stamp`
+        self.schedule = schedule
+        self.arrays: ScheduleArrays | None = ScheduleArrays.of(plan, schedule, rq)
+        arrival, begin, departure = self.arrays.times(plan, tm).tolist()
+        self.arrival: list[float] = arrival
+        self.begin: list[float] = begin
+        self.departure: list[float] = departure
+        self.path: tuple[np.ndarray, np.ndarray] | None = None  # nodes, times to the next stop
 
     @property
     def end_s(self) -> float:
-        return self.times[-1].departure_s if self.times else self.pos.time_s
+        return self.departure[-1] if self.departure else self.pos.time_s
+
+    def schedule_arrays(self, rq: Mapping[RequestId, Request]) -> ScheduleArrays:
+        """The kernel's view of the schedule (valid for `pos`: same on-board requests)."""
+        if self.arrays is None:
+            self.arrays = ScheduleArrays.of(self.plan, self.schedule, rq)
+        return self.arrays
 
     def advance(self, t: float, world: SampleWorld, rq: Mapping[RequestId, Request]) -> None:
         """Drop the stops begun by `t` and set the planning position at `t` (module docstring)."""
@@ -150,10 +177,10 @@ class _SimVehicle:
             return
         self.stamp = t
         self._drop_begun(t, rq)
-        plan, sched, times = self.plan, self.schedule, self.times
+        plan, sched = self.plan, self.schedule
         if not sched or plan.time_s >= t:
             self.pos = plan if plan.time_s >= t else replace(plan, time_s=t)
-        elif times[0].arrival_s <= t:  # waiting at the next stop for its request time
+        elif self.arrival[0] <= t:  # waiting at the next stop for its request time
             self.pos = replace(plan, node=sched[0].node, time_s=t)
         else:
             if self.path is None:
@@ -165,9 +192,9 @@ class _SimVehicle:
             self.pos = replace(plan, node=NodeId(int(nodes[i])), time_s=float(arrive[i]))
 
     def _drop_begun(self, t: float, rq: Mapping[RequestId, Request]) -> None:
-        sched, times = self.schedule, self.times
+        sched, begin, departure = self.schedule, self.begin, self.departure
         m, i = len(sched), 0
-        while i < m and times[i].begin_s <= t:
+        while i < m and begin[i] <= t:
             g = i + 1
             while g < m and sched[g].node == sched[i].node:
                 g += 1
@@ -177,10 +204,10 @@ class _SimVehicle:
         plan = self.plan
         onboard = set(plan.onboard)
         deadlines = dict(plan.ride_deadline_s)
-        for stop, st in zip(sched[:i], times[:i], strict=True):
+        for stop, dep_s in zip(sched[:i], departure[:i], strict=True):
             if stop.kind is StopKind.PICKUP:
                 onboard.add(stop.request_id)
-                deadlines[stop.request_id] = st.departure_s + rq[stop.request_id].max_ride_time_s
+                deadlines[stop.request_id] = dep_s + rq[stop.request_id].max_ride_time_s
             else:
                 onboard.discard(stop.request_id)
                 deadlines.pop(stop.request_id, None)
@@ -188,21 +215,19 @@ class _SimVehicle:
         self.plan = VehiclePlan(
             plan.id,
             sched[i - 1].node,
-            times[i - 1].departure_s,
+            departure[i - 1],
             plan.capacity_seats,
             tuple(sorted(onboard)),
             deadlines,
         )
-        self.schedule, self.times, self.path = sched[i:], times[i:], None
+        self.schedule, self.path, self.arrays = sched[i:], None, None
+        self.arrival, self.begin, self.departure = self.arrival[i:], begin[i:], departure[i:]
         if not self.schedule:
             self.free_s = self.plan.time_s
 
     def assign(self, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing) -> None:
         """Follow `schedule` from the current position (an insertion planned from it)."""
-        self.plan = self.pos
-        self.schedule = schedule
-        self.times = stop_times(self.pos, schedule, rq, tm)
-        self.path = None
+        self._follow(self.pos, schedule, rq, tm)
 
 
 def _path(predecessor: np.ndarray, a: int, b: int) -> np.ndarray:
@@ -295,7 +320,9 @@ def _best_vehicle(
         pos_node[idx], pos_time[idx] = v.pos.node, v.pos.time_s
         if v.pos.time_s + world.timing.tt(v.pos.node, r.origin) > latest:
             continue
-        ins = best_insertion(v.pos, v.schedule, r, rq, world.timing)
+        ins = best_insertion(
+            v.pos, v.schedule, r, rq, world.timing, arrays=v.schedule_arrays(rq)
+        )
         if ins is None:
             continue
         inc = ins.end_s - v.end_s
@@ -324,7 +351,7 @@ def _idle_gain(real: list[_SimVehicle], world: SampleWorld) -> np.ndarray:
     gain = np.zeros((world.bins, len(world.centroids)), dtype=np.int64)
     for v in real:
         if v.schedule:
-            end_s, node = v.times[-1].departure_s, v.schedule[-1].node
+            end_s, node = v.departure[-1], v.schedule[-1].node
         else:
             end_s, node = v.free_s, v.plan.node
         b = max(0, math.floor((end_s - world.now_s) / world.bin_s))

@@ -10,20 +10,22 @@ together (one boarding). Feasibility (paper §4.1):
   3. never more than `capacity_seats` on board.
 Objective (eq. 5, minimised): schedule duration (last departure − start time) − π · |requests|.
 
-All timing goes through the same float operations in `stop_times` and `best_insertion`, so the
-world (which drives `stop_times`) and the planner agree to the last bit.
+All timing goes through the one compiled implementation in `services.schedule_kernel` (on a
+schedule's `ScheduleArrays`), for `stop_times` and `best_insertion` alike, so the world (which
+drives `stop_times`) and the planner agree to the last bit.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from services.domain import Request, Schedule, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId
-
-TIME_EPS_S = 1e-3
-"""Tolerance on deadlines: float32 travel times do not add up exactly along a path."""
+from services.schedule_arrays import ScheduleArrays
+from services.schedule_kernel import TIME_EPS_S
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,6 +35,11 @@ class Timing:
     tt_flat: memoryview | list[float]
     node_count: int
     boarding_s: float
+    tt_array: np.ndarray = field(init=False, repr=False, compare=False)
+    """`tt_flat` as a numpy array (shared, not copied, for the memoryview): the kernels' input."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tt_array", np.asarray(self.tt_flat))
 
     def tt(self, a: int, b: int) -> float:
         return self.tt_flat[a * self.node_count + b]
@@ -65,31 +72,6 @@ def objective_s(*, duration_s: float, served: int, reward_s: float) -> float:
     return duration_s - reward_s * served
 
 
-def _step(
-    node: int,
-    t: float,
-    arrival: float,
-    begin: float,
-    at_stop: bool,
-    stop_node: int,
-    rq_time: float | None,
-    timing: Timing,
-) -> tuple[float, float, float]:
-    """Serve one stop after leaving `node` at `t`: (arrival, begin, departure) at the stop.
-
-    `rq_time` is the request time for a pick-up (service waits for it), None for a drop-off.
-    With `at_stop` (the vehicle is at a stop, not at its start position) and the same node, the
-    stop is served together with the previous one: same arrival, no extra boarding.
-    """
-    if at_stop and stop_node == node:
-        if rq_time is not None and begin < rq_time:
-            return arrival, rq_time, rq_time + timing.boarding_s
-        return arrival, begin, t
-    arrival = t + timing.tt_flat[node * timing.node_count + stop_node]
-    begin = arrival if rq_time is None or arrival >= rq_time else rq_time
-    return arrival, begin, begin + timing.boarding_s
-
-
 def stop_times(
     vehicle: VehiclePlan,
     schedule: Schedule,
@@ -97,17 +79,11 @@ def stop_times(
     timing: Timing,
 ) -> list[StopTime]:
     """Arrival, service begin and departure at every stop (no feasibility check)."""
-    out: list[StopTime] = []
-    node = int(vehicle.node)
-    t = arrival = begin = vehicle.time_s
-    at_stop = False
-    for stop in schedule:
-        rq_time = requests[stop.request_id].time_s if stop.kind is StopKind.PICKUP else None
-        arrival, begin, t = _step(node, t, arrival, begin, at_stop, stop.node, rq_time, timing)
-        node = stop.node
-        at_stop = True
-        out.append(StopTime(arrival, begin, t))
-    return out
+    if not schedule:
+        return []
+    arrays = ScheduleArrays.of_stops(schedule, requests)
+    out = arrays.times(vehicle, timing)
+    return [StopTime(*st) for st in zip(*out.tolist(), strict=True)]
 
 
 def check(
@@ -164,133 +140,34 @@ def end_time_s(
     return stop_times(vehicle, schedule, requests, timing)[-1].departure_s
 
 
-class _Walk:
-    """Mutable state of a vehicle walking a schedule, for the insertion search."""
-
-    __slots__ = ("node", "t", "arrival", "begin", "at_stop", "load", "dep")
-
-    def __init__(self, node: int, t: float, load: int) -> None:
-        self.node = node
-        self.t = t
-        self.arrival = t
-        self.begin = t
-        self.at_stop = False
-        self.load = load
-        self.dep: dict[RequestId, float] = {}
-
-    def copy(self) -> _Walk:
-        w = _Walk.__new__(_Walk)
-        w.node, w.t, w.arrival, w.begin = self.node, self.t, self.arrival, self.begin
-        w.at_stop, w.load, w.dep = self.at_stop, self.load, dict(self.dep)
-        return w
-
-    def serve(
-        self,
-        stop: Stop,
-        request: Request,
-        vehicle: VehiclePlan,
-        cap: int,
-        timing: Timing,
-    ) -> bool:
-        """Serve `stop`; False if that breaks a time window or the capacity."""
-        rid = stop.request_id
-        is_pickup = stop.kind is StopKind.PICKUP
-        self.arrival, self.begin, self.t = _step(
-            self.node,
-            self.t,
-            self.arrival,
-            self.begin,
-            self.at_stop,
-            stop.node,
-            request.time_s if is_pickup else None,
-            timing,
-        )
-        self.node = stop.node
-        self.at_stop = True
-        if is_pickup:
-            if self.begin > request.latest_pickup_s + TIME_EPS_S:
-                return False
-            self.load += 1
-            self.dep[rid] = self.t
-            return self.load <= cap
-        pick = self.dep.get(rid)
-        deadline = vehicle.ride_deadline_s[rid] if pick is None else pick + request.max_ride_time_s
-        self.load -= 1
-        return self.arrival <= deadline + TIME_EPS_S
-
-
 def best_insertion(
     vehicle: VehiclePlan,
     schedule: Schedule,
     request: Request,
     requests: Mapping[RequestId, Request],
     timing: Timing,
+    *,
+    arrays: ScheduleArrays | None = None,
 ) -> Insertion | None:
     """The feasible insertion of `request` into the feasible `schedule` that ends earliest.
 
     Every (pick-up position i, drop-off position j >= i) pair is tried; ties go to the earliest
     positions. `requests` must hold every request of the schedule (the new one need not be in it).
+    `arrays`: the schedule's `ScheduleArrays` for this vehicle, if the caller keeps them.
     """
-    cap = vehicle.capacity_seats
-    m = len(schedule)
-    orig = stop_times(vehicle, schedule, requests, timing)
-    pickup, dropoff = pickup_stop(request), dropoff_stop(request)
-    stop_requests = [requests[s.request_id] for s in schedule]
-    best_end = float("inf")
-    best: tuple[int, int] | None = None
-    prefix = _Walk(int(vehicle.node), vehicle.time_s, len(vehicle.onboard))
-    for i in range(m + 1):
-        if i > 0:  # advance the prefix over original stop i-1 (feasible by assumption)
-            prefix.serve(schedule[i - 1], stop_requests[i - 1], vehicle, cap, timing)
-        if prefix.load >= cap:
-            continue
-        walk = prefix.copy()
-        if not walk.serve(pickup, request, vehicle, cap, timing):
-            if walk.begin > request.latest_pickup_s + TIME_EPS_S:
-                break  # later positions reach the origin no earlier (triangle inequality)
-            continue
-        for j in range(i, m + 1):
-            trial = walk.copy()
-            if not trial.serve(dropoff, request, vehicle, cap, timing):
-                break  # a later drop-off arrives no earlier
-            if trial.t < best_end:
-                end = _finish(trial, schedule, j, stop_requests, orig, vehicle, cap, timing)
-                if end is not None and end < best_end:
-                    best_end, best = end, (i, j)
-            if j == m or not walk.serve(schedule[j], stop_requests[j], vehicle, cap, timing):
-                break
-    if best is None:
+    if arrays is None:
+        arrays = ScheduleArrays.of(vehicle, schedule, requests)
+    found = arrays.best_insertion(vehicle, request, timing)
+    if found is None:
         return None
-    i, j = best
-    new = schedule[:i] + (pickup,) + schedule[i:j] + (dropoff,) + schedule[j:]
-    return Insertion(new, best_end)
-
-
-def _finish(
-    walk: _Walk,
-    schedule: Schedule,
-    j: int,
-    stop_requests: list[Request],
-    orig: list[StopTime],
-    vehicle: VehiclePlan,
-    cap: int,
-    timing: Timing,
-) -> float | None:
-    """Serve the original stops j.. after the new drop-off: end time, or None if infeasible.
-
-    Stops early once the vehicle is back on its original timing: from there on the original,
-    feasible schedule is unchanged (pick-ups served later only loosen ride-time deadlines).
-    """
-    for k in range(j, len(schedule)):
-        if not walk.serve(schedule[k], stop_requests[k], vehicle, cap, timing):
-            return None
-        if walk.t == orig[k].departure_s and walk.begin == orig[k].begin_s:
-            return orig[-1].departure_s
-    return walk.t
+    i, j, end_s = found
+    new = schedule[:i] + (pickup_stop(request),) + schedule[i:j] + (dropoff_stop(request),)
+    return Insertion(new + schedule[j:], end_s)
 
 
 __all__ = [
     "Insertion",
+    "ScheduleArrays",
     "NodeId",
     "StopTime",
     "TIME_EPS_S",

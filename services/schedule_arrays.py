@@ -1,0 +1,119 @@
+"""A schedule as a struct of arrays, the input of the compiled kernels (`services.schedule_kernel`).
+
+Built once per (vehicle, schedule) and reused by every insertion tried into that schedule (the
+forward simulation keeps one per simulated vehicle, the bundle enumeration one per kept schedule).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from services.domain import Request, Schedule, StopKind, VehiclePlan
+from services.ids import RequestId
+from services.schedule_kernel import (
+    ONBOARD,
+    PICKUP,
+    best_insertion_kernel,
+    stop_times_kernel,
+)
+
+if TYPE_CHECKING:
+    from services.schedules import Timing
+
+
+@dataclass(frozen=True, slots=True)
+class ScheduleArrays:
+    """`nodes` int64 (m,), `pick_of` int64 (m,), `floats` float64 (m, 4): see the kernel module."""
+
+    nodes: np.ndarray
+    pick_of: np.ndarray
+    floats: np.ndarray
+
+    @staticmethod
+    def of(
+        vehicle: VehiclePlan, schedule: Schedule, requests: Mapping[RequestId, Request]
+    ) -> ScheduleArrays:
+        """The arrays of `schedule` driven by `vehicle` (its on-board requests' ride deadlines)."""
+        nodes: list[int] = []
+        pick_of: list[int] = []
+        rows: list[tuple[float, float, float, float]] = []
+        picked_at: dict[RequestId, int] = {}
+        for k, stop in enumerate(schedule):
+            rid = stop.request_id
+            nodes.append(stop.node)
+            if stop.kind is StopKind.PICKUP:
+                r = requests[rid]
+                picked_at[rid] = k
+                pick_of.append(PICKUP)
+                rows.append((r.time_s, r.latest_pickup_s, 0.0, 0.0))
+                continue
+            p = picked_at.get(rid)
+            if p is None:
+                pick_of.append(ONBOARD)
+                rows.append((0.0, 0.0, 0.0, vehicle.ride_deadline_s[rid]))
+            else:
+                pick_of.append(p)
+                rows.append((0.0, 0.0, requests[rid].max_ride_time_s, 0.0))
+        return ScheduleArrays(
+            np.array(nodes, dtype=np.int64),
+            np.array(pick_of, dtype=np.int64),
+            np.array(rows, dtype=np.float64).reshape(len(rows), 4),
+        )
+
+    @staticmethod
+    def of_stops(schedule: Schedule, requests: Mapping[RequestId, Request]) -> ScheduleArrays:
+        """Enough for timing only: nodes and pick-up request times (no deadlines)."""
+        nodes = [stop.node for stop in schedule]
+        pick_of = [PICKUP if s.kind is StopKind.PICKUP else ONBOARD for s in schedule]
+        rows = [
+            (requests[s.request_id].time_s if s.kind is StopKind.PICKUP else 0.0, 0.0, 0.0, 0.0)
+            for s in schedule
+        ]
+        return ScheduleArrays(
+            np.array(nodes, dtype=np.int64),
+            np.array(pick_of, dtype=np.int64),
+            np.array(rows, dtype=np.float64).reshape(len(rows), 4),
+        )
+
+    def __len__(self) -> int:
+        return int(self.nodes.shape[0])
+
+    def times(self, vehicle: VehiclePlan, timing: Timing) -> np.ndarray:
+        """float64 (3, m): arrival, service begin and departure at every stop."""
+        return stop_times_kernel(
+            int(vehicle.node),
+            float(vehicle.time_s),
+            self.nodes,
+            self.pick_of,
+            self.floats,
+            timing.tt_array,
+            timing.node_count,
+            float(timing.boarding_s),
+        )
+
+    def best_insertion(
+        self, vehicle: VehiclePlan, request: Request, timing: Timing
+    ) -> tuple[int, int, float] | None:
+        """(pick-up position, drop-off position, end time) of the best insertion, or None."""
+        i, j, end_s = best_insertion_kernel(
+            int(vehicle.node),
+            float(vehicle.time_s),
+            len(vehicle.onboard),
+            vehicle.capacity_seats,
+            self.nodes,
+            self.pick_of,
+            self.floats,
+            int(request.origin),
+            int(request.destination),
+            request.time_s,
+            request.latest_pickup_s,
+            request.max_ride_time_s,
+            timing.tt_array,
+            timing.node_count,
+            float(timing.boarding_s),
+        )
+        return None if i < 0 else (i, j, end_s)
