@@ -320,9 +320,7 @@ def _best_vehicle(
         pos_node[idx], pos_time[idx] = v.pos.node, v.pos.time_s
         if v.pos.time_s + world.timing.tt(v.pos.node, r.origin) > latest:
             continue
-        ins = best_insertion(
-            v.pos, v.schedule, r, rq, world.timing, arrays=v.schedule_arrays(rq)
-        )
+        ins = best_insertion(v.pos, v.schedule, r, rq, world.timing, arrays=v.schedule_arrays(rq))
         if ins is None:
             continue
         inc = ins.end_s - v.end_s
