@@ -37,8 +37,9 @@ import numpy as np
 
 from repositioner.sub_tours import SubTour, sub_tours
 from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
+from services.fleet_arrays import FleetArrays
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import TIME_EPS_S, ScheduleArrays, Timing, best_insertion
+from services.schedules import TIME_EPS_S, ScheduleArrays, Timing, best_insertion, inserted
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,6 +139,7 @@ class _SimVehicle:
         "stamp",
         "path",
         "history",
+        "dirty",
     )
 
     def __init__(
@@ -155,6 +157,7 @@ class _SimVehicle:
         self.pos = plan  # planning position at step `stamp`
         self.schedule = schedule
         self.arrays: ScheduleArrays | None = ScheduleArrays.of(plan, schedule, rq)
+        self.dirty = True  # the schedule changed since the fleet arrays got this vehicle's row
         arrival, begin, departure = self.arrays.times(plan, tm).tolist()
         self.arrival: list[float] = arrival
         self.begin: list[float] = begin
@@ -220,7 +223,7 @@ class _SimVehicle:
             tuple(sorted(onboard)),
             deadlines,
         )
-        self.schedule, self.path, self.arrays = sched[i:], None, None
+        self.schedule, self.path, self.arrays, self.dirty = sched[i:], None, None, True
         self.arrival, self.begin, self.departure = self.arrival[i:], begin[i:], departure[i:]
         if not self.schedule:
             self.free_s = self.plan.time_s
@@ -254,25 +257,23 @@ def simulate_sample(world: SampleWorld, rng: np.random.Generator) -> SampleOutco
     tm = world.timing
     fleet = [_SimVehicle(v, v.schedule, rq, tm) for v in world.vehicles]
     real = len(fleet)
-    size = real + len(sampled)
-    pos_node = np.zeros(size, dtype=np.int64)
-    pos_time = np.zeros(size, dtype=np.float64)
+    rows = FleetArrays(real + len(sampled))
     for i, v in enumerate(fleet):
-        pos_node[i], pos_time[i] = v.pos.node, v.pos.time_s
+        rows.set_position(i, v.pos, v.end_s)
     pooled = 0
     step_index = np.floor((np.array([r.time_s for r in sampled]) - world.now_s) / world.step_s)
     for r, k in zip(sampled, step_index, strict=True):
         t = world.now_s + float(k) * world.step_s
-        best = _best_vehicle(r, t, fleet, pos_node, pos_time, world, rq)
+        best = _best_vehicle(r, t, fleet, rows, world, rq)
         if best is not None:
-            idx, schedule = best
-            fleet[idx].assign(schedule, rq, tm)
+            idx, i, j = best
+            fleet[idx].assign(inserted(fleet[idx].schedule, r, i, j), rq, tm)
             pooled += idx < real
             continue
         u = len(fleet) - real
         v = _hypothetical(VehicleId(-1 - u), r, world, rq)
         v.stamp = t
-        pos_node[len(fleet)], pos_time[len(fleet)] = v.pos.node, v.pos.time_s
+        rows.set_position(len(fleet), v.pos, v.end_s)
         fleet.append(v)
     tours: list[SubTour] = []
     for u, v in enumerate(fleet[real:]):
@@ -304,29 +305,24 @@ def _best_vehicle(
     r: Request,
     t: float,
     fleet: list[_SimVehicle],
-    pos_node: np.ndarray,
-    pos_time: np.ndarray,
+    rows: FleetArrays,
     world: SampleWorld,
     rq: Mapping[RequestId, Request],
-) -> tuple[int, Schedule] | None:
-    """Index and new schedule of the vehicle `r` lengthens least (ties: lowest index)."""
+) -> tuple[int, int, int] | None:
+    """(index, pick-up, drop-off position) of the vehicle `r` lengthens least (ties: lowest
+    index)."""
     m = len(fleet)
     latest = r.latest_pickup_s + TIME_EPS_S
-    reach = pos_time[:m] + world.time_s[pos_node[:m], r.origin].astype(np.float64)
-    best_inc, best = math.inf, None
-    for idx in np.flatnonzero(reach <= latest):
-        v = fleet[int(idx)]
+    reach = rows.pos_time[:m] + world.time_s[rows.pos_node[:m], r.origin].astype(np.float64)
+    candidates = np.flatnonzero(reach <= latest)
+    for idx in candidates.tolist():
+        v = fleet[idx]
         v.advance(t, world, rq)
-        pos_node[idx], pos_time[idx] = v.pos.node, v.pos.time_s
-        if v.pos.time_s + world.timing.tt(v.pos.node, r.origin) > latest:
-            continue
-        ins = best_insertion(v.pos, v.schedule, r, rq, world.timing, arrays=v.schedule_arrays(rq))
-        if ins is None:
-            continue
-        inc = ins.end_s - v.end_s
-        if inc < best_inc:
-            best_inc, best = inc, (int(idx), ins.schedule)
-    return best
+        rows.set_position(idx, v.pos, v.end_s)
+        if v.dirty:
+            rows.set_schedule(idx, v.schedule_arrays(rq))
+            v.dirty = False
+    return rows.best_vehicle(candidates, r, world.timing)
 
 
 def _hypothetical(

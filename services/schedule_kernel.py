@@ -213,3 +213,65 @@ def _finish(walk, load, cap, j, orig, dep, nodes, pick_of, floats, tt, n, boardi
         if t == orig[2, k] and begin == orig[1, k]:
             return orig[2, m - 1]
     return t
+
+
+@njit(cache=True)
+def best_vehicle_kernel(
+    candidates,
+    pos_node,
+    pos_time,
+    load,
+    cap,
+    end_s,
+    lens,
+    nodes,
+    pick_of,
+    floats,
+    origin,
+    destination,
+    rq_time,
+    latest_pickup_s,
+    max_ride_time_s,
+    tt,
+    n,
+    boarding_s,
+):
+    """(vehicle, i, j) of the best insertion over `candidates` (in their order), or (-1, -1, -1).
+
+    A fleet is stored row by row: vehicle v plans from `pos_node[v]` at `pos_time[v]` with
+    `load[v]` on board and its schedule in row v of `nodes`, `pick_of`, `floats` (the first
+    `lens[v]` entries); it is free at `end_s[v]`. The best insertion lengthens its vehicle's
+    schedule least (new end − `end_s`); ties go to the earlier candidate. Vehicles that cannot
+    reach the origin by the latest pick-up are skipped.
+    """
+    latest = latest_pickup_s + TIME_EPS_S
+    best_inc = np.inf
+    best_v = best_i = best_j = -1
+    for c in range(candidates.shape[0]):
+        v = candidates[c]
+        if pos_time[v] + tt[pos_node[v] * n + origin] > latest:
+            continue
+        m = lens[v]
+        i, j, end = best_insertion_kernel(
+            pos_node[v],
+            pos_time[v],
+            load[v],
+            cap[v],
+            nodes[v, :m],
+            pick_of[v, :m],
+            floats[v, :m],
+            origin,
+            destination,
+            rq_time,
+            latest_pickup_s,
+            max_ride_time_s,
+            tt,
+            n,
+            boarding_s,
+        )
+        if i < 0:
+            continue
+        inc = end - end_s[v]
+        if inc < best_inc:
+            best_inc, best_v, best_i, best_j = inc, v, i, j
+    return best_v, best_i, best_j

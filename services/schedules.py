@@ -161,8 +161,13 @@ def best_insertion(
     if found is None:
         return None
     i, j, end_s = found
+    return Insertion(inserted(schedule, request, i, j), end_s)
+
+
+def inserted(schedule: Schedule, request: Request, i: int, j: int) -> Schedule:
+    """`schedule` with the pick-up of `request` before stop i and its drop-off before stop j."""
     new = schedule[:i] + (pickup_stop(request),) + schedule[i:j] + (dropoff_stop(request),)
-    return Insertion(new + schedule[j:], end_s)
+    return new + schedule[j:]
 
 
 __all__ = [
@@ -176,6 +181,7 @@ __all__ = [
     "check",
     "dropoff_stop",
     "end_time_s",
+    "inserted",
     "objective_s",
     "pickup_stop",
     "stop_times",
