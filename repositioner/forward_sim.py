@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -182,9 +182,9 @@ class _SimVehicle:
         self._drop_begun(t, rq)
         plan, sched = self.plan, self.schedule
         if not sched or plan.time_s >= t:
-            self.pos = plan if plan.time_s >= t else replace(plan, time_s=t)
+            self.pos = plan if plan.time_s >= t else _moved(plan, plan.node, t)
         elif self.arrival[0] <= t:  # waiting at the next stop for its request time
-            self.pos = replace(plan, node=sched[0].node, time_s=t)
+            self.pos = _moved(plan, sched[0].node, t)
         else:
             if self.path is None:
                 nodes = _path(world.predecessor, int(plan.node), int(sched[0].node))
@@ -192,7 +192,7 @@ class _SimVehicle:
                 self.path = (nodes, arrive)
             nodes, arrive = self.path
             i = int(np.argmax(arrive >= t))
-            self.pos = replace(plan, node=NodeId(int(nodes[i])), time_s=float(arrive[i]))
+            self.pos = _moved(plan, NodeId(int(nodes[i])), float(arrive[i]))
 
     def _drop_begun(self, t: float, rq: Mapping[RequestId, Request]) -> None:
         sched, begin, departure = self.schedule, self.begin, self.departure
@@ -233,6 +233,19 @@ class _SimVehicle:
         self._follow(self.pos, schedule, rq, tm)
 
 
+def _moved(plan: VehiclePlan, node: NodeId, time_s: float) -> VehiclePlan:
+    """`replace(plan, node=node, time_s=time_s)`, without `replace`'s cost (a hot path)."""
+    return VehiclePlan(
+        plan.id,
+        node,
+        time_s,
+        plan.capacity_seats,
+        plan.onboard,
+        plan.ride_deadline_s,
+        plan.schedule,
+    )
+
+
 def _path(predecessor: np.ndarray, a: int, b: int) -> np.ndarray:
     """Nodes of the fastest path a -> b, both included."""
     row = predecessor[a]
@@ -260,20 +273,23 @@ def simulate_sample(world: SampleWorld, rng: np.random.Generator) -> SampleOutco
     rows = FleetArrays(real + len(sampled))
     for i, v in enumerate(fleet):
         rows.set_position(i, v.pos, v.end_s)
+    stamp = np.full(real + len(sampled), -math.inf)  # each row's `_SimVehicle.stamp`
     pooled = 0
     step_index = np.floor((np.array([r.time_s for r in sampled]) - world.now_s) / world.step_s)
     for r, k in zip(sampled, step_index, strict=True):
         t = world.now_s + float(k) * world.step_s
-        best = _best_vehicle(r, t, fleet, rows, world, rq)
+        best = _best_vehicle(r, t, fleet, rows, stamp, world, rq)
         if best is not None:
             idx, i, j = best
-            fleet[idx].assign(inserted(fleet[idx].schedule, r, i, j), rq, tm)
+            v = fleet[idx]
+            v.assign(inserted(v.schedule, r, i, j), rq, tm)
+            _update_row(rows, idx, v, rq)
             pooled += idx < real
             continue
         u = len(fleet) - real
         v = _hypothetical(VehicleId(-1 - u), r, world, rq)
-        v.stamp = t
-        rows.set_position(len(fleet), v.pos, v.end_s)
+        v.stamp = stamp[len(fleet)] = t
+        _update_row(rows, len(fleet), v, rq)
         fleet.append(v)
     tours: list[SubTour] = []
     for u, v in enumerate(fleet[real:]):
@@ -306,23 +322,34 @@ def _best_vehicle(
     t: float,
     fleet: list[_SimVehicle],
     rows: FleetArrays,
+    stamp: np.ndarray,
     world: SampleWorld,
     rq: Mapping[RequestId, Request],
 ) -> tuple[int, int, int] | None:
     """(index, pick-up, drop-off position) of the vehicle `r` lengthens least (ties: lowest
-    index)."""
+    index).
+
+    Rows are kept current: a vehicle's row changes when it advances to a new step (here) and
+    when it gets a new schedule (the caller), nowhere else."""
     m = len(fleet)
     latest = r.latest_pickup_s + TIME_EPS_S
     reach = rows.pos_time[:m] + world.time_s[rows.pos_node[:m], r.origin].astype(np.float64)
     candidates = np.flatnonzero(reach <= latest)
-    for idx in candidates.tolist():
+    for idx in candidates[stamp[candidates] != t].tolist():
         v = fleet[idx]
         v.advance(t, world, rq)
-        rows.set_position(idx, v.pos, v.end_s)
-        if v.dirty:
-            rows.set_schedule(idx, v.schedule_arrays(rq))
-            v.dirty = False
+        stamp[idx] = t
+        _update_row(rows, idx, v, rq)
     return rows.best_vehicle(candidates, r, world.timing)
+
+
+def _update_row(
+    rows: FleetArrays, idx: int, v: _SimVehicle, rq: Mapping[RequestId, Request]
+) -> None:
+    rows.set_position(idx, v.pos, v.end_s)
+    if v.dirty:
+        rows.set_schedule(idx, v.schedule_arrays(rq))
+        v.dirty = False
 
 
 def _hypothetical(
