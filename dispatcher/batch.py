@@ -9,13 +9,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from itertools import combinations
 
-from dispatcher.bundles import (
-    Shareability,
-    VehicleBundles,
-    candidate_requests,
-    unpicked_ids,
-    vehicle_bundles,
-)
+from dispatcher.bundles import Shareability, VehicleBundles, unpicked_ids, vehicle_bundles
+from dispatcher.candidates import candidate_lists
 from dispatcher.ilp import current_choice, solve_assignment
 from dispatcher.insertion import assign_by_insertion
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult, BatchStats
@@ -70,13 +65,11 @@ def _assign_v2rb(
             known += combinations(ids, 2)
     share = Shareability(timing, capacity_seats=params.capacity_seats, known=known)
     per_vehicle: list[VehicleBundles] = []
-    for v in vehicles:
-        always = [requests[rid] for rid in unpicked[v.id]] if reassign else []
-        cands = (
-            candidate_requests(v, pool, timing, limit=config.max_candidate_requests, always=always)
-            if pool
-            else ()
-        )
+    always = [[requests[rid] for rid in unpicked[v.id]] if reassign else [] for v in vehicles]
+    candidates = candidate_lists(
+        vehicles, pool, timing, limit=config.max_candidate_requests, always=always
+    )
+    for v, cands in zip(vehicles, candidates, strict=True):
         per_vehicle.append(
             vehicle_bundles(
                 v,

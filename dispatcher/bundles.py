@@ -19,10 +19,12 @@ from bisect import bisect_right
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
+from dispatcher.candidates import candidate_lists
 from services.domain import Request, Schedule, ServiceParams, VehiclePlan
 from services.ids import RequestId, VehicleId
 from services.schedules import (
     TIME_EPS_S,
+    ScheduleArrays,
     Timing,
     best_insertion,
     dropoff_stop,
@@ -85,19 +87,11 @@ def candidate_requests(
     always: Iterable[Request] = (),
 ) -> tuple[Request, ...]:
     """The requests of `pool` whose pick-up the vehicle reaches in time, the `limit` nearest
-    (by arrival time, ties by id), plus every request of `always`; sorted by id."""
-    keep = {r.id: r for r in always}
-    reachable: list[tuple[float, RequestId, Request]] = []
-    for r in pool:
-        if r.id in keep:
-            continue
-        t = reach_s(vehicle, r, timing)
-        if t <= r.latest_pickup_s + TIME_EPS_S:
-            reachable.append((t, r.id, r))
-    reachable.sort(key=lambda x: (x[0], x[1]))
-    for _, rid, r in reachable[: max(0, limit - len(keep))]:
-        keep[rid] = r
-    return tuple(keep[rid] for rid in sorted(keep))
+    (by arrival time, ties by id), plus every request of `always`; sorted by id.
+
+    One vehicle's row of `dispatcher.candidates.candidate_lists` (which a batch calls once)."""
+    (got,) = candidate_lists([vehicle], list(pool), timing, limit=limit, always=[list(always)])
+    return got
 
 
 def shareable(a: Request, b: Request, timing: Timing, *, capacity_seats: int) -> bool:
@@ -246,6 +240,7 @@ def _grow(
     """Bundles by grade: levels[n] maps an n-key to its kept (end, schedule)s, best first."""
     cur_key, cur_end, cur_sched = current
     by_id = {r.id: r for r in candidates}
+    arrays = _ArraysMemo(vehicle, requests)
     cand_ids = [r.id for r in candidates]
     levels: list[dict[Key, list[tuple[float, Schedule]]]] = [{(): [base]}]
     if cur_key == ():
@@ -265,7 +260,7 @@ def _grow(
                 key = parent + (rid,)
                 if not _subsets_exist(key, prev, by_id, shareability):
                     continue
-                kept = _insert_all(vehicle, key, prev, by_id, requests, timing, max_schedules)
+                kept = _insert_all(vehicle, key, prev, by_id, arrays, timing, max_schedules)
                 if key == cur_key:
                     kept = _with_current(kept, cur_end, cur_sched, max_schedules)
                 if kept:
@@ -306,7 +301,7 @@ def _insert_all(
     key: Key,
     prev: Mapping[Key, list[tuple[float, Schedule]]],
     by_id: Mapping[RequestId, Request],
-    requests: Mapping[RequestId, Request],
+    arrays: _ArraysMemo,
     timing: Timing,
     max_schedules: int,
 ) -> list[tuple[float, Schedule]]:
@@ -314,11 +309,31 @@ def _insert_all(
     found: dict[Schedule, tuple[float, int]] = {}
     for i, rid in enumerate(key):
         for _, sched in prev.get(key[:i] + key[i + 1 :], ()):
-            ins = best_insertion(vehicle, sched, by_id[rid], requests, timing)
+            ins = best_insertion(
+                vehicle, sched, by_id[rid], arrays.requests, timing, arrays=arrays(sched)
+            )
             if ins is not None and ins.schedule not in found:
                 found[ins.schedule] = (ins.end_s, len(found))
     ranked = sorted(found.items(), key=lambda kv: kv[1])
     return [(end, sched) for sched, (end, _) in ranked[:max_schedules]]
+
+
+class _ArraysMemo:
+    """The `ScheduleArrays` of each kept schedule, built once (a schedule takes several requests).
+
+    Keyed by object identity: the kept schedules live as long as the enumeration."""
+
+    def __init__(self, vehicle: VehiclePlan, requests: Mapping[RequestId, Request]) -> None:
+        self.vehicle = vehicle
+        self.requests = requests
+        self._memo: dict[int, tuple[Schedule, ScheduleArrays]] = {}
+
+    def __call__(self, schedule: Schedule) -> ScheduleArrays:
+        got = self._memo.get(id(schedule))
+        if got is None or got[0] is not schedule:
+            got = (schedule, ScheduleArrays.of(self.vehicle, schedule, self.requests))
+            self._memo[id(schedule)] = got
+        return got[1]
 
 
 def _with_current(

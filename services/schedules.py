@@ -137,7 +137,7 @@ def end_time_s(
     """When the vehicle is free after the schedule (its planning time if the schedule is empty)."""
     if not schedule:
         return vehicle.time_s
-    return stop_times(vehicle, schedule, requests, timing)[-1].departure_s
+    return float(ScheduleArrays.of_stops(schedule, requests).times(vehicle, timing)[2, -1])
 
 
 def best_insertion(
