@@ -181,6 +181,12 @@ def vehicle_bundles(
     current_sched = vehicle.schedule
     current_end = end_time_s(vehicle, current_sched, requests, timing)
     unpicked = unpicked_ids(vehicle)
+    if not candidates and not (reassign_unpicked and unpicked):
+        # nothing to add: the current bundle alone, as the enumeration below would give
+        mandatory = tuple(sorted(set(vehicle.onboard) | set(unpicked)))
+        kept = [(current_end, current_sched)]
+        current = _bundle(vehicle, mandatory, (), kept, params, is_current=True)
+        return VehicleBundles(vehicle.id, (current,), mandatory, False)
     if reassign_unpicked:
         mandatory = tuple(vehicle.onboard)
         cur_key: Key = unpicked

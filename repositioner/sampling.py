@@ -5,7 +5,8 @@ Stages (each a pure function, so a benchmark can time them apart):
   2. `run_samples`: N_S forward simulations (`repositioner.forward_sim`). Sample s draws from
      `np.random.default_rng([seed, s])` with `seed` drawn once from the caller's generator, so the
      result does not depend on how many worker processes run the samples ('fork' workers that
-     inherit the world; serial where 'fork' is not available).
+     inherit the world; serial where 'fork' is not available). `workers="auto"` (the default)
+     takes one worker per sample up to the cores that are free at each step (`auto_workers`).
   3. `solve_sampling_ilp` (`repositioner.sampling_ilp`): the first-stage moves θ_od.
   4. `orders_from_moves`: for each o -> d move, the idle vehicles of zone o nearest (by travel
      time) to d's centroid go, ties by vehicle id; the target is d's centroid. The centroid, not a
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import os
 from collections import defaultdict
 from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor
@@ -47,7 +49,8 @@ class SamplingRepositioner:
     samples: int = 3
     gamma: float = 0.5
     step_s: float = 60.0
-    workers: int = 1
+    workers: int | str = "auto"
+    """Processes for the samples: a count, or "auto" (`auto_workers`, at each step)."""
     ilp_time_limit_s: float = 60.0
     """Safety net only (`IlpResult.hit_time_limit`); the solver is deterministic."""
 
@@ -55,9 +58,9 @@ class SamplingRepositioner:
         for name in ("horizon_s", "step_s", "ilp_time_limit_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-        for name in ("samples", "workers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
+        if self.samples < 1:
+            raise ValueError(f"samples must be at least 1, got {self.samples!r}")
+        parse_workers(self.workers)
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
 
@@ -82,7 +85,10 @@ class SamplingRepositioner:
             snapshot, forecast, context, horizon_s=self.horizon_s, step_s=self.step_s
         )
         seed = int(rng.integers(0, 2**63 - 1))
-        outcomes = run_samples(world, seed=seed, samples=self.samples, workers=self.workers)
+        workers = parse_workers(self.workers)
+        if workers == "auto":
+            workers = auto_workers(self.samples)
+        outcomes = run_samples(world, seed=seed, samples=self.samples, workers=workers)
         idle_now = idle_per_zone(snapshot, world)
         ilp = solve_sampling_ilp(
             IlpInput(
@@ -163,6 +169,30 @@ def zone_map(time_s: np.ndarray, zone_of_node: np.ndarray, centroids: np.ndarray
         cents = np.asarray(centroids, dtype=np.int64)
         out[missing] = np.argmin(time_s[np.ix_(missing, cents)], axis=1)
     return out
+
+
+def parse_workers(value: int | str) -> int | str:
+    """A worker count (>= 1) or "auto"; anything else is a ValueError naming the value."""
+    if value == "auto":
+        return "auto"
+    try:
+        count = int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"workers must be a count >= 1 or 'auto', got {value!r}") from None
+    if count < 1 or str(count) != str(value).strip():
+        raise ValueError(f"workers must be a count >= 1 or 'auto', got {value!r}")
+    return count
+
+
+def auto_workers(samples: int) -> int:
+    """One worker per sample, up to the usable cores not busy now (1-minute load average, this
+    process counted as its own), at least 1. Only the speed depends on it, never the result."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    busy = max(0, round(os.getloadavg()[0]) - 1) if hasattr(os, "getloadavg") else 0
+    return max(1, min(samples, cores - busy))
 
 
 def run_samples(

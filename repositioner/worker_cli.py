@@ -59,7 +59,7 @@ def slice_s(args: argparse.Namespace) -> tuple[float, float]:
 
 def add_repositioning_options(p: argparse.ArgumentParser) -> None:
     """The repositioning options of `ridepool simulate`, with the same names and defaults."""
-    from simulator_client.cli_simulate import FORECASTS, REPOSITIONING
+    from simulator_client.cli_simulate import FORECASTS, REPOSITIONING, workers_arg
 
     r = p.add_argument_group("repositioning")
     r.add_argument("--repositioning", choices=REPOSITIONING, default="none")
@@ -68,7 +68,12 @@ def add_repositioning_options(p: argparse.ArgumentParser) -> None:
     r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
     r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
     r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
-    r.add_argument("--workers", type=int, default=1, help="sampling: processes for the samples")
+    r.add_argument(
+        "--workers",
+        type=workers_arg,
+        default="auto",
+        help="sampling: processes for the samples, a count or 'auto' (default auto)",
+    )
 
 
 def add_repositioner_parser(sub: Any) -> None:

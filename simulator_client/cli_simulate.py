@@ -72,11 +72,22 @@ def add_simulate_parser(sub: Any) -> None:
     r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
     r.add_argument(
         "--workers",
-        type=int,
-        default=1,
-        help="sampling: processes for the samples (results do not depend on it)",
+        type=workers_arg,
+        default="auto",
+        help="sampling: processes for the samples, a count or 'auto': one per sample up to the "
+        "cores free at each step (default auto; results do not depend on it)",
     )
     p.set_defaults(func=cmd_simulate)
+
+
+def workers_arg(text: str) -> int | str:
+    """argparse type of --workers: a count >= 1 or 'auto'."""
+    from repositioner.sampling import parse_workers
+
+    try:
+        return parse_workers(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
