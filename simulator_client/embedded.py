@@ -26,7 +26,13 @@ from services.domain import Request
 from services.ids import RequestId, VehicleId
 from services.rng import derive_rng
 from simulator_client.events import Assigned, Event, Reassigned, Rejected, RequestReceived
-from simulator_client.kpis import RunResult, compute_kpis, fleet_state_table, zone_table
+from simulator_client.kpis import (
+    RunResult,
+    compute_kpis,
+    fleet_state_table,
+    peak_memory_mb,
+    zone_table,
+)
 from simulator_client.timefmt import format_hhmm
 from simulator_client.world import World
 
@@ -143,7 +149,12 @@ def finish_run(
             final_s=final_s,
             assignment_step_s=assignment_step_s,
             repositioning_step_s=repositioning_step_s,
-            meta={**meta, "unfinished_vehicles": world.busy_vehicles()},
+            meta={
+                **meta,
+                "unfinished_vehicles": world.busy_vehicles(),
+                "routing": scenario.network.routing,
+                "peak_memory_mb": peak_memory_mb(),
+            },
         ),
         fleet_states=fleet_state_table(
             events,

@@ -36,8 +36,19 @@ from simulator_client.events import (
 )
 from simulator_client.timefmt import format_hhmm
 
-TIMING_KPIS = ("assignment_step_s", "repositioning_step_s")
-"""Wall-clock KPIs: the only ones not reproduced exactly by a rerun with the same seed."""
+TIMING_KPIS = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
+"""Measured KPIs (wall clock, memory): the only ones not reproduced exactly by a rerun with the
+same seed."""
+
+
+def peak_memory_mb() -> float:
+    """The largest resident set so far of this process or of any of its finished children (the
+    sampling workers), in MB (Linux `ru_maxrss`, KiB)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, children) / 1024.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -334,6 +345,8 @@ def format_kpi_table(kpis: Mapping[str, Any]) -> str:
         if isinstance(stats, Mapping) and stats.get("count"):
             med, p95, top = stats["median"], stats["p95"], stats["max"]
             rows.append((label, f"median {med:.3f} s, p95 {p95:.3f} s, max {top:.3f} s"))
+    if kpis.get("peak_memory_mb") is not None:
+        rows.append(("peak memory", f"{kpis['peak_memory_mb']:.0f} MB"))
     width = max((len(label) for label, _ in rows), default=0)
     return "\n".join(f"{label:<{width}}  {value}" for label, value in rows)
 

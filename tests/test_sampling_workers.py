@@ -49,6 +49,7 @@ def test_a_sampling_run_has_the_same_events_and_kpis_with_one_and_two_workers():
     assert one.events == two.events
     assert deterministic_kpis(one.kpis) == deterministic_kpis(two.kpis)
     assert one.kpis["served"] > 0
+    assert one.kpis["routing"] == "dense" and one.kpis["peak_memory_mb"] > 0
 
 
 def test_workers_option_takes_a_count_or_auto():

@@ -50,6 +50,11 @@ class RoadNetwork:
         self._index_of = {int(x): i for i, x in enumerate(self.external_ids)}
 
     @property
+    def routing(self) -> str:
+        """How travel times are looked up (kpis.json records it): "dense", all-pairs tables."""
+        return "dense"
+
+    @property
     def node_count(self) -> int:
         return int(self.external_ids.shape[0])
 
