@@ -10,6 +10,10 @@ each in a fresh process (scenario cache warm), with sampling, the perfect foreca
 N_S = 3. Prints one JSON object per run (wall, CPU, peak memory, the machine's 1-minute load before
 and after, the step-time statistics) and the deterministic KPIs that differ between the two
 (none expected).
+
+`--clock cpu` times the steps in CPU seconds of the process (`time.process_time` in place of
+`time.perf_counter`): on a shared, overloaded machine the wall-clock step times mostly measure
+the other sessions. Use it with `--workers 1` (a worker's CPU is not the parent's).
 """
 
 from __future__ import annotations
@@ -25,6 +29,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parents[1]
 TIMING = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
+CPU_CLOCK = (
+    "import sys, time; time.perf_counter = time.process_time; "
+    "from simulator_client.cli import main; sys.exit(main(sys.argv[1:]))"
+)
 
 
 def stacked_trips(out: Path) -> Path:
@@ -42,9 +50,12 @@ def stacked_trips(out: Path) -> Path:
 
 
 def run(checkout: Path, trips: Path, out: Path, args: argparse.Namespace) -> dict:
-    ridepool = checkout / ".venv" / "bin" / "ridepool"
+    venv = checkout / ".venv" / "bin"
+    head = [str(venv / "ridepool")]
+    if args.clock == "cpu":
+        head = [str(venv / "python"), "-c", CPU_CLOCK]
     cmd = [
-        str(ridepool),
+        *head,
         "simulate",
         "--trips", str(trips),
         "--fleet", str(args.fleet),
@@ -69,6 +80,7 @@ def run(checkout: Path, trips: Path, out: Path, args: argparse.Namespace) -> dic
     kpis = json.loads((out / "kpis.json").read_text())
     return {
         "checkout": str(checkout),
+        "step_clock": args.clock,
         "wall_s": wall_s,
         "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
         "peak_rss_mb": after.ru_maxrss / 1024.0,
@@ -92,6 +104,7 @@ def main() -> None:
     ap.add_argument("--workers", default=None, help="--workers of the new code (default: its own)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/paper-day"))
     ap.add_argument("--new-only", action="store_true", help="skip the old checkout")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="step timer")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     trips = stacked_trips(args.out)
