@@ -9,7 +9,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     RIDEPOOL_DATA_DIR=/app/data \
-    RIDEPOOL_CACHE_DIR=/cache
+    RIDEPOOL_CACHE_DIR=/cache \
+    NUMBA_CACHE_DIR=/cache/numba
+# NUMBA_CACHE_DIR: the compiled schedule kernels are kept in the cache volume, so only the first
+# container on a machine compiles them
 
 WORKDIR /app
 
