@@ -86,9 +86,8 @@ class SamplingRepositioner:
         )
         seed = int(rng.integers(0, 2**63 - 1))
         workers = parse_workers(self.workers)
-        if workers == "auto":
-            workers = auto_workers(self.samples)
-        outcomes = run_samples(world, seed=seed, samples=self.samples, workers=workers)
+        count = auto_workers(self.samples) if isinstance(workers, str) else workers
+        outcomes = run_samples(world, seed=seed, samples=self.samples, workers=count)
         idle_now = idle_per_zone(snapshot, world)
         ilp = solve_sampling_ilp(
             IlpInput(
