@@ -12,11 +12,11 @@ from itertools import combinations
 from dispatcher.bundles import (
     Shareability,
     VehicleBundles,
-    candidate_requests,
     reach_s,
     unpicked_ids,
     vehicle_bundles,
 )
+from dispatcher.candidates import candidate_lists
 from dispatcher.ilp import current_choice, solve_assignment
 from dispatcher.insertion import assign_by_insertion
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult, BatchStats
@@ -71,13 +71,15 @@ def _assign_v2rb(
             known += combinations(ids, 2)
     share = Shareability(timing, capacity_seats=params.capacity_seats, known=known)
     per_vehicle: list[VehicleBundles] = []
+    always = [[requests[rid] for rid in unpicked[v.id]] if reassign else [] for v in vehicles]
+    # more than the cap lets in for every vehicle: where one is left over, the cap bound
+    limit = config.max_candidate_requests
+    ask = max([limit, *(len(a) for a in always)]) + 1
+    candidates = candidate_lists(vehicles, pool, timing, limit=ask, always=always)
     candidate_cap_hits = 0
-    for v in vehicles:
-        always = [requests[rid] for rid in unpicked[v.id]] if reassign else []
-        cands: tuple[Request, ...] = ()
-        if pool:
-            cands, bound = _candidates(v, pool, always, timing, config.max_candidate_requests)
-            candidate_cap_hits += bound
+    for v, keep, got in zip(vehicles, always, candidates, strict=True):
+        cands, bound = _capped(v, got, keep, timing, limit)
+        candidate_cap_hits += bound
         per_vehicle.append(
             vehicle_bundles(
                 v,
@@ -147,26 +149,26 @@ def _assign_v2rb(
     )
 
 
-def _candidates(
+def _capped(
     vehicle: VehiclePlan,
-    pool: Sequence[Request],
+    got: tuple[Request, ...],
     always: Sequence[Request],
     timing: Timing,
     limit: int,
 ) -> tuple[tuple[Request, ...], bool]:
-    """`candidate_requests` of the vehicle, and whether its cap left a reachable request out.
-
-    Asked for one more than the cap lets in: if that one exists the cap bound, and the farthest
-    (by arrival, ties by id, as `candidate_requests` ranks them) is dropped again, which gives
-    exactly the capped answer."""
+    """The vehicle's candidates under the cap `limit`, from `got` (asked with room for more),
+    and whether the cap left a reachable request out. The nearest of the others (by arrival,
+    ties by id, as `candidate_lists` ranks them) are kept, which gives exactly the capped
+    answer."""
     keep = {r.id for r in always}
     allowed = max(0, limit - len(keep))
-    got = candidate_requests(vehicle, pool, timing, limit=len(keep) + allowed + 1, always=always)
-    extra = [r for r in got if r.id not in keep]
+    extra = sorted(
+        (r for r in got if r.id not in keep), key=lambda r: (reach_s(vehicle, r, timing), r.id)
+    )
     if len(extra) <= allowed:
         return got, False
-    farthest = max(extra, key=lambda r: (reach_s(vehicle, r, timing), r.id))
-    return tuple(r for r in got if r.id != farthest.id), True
+    kept = keep | {r.id for r in extra[:allowed]}
+    return tuple(r for r in got if r.id in kept), True
 
 
 def _owners(vehicles: Sequence[VehiclePlan]) -> dict[RequestId, VehicleId]:

@@ -31,14 +31,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from repositioner.sub_tours import SubTour, sub_tours
 from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
+from services.fleet_arrays import FleetArrays
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import TIME_EPS_S, StopTime, Timing, best_insertion, stop_times
+from services.schedules import TIME_EPS_S, ScheduleArrays, Timing, best_insertion, inserted
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,23 +127,52 @@ def sample_requests(
 class _SimVehicle:
     """A simulated vehicle: its schedule, the plan that schedule is timed from, its position."""
 
-    __slots__ = ("plan", "schedule", "times", "free_s", "pos", "stamp", "path", "history")
+    __slots__ = (
+        "plan",
+        "schedule",
+        "arrays",
+        "arrival",
+        "begin",
+        "departure",
+        "free_s",
+        "pos",
+        "stamp",
+        "path",
+        "history",
+        "dirty",
+    )
 
     def __init__(
         self, plan: VehiclePlan, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing
     ) -> None:
-        self.plan = plan  # the position `times` are computed from
-        self.schedule = schedule
-        self.times: list[StopTime] = stop_times(plan, schedule, rq, tm)
         self.free_s = plan.time_s  # when the schedule last became empty
-        self.pos = plan  # planning position at step `stamp`
         self.stamp = -math.inf
-        self.path: tuple[np.ndarray, np.ndarray] | None = None  # nodes, times to the next stop
         self.history: list[Stop] = []  # served stops (kept for hypothetical vehicles' tours)
+        self._follow(plan, schedule, rq, tm)
+
+    def _follow(
+        self, plan: VehiclePlan, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing
+    ) -> None:
+        self.plan = plan  # the position the stop times are computed from
+        self.pos = plan  # planning position at step `stamp`
+        self.schedule = schedule
+        self.arrays: ScheduleArrays | None = ScheduleArrays.of(plan, schedule, rq)
+        self.dirty = True  # the schedule changed since the fleet arrays got this vehicle's row
+        arrival, begin, departure = self.arrays.times(plan, tm).tolist()
+        self.arrival: list[float] = arrival
+        self.begin: list[float] = begin
+        self.departure: list[float] = departure
+        self.path: tuple[np.ndarray, np.ndarray] | None = None  # nodes, times to the next stop
 
     @property
     def end_s(self) -> float:
-        return self.times[-1].departure_s if self.times else self.pos.time_s
+        return self.departure[-1] if self.departure else self.pos.time_s
+
+    def schedule_arrays(self, rq: Mapping[RequestId, Request]) -> ScheduleArrays:
+        """The kernel's view of the schedule (valid for `pos`: same on-board requests)."""
+        if self.arrays is None:
+            self.arrays = ScheduleArrays.of(self.plan, self.schedule, rq)
+        return self.arrays
 
     def advance(self, t: float, world: SampleWorld, rq: Mapping[RequestId, Request]) -> None:
         """Drop the stops begun by `t` and set the planning position at `t` (module docstring)."""
@@ -150,11 +180,11 @@ class _SimVehicle:
             return
         self.stamp = t
         self._drop_begun(t, rq)
-        plan, sched, times = self.plan, self.schedule, self.times
+        plan, sched = self.plan, self.schedule
         if not sched or plan.time_s >= t:
-            self.pos = plan if plan.time_s >= t else replace(plan, time_s=t)
-        elif times[0].arrival_s <= t:  # waiting at the next stop for its request time
-            self.pos = replace(plan, node=sched[0].node, time_s=t)
+            self.pos = plan if plan.time_s >= t else _moved(plan, plan.node, t)
+        elif self.arrival[0] <= t:  # waiting at the next stop for its request time
+            self.pos = _moved(plan, sched[0].node, t)
         else:
             if self.path is None:
                 nodes = _path(world.predecessor, int(plan.node), int(sched[0].node))
@@ -162,12 +192,12 @@ class _SimVehicle:
                 self.path = (nodes, arrive)
             nodes, arrive = self.path
             i = int(np.argmax(arrive >= t))
-            self.pos = replace(plan, node=NodeId(int(nodes[i])), time_s=float(arrive[i]))
+            self.pos = _moved(plan, NodeId(int(nodes[i])), float(arrive[i]))
 
     def _drop_begun(self, t: float, rq: Mapping[RequestId, Request]) -> None:
-        sched, times = self.schedule, self.times
+        sched, begin, departure = self.schedule, self.begin, self.departure
         m, i = len(sched), 0
-        while i < m and times[i].begin_s <= t:
+        while i < m and begin[i] <= t:
             g = i + 1
             while g < m and sched[g].node == sched[i].node:
                 g += 1
@@ -177,10 +207,10 @@ class _SimVehicle:
         plan = self.plan
         onboard = set(plan.onboard)
         deadlines = dict(plan.ride_deadline_s)
-        for stop, st in zip(sched[:i], times[:i], strict=True):
+        for stop, dep_s in zip(sched[:i], departure[:i], strict=True):
             if stop.kind is StopKind.PICKUP:
                 onboard.add(stop.request_id)
-                deadlines[stop.request_id] = st.departure_s + rq[stop.request_id].max_ride_time_s
+                deadlines[stop.request_id] = dep_s + rq[stop.request_id].max_ride_time_s
             else:
                 onboard.discard(stop.request_id)
                 deadlines.pop(stop.request_id, None)
@@ -188,21 +218,32 @@ class _SimVehicle:
         self.plan = VehiclePlan(
             plan.id,
             sched[i - 1].node,
-            times[i - 1].departure_s,
+            departure[i - 1],
             plan.capacity_seats,
             tuple(sorted(onboard)),
             deadlines,
         )
-        self.schedule, self.times, self.path = sched[i:], times[i:], None
+        self.schedule, self.path, self.arrays, self.dirty = sched[i:], None, None, True
+        self.arrival, self.begin, self.departure = self.arrival[i:], begin[i:], departure[i:]
         if not self.schedule:
             self.free_s = self.plan.time_s
 
     def assign(self, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing) -> None:
         """Follow `schedule` from the current position (an insertion planned from it)."""
-        self.plan = self.pos
-        self.schedule = schedule
-        self.times = stop_times(self.pos, schedule, rq, tm)
-        self.path = None
+        self._follow(self.pos, schedule, rq, tm)
+
+
+def _moved(plan: VehiclePlan, node: NodeId, time_s: float) -> VehiclePlan:
+    """`replace(plan, node=node, time_s=time_s)`, without `replace`'s cost (a hot path)."""
+    return VehiclePlan(
+        plan.id,
+        node,
+        time_s,
+        plan.capacity_seats,
+        plan.onboard,
+        plan.ride_deadline_s,
+        plan.schedule,
+    )
 
 
 def _path(predecessor: np.ndarray, a: int, b: int) -> np.ndarray:
@@ -229,25 +270,26 @@ def simulate_sample(world: SampleWorld, rng: np.random.Generator) -> SampleOutco
     tm = world.timing
     fleet = [_SimVehicle(v, v.schedule, rq, tm) for v in world.vehicles]
     real = len(fleet)
-    size = real + len(sampled)
-    pos_node = np.zeros(size, dtype=np.int64)
-    pos_time = np.zeros(size, dtype=np.float64)
+    rows = FleetArrays(real + len(sampled))
     for i, v in enumerate(fleet):
-        pos_node[i], pos_time[i] = v.pos.node, v.pos.time_s
+        rows.set_position(i, v.pos, v.end_s)
+    stamp = np.full(real + len(sampled), -math.inf)  # each row's `_SimVehicle.stamp`
     pooled = 0
     step_index = np.floor((np.array([r.time_s for r in sampled]) - world.now_s) / world.step_s)
     for r, k in zip(sampled, step_index, strict=True):
         t = world.now_s + float(k) * world.step_s
-        best = _best_vehicle(r, t, fleet, pos_node, pos_time, world, rq)
+        best = _best_vehicle(r, t, fleet, rows, stamp, world, rq)
         if best is not None:
-            idx, schedule = best
-            fleet[idx].assign(schedule, rq, tm)
+            idx, i, j = best
+            v = fleet[idx]
+            v.assign(inserted(v.schedule, r, i, j), rq, tm)
+            _update_row(rows, idx, v, rq)
             pooled += idx < real
             continue
         u = len(fleet) - real
         v = _hypothetical(VehicleId(-1 - u), r, world, rq)
-        v.stamp = t
-        pos_node[len(fleet)], pos_time[len(fleet)] = v.pos.node, v.pos.time_s
+        v.stamp = stamp[len(fleet)] = t
+        _update_row(rows, len(fleet), v, rq)
         fleet.append(v)
     tours: list[SubTour] = []
     for u, v in enumerate(fleet[real:]):
@@ -279,29 +321,35 @@ def _best_vehicle(
     r: Request,
     t: float,
     fleet: list[_SimVehicle],
-    pos_node: np.ndarray,
-    pos_time: np.ndarray,
+    rows: FleetArrays,
+    stamp: np.ndarray,
     world: SampleWorld,
     rq: Mapping[RequestId, Request],
-) -> tuple[int, Schedule] | None:
-    """Index and new schedule of the vehicle `r` lengthens least (ties: lowest index)."""
+) -> tuple[int, int, int] | None:
+    """(index, pick-up, drop-off position) of the vehicle `r` lengthens least (ties: lowest
+    index).
+
+    Rows are kept current: a vehicle's row changes when it advances to a new step (here) and
+    when it gets a new schedule (the caller), nowhere else."""
     m = len(fleet)
     latest = r.latest_pickup_s + TIME_EPS_S
-    reach = pos_time[:m] + world.time_s[pos_node[:m], r.origin].astype(np.float64)
-    best_inc, best = math.inf, None
-    for idx in np.flatnonzero(reach <= latest):
-        v = fleet[int(idx)]
+    reach = rows.pos_time[:m] + world.time_s[rows.pos_node[:m], r.origin].astype(np.float64)
+    candidates = np.flatnonzero(reach <= latest)
+    for idx in candidates[stamp[candidates] != t].tolist():
+        v = fleet[idx]
         v.advance(t, world, rq)
-        pos_node[idx], pos_time[idx] = v.pos.node, v.pos.time_s
-        if v.pos.time_s + world.timing.tt(v.pos.node, r.origin) > latest:
-            continue
-        ins = best_insertion(v.pos, v.schedule, r, rq, world.timing)
-        if ins is None:
-            continue
-        inc = ins.end_s - v.end_s
-        if inc < best_inc:
-            best_inc, best = inc, (int(idx), ins.schedule)
-    return best
+        stamp[idx] = t
+        _update_row(rows, idx, v, rq)
+    return rows.best_vehicle(candidates, r, world.timing)
+
+
+def _update_row(
+    rows: FleetArrays, idx: int, v: _SimVehicle, rq: Mapping[RequestId, Request]
+) -> None:
+    rows.set_position(idx, v.pos, v.end_s)
+    if v.dirty:
+        rows.set_schedule(idx, v.schedule_arrays(rq))
+        v.dirty = False
 
 
 def _hypothetical(
@@ -324,7 +372,7 @@ def _idle_gain(real: list[_SimVehicle], world: SampleWorld) -> np.ndarray:
     gain = np.zeros((world.bins, len(world.centroids)), dtype=np.int64)
     for v in real:
         if v.schedule:
-            end_s, node = v.times[-1].departure_s, v.schedule[-1].node
+            end_s, node = v.departure[-1], v.schedule[-1].node
         else:
             end_s, node = v.free_s, v.plan.node
         b = max(0, math.floor((end_s - world.now_s) / world.bin_s))

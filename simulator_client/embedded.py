@@ -27,7 +27,13 @@ from services.ids import RequestId, VehicleId
 from services.rng import derive_rng
 from services.solver_counts import empty_block, merge
 from simulator_client.events import Assigned, Event, Reassigned, Rejected, RequestReceived
-from simulator_client.kpis import RunResult, compute_kpis, fleet_state_table, zone_table
+from simulator_client.kpis import (
+    RunResult,
+    compute_kpis,
+    fleet_state_table,
+    peak_memory_mb,
+    zone_table,
+)
 from simulator_client.timefmt import format_hhmm
 from simulator_client.world import World
 
@@ -147,7 +153,12 @@ def finish_run(
             final_s=final_s,
             assignment_step_s=assignment_step_s,
             repositioning_step_s=repositioning_step_s,
-            meta={**meta, "unfinished_vehicles": world.busy_vehicles()},
+            meta={
+                **meta,
+                "unfinished_vehicles": world.busy_vehicles(),
+                "routing": scenario.network.routing,
+                "peak_memory_mb": peak_memory_mb(),
+            },
             solver=merge(empty_block(), solver or {}),
         ),
         fleet_states=fleet_state_table(
