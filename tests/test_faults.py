@@ -35,6 +35,7 @@ from typing import IO
 import httpx
 import pytest
 import redis
+from auth_helpers import operator_token
 from test_services_integration import RIDEPOOL, _free_port, assert_same_run
 
 from services.faults import ENV
@@ -208,11 +209,13 @@ def procs() -> Iterator[list[Proc]]:
 
 
 def _services(url: str, run: str, port: int, folder: Path, out: Path) -> dict[str, Proc]:
+    """The three processes of a run; the replay with an operator token made in the store."""
     store = ["--redis-url", url, "--run", run]
     dispatcher = [*RIDEPOOL, "dispatcher", *SLICE, *store, "--host", "127.0.0.1"]
     worker = [*RIDEPOOL, "repositioner", *SLICE, *store, "--repositioning", ALGORITHM]
     replay = [*RIDEPOOL, "replay", "--dispatcher", f"http://127.0.0.1:{port}", *SLICE]
     replay += ["--fleet", FLEET, "--repositioning", ALGORITHM, "--out", str(out), "--no-progress"]
+    replay += ["--token", operator_token(url)]
     return {
         "dispatcher": Proc("dispatcher", [*dispatcher, "--port", str(port)], folder / "d.log"),
         "repositioner": Proc("repositioner", worker, folder / "w.log"),
@@ -332,8 +335,13 @@ def test_a_redis_restarted_without_persistence_is_refused_not_refilled(own_redis
     assert health.json()["detail"] == (
         f"the store lost run '{run}': Redis restarted without persistence?"
     )
-    step = httpx.post(f"http://127.0.0.1:{port}/clock", json={"now_s": 30000.0}, timeout=30.0)
+    # the token went with the run: its call says the run is lost, not that the token is bad
+    auth = {"Authorization": f"Bearer {svc['replay'].argv[-1]}"}
+    step = httpx.post(
+        f"http://127.0.0.1:{port}/clock", json={"now_s": 30000.0}, headers=auth, timeout=30.0
+    )
     assert step.status_code == 503 and step.json()["error"] == "run_lost"
     for path in ("/clock", "/clock/answers"):
-        assert httpx.get(f"http://127.0.0.1:{port}{path}", timeout=5.0).status_code == 503
+        got = httpx.get(f"http://127.0.0.1:{port}{path}", headers=auth, timeout=5.0)
+        assert got.status_code == 503
     assert sorted(client.scan_iter(match=f"{prefix}:*")) == []  # nothing re-created from zero
