@@ -132,6 +132,7 @@ def test_runs_list_show_delete(redis_url: str, redis_client: redis.Redis, run: s
         listed = ridepool("runs", "list", "--json", "--redis-url", redis_url)
         assert listed.returncode == 0, listed.stderr
         (mine,) = [r for r in json.loads(listed.stdout) if r["run"] == run]
+        assert len(mine["settings"].pop("incarnation")) == 16  # the run's identity
         return mine
 
     assert shown() == {"run": run, "settings": settings, "clock_s": 60.0, "keys": 3,

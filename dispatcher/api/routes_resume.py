@@ -5,17 +5,16 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query
-from pydantic import BaseModel
 
 from dispatcher.api.deps import CoreDep, WireDep
-from dispatcher.api.models import ClockAnswerPublic
+from dispatcher.api.models import ClockAnswerPublic, _Out
 
 router = APIRouter(tags=["clock"])
 
 MAX_ANSWERS = 1000
 
 
-class StoredAnswers(BaseModel):
+class StoredAnswers(_Out):
     answers: list[ClockAnswerPublic]
     """One per batch from `first_batch` on, each as a `POST /clock` of that batch alone
     answered it; they stop before the first batch not committed (or whose tick is not
@@ -26,8 +25,12 @@ class StoredAnswers(BaseModel):
 def stored_answers(
     core: CoreDep,
     wire: WireDep,
-    first_batch: Annotated[int, Query(ge=0, lt=2**31)] = 0,
-    count: Annotated[int, Query(ge=1, le=MAX_ANSWERS)] = MAX_ANSWERS,
+    first_batch: Annotated[
+        int, Query(ge=0, lt=2**31, description="The first batch k (at start + 60 k s) wanted.")
+    ] = 0,
+    count: Annotated[
+        int, Query(ge=1, le=MAX_ANSWERS, description="At most this many answers (1-1000).")
+    ] = MAX_ANSWERS,
 ) -> StoredAnswers:
     """Replay mode: the answers of batches `first_batch` .. `first_batch + count - 1` as stored
     with them (`ridepool replay --resume` rebuilds its world from them)."""
