@@ -166,6 +166,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(exc: BaseException) -> str:
+    """An error as one line: a settings model's validation errors as `--option=value: why`."""
+    from pydantic import ValidationError
+
+    if not isinstance(exc, ValidationError):
+        return str(exc)
+    parts = []
+    for err in exc.errors():
+        name = "--" + "-".join(str(p) for p in err["loc"]).replace("_", "-")
+        parts.append(f"{name}={err.get('input')!r}: {err['msg']}")
+    return "; ".join(parts)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     tune_gc()  # every command: long runs of many short-lived objects (services/runtime.py)
     parser = build_parser()
@@ -173,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except (ValueError, KeyError, FileNotFoundError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else one_line(exc)
         _stderr(f"ridepool: error: {message}")
         return 2
 

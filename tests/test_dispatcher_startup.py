@@ -55,3 +55,14 @@ def test_a_run_of_other_settings_is_one_error_line(
         f"ridepool: error: run {run!r}: start_s: this dispatcher has 0.0, the run has 3600.0 "
         "(start the dispatcher with the run's settings, or give another --run)"
     ]
+
+
+def test_an_option_out_of_range_is_one_error_line_naming_it(capsys) -> None:
+    url = f"redis://127.0.0.1:{_free_port()}/0"  # never reached: the options are refused first
+    code = main(["dispatcher", "--speed", "-1", "--ack-timeout-s", "0", "--redis-url", url])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err == (
+        "ridepool: error: --ack-timeout-s=0.0: Input should be greater than 0; "
+        "--speed=-1.0: Input should be greater than 0\n"
+    )
