@@ -44,6 +44,7 @@ from simulator_client.kpis import deterministic_kpis  # noqa: E402
 from simulator_client.replay import run_replay  # noqa: E402
 from simulator_client.replay_http import DispatcherClient  # noqa: E402
 from simulator_client.timefmt import parse_time_s  # noqa: E402
+from simulator_client.tokenfile import find_token  # noqa: E402
 from simulator_client.up import http_ok, worker_alive  # noqa: E402
 
 TARGET_RATIO = 1.3
@@ -77,7 +78,7 @@ def start_services(args: argparse.Namespace, run: str, port: int, redis_url: str
     argv += ["--seed", str(args.seed), "--start", args.start, "--end", args.end]
     argv += ["--redis-url", redis_url, "--run", run, "--port", str(port)]
     argv += ["--repositioning", args.repositioning, "--forecast", args.forecast]
-    argv += ["--log-level", args.log_level]
+    argv += ["--log-level", args.log_level, "--foreground"]  # stays: its children stop with it
     log = open(Path(args.log_dir) / f"up-{run}.log", "wb")  # noqa: SIM115 - closed by the caller
     proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     return proc, log
@@ -151,7 +152,7 @@ def main() -> None:
     proc, log = start_services(args, run, port, redis_url)
     try:
         startup_s = wait_healthy(proc, url, redis_url, run)
-        with TimedClient(url) as api:
+        with TimedClient(url, token=find_token(url)) as api:  # the token `ridepool up` wrote
             t0 = time.perf_counter()
             replayed = run_replay(
                 scenario, api, fleet_size=args.fleet, start_s=start_s, end_s=end_s,
