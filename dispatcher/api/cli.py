@@ -12,6 +12,8 @@ import argparse
 import os
 from typing import Any
 
+from services.state.redis_url import redacted
+
 LOG_LEVELS = ("critical", "error", "warning", "info", "debug", "trace")
 """uvicorn's log levels."""
 SHARED_ENV = {"redis_url": "RIDEPOOL_REDIS_URL", "run": "RIDEPOOL_RUN"}
@@ -235,15 +237,3 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
 
 class StartupError(ValueError):
     """The dispatcher cannot start (`ridepool` prints the message as its error line)."""
-
-
-def redacted(url: str) -> str:
-    """A Redis URL without its password."""
-    from urllib.parse import urlsplit, urlunsplit
-
-    parts = urlsplit(url)
-    if parts.password is None:
-        return url
-    host = parts.hostname or ""
-    netloc = f"{parts.username or ''}:***@{host}" + (f":{parts.port}" if parts.port else "")
-    return urlunsplit(parts._replace(netloc=netloc))
