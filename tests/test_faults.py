@@ -37,6 +37,7 @@ import pytest
 import redis
 from auth_helpers import operator_token
 from test_services_integration import RIDEPOOL, _free_port, assert_same_run
+from test_services_integration import Proc as ServiceProc
 
 from services.faults import ENV
 from services.state.keys import Keys
@@ -104,18 +105,14 @@ def schedule(seed: int) -> tuple[dict[str, list[Fault]], int]:
 
 
 @dataclass
-class Proc:
+class Proc(ServiceProc):
     """One service, restarted by the test with another kill point armed each time."""
 
-    name: str
-    argv: list[str]
-    log: Path
     faults: list[Fault] = field(default_factory=list)
-    popen: subprocess.Popen[bytes] | None = None
     armed: Fault | None = None
     fired: list[Fault] = field(default_factory=list)
 
-    def start(self, *extra: str) -> None:
+    def start(self, *extra: str) -> Proc:  # type: ignore[override]
         self.armed = self.faults.pop(0) if self.faults else None
         env = dict(os.environ)
         env.pop(ENV, None)
@@ -127,23 +124,7 @@ class Proc:
                 [*self.argv, *extra], stdout=fh, stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL, env=env,
             )  # fmt: skip
-
-    def poll(self) -> int | None:
-        return None if self.popen is None else self.popen.poll()
-
-    def stop(self) -> None:
-        p = self.popen
-        if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-
-    def tail(self) -> str:
-        text = self.log.read_text(errors="replace") if self.log.exists() else ""
-        return f"--- {self.name} ({self.log}) ---\n{text[-4000:]}"
+        return self
 
 
 @dataclass

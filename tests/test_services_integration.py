@@ -77,6 +77,9 @@ class Proc:
             p.kill()
             p.wait()
 
+    def poll(self) -> int | None:
+        return None if self.popen is None else self.popen.poll()
+
     def tail(self) -> str:
         text = self.log.read_text(errors="replace") if self.log.exists() else ""
         return f"--- {self.name} ({self.log}) ---\n{text[-3000:]}"
