@@ -1,0 +1,3 @@
+from simulator_client.cli.main import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""`ridepool view`: a finished run's events replayed on the fleet map."""
