@@ -1,7 +1,7 @@
 # The services of a replay run: Redis, the dispatcher (REST, :8000) and the repositioner worker,
 # plus the replay client as a one-shot service under the "replay" profile. The commands are the
-# ones `ridepool up` starts (simulator_client/up.py, `service_argv`); the scenario, slice, seed and
-# run must be the same in all three, so they come from the same variables:
+# ones `ridepool up` starts (simulator_client/up/command.py, `service_argv`); the scenario, slice,
+# seed and run must be the same in all three, so they come from the same variables:
 #
 #   export RIDEPOOL_REDIS_PASSWORD=$(openssl rand -hex 24)   # required: Redis's requirepass
 #   docker compose up -d                      # redis, dispatcher, repositioner

@@ -17,8 +17,8 @@ from dispatcher.types import AssignmentConfig
 from repositioner.forecasts import make_forecast
 from repositioner.registry import make_repositioner
 from services.scenario_build import ScenarioConfig, build_scenario
-from simulator_client.embedded import run_embedded
-from simulator_client.timefmt import parse_time_s
+from services.timefmt import parse_time_s
+from simulator_client.run.embedded import run_embedded
 
 
 def main() -> None:

@@ -42,9 +42,9 @@ from dispatcher.api.app import create_app  # noqa: E402
 from dispatcher.api.settings import DispatcherSettings  # noqa: E402
 from services.scenario_build import ScenarioConfig, build_scenario  # noqa: E402
 from services.state.memory import MemoryFleetStore  # noqa: E402
-from simulator_client.replay import run_replay  # noqa: E402
-from simulator_client.replay_http import DispatcherClient  # noqa: E402
-from simulator_client.timefmt import parse_time_s  # noqa: E402
+from services.timefmt import parse_time_s  # noqa: E402
+from simulator_client.replay.client import run_replay  # noqa: E402
+from simulator_client.replay.http_client import DispatcherClient  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 

@@ -31,7 +31,7 @@ HERE = Path(__file__).resolve().parents[1]
 TIMING = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
 CPU_CLOCK = (
     "import sys, time; time.perf_counter = time.process_time; "
-    "from simulator_client.cli import main; sys.exit(main(sys.argv[1:]))"
+    "from simulator_client.cli.main import main; sys.exit(main(sys.argv[1:]))"
 )
 
 

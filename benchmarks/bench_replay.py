@@ -36,16 +36,16 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dispatcher.types import AssignmentConfig  # noqa: E402
+from repositioner.choices import make_forecast_for, make_repositioner_for  # noqa: E402
 from services.runtime import tune_gc  # noqa: E402
 from services.scenario_build import ScenarioConfig, build_scenario  # noqa: E402
-from simulator_client.choices import make_forecast_for, make_repositioner_for  # noqa: E402
-from simulator_client.embedded import run_embedded  # noqa: E402
-from simulator_client.kpis import deterministic_kpis  # noqa: E402
-from simulator_client.replay import run_replay  # noqa: E402
-from simulator_client.replay_http import DispatcherClient  # noqa: E402
-from simulator_client.timefmt import parse_time_s  # noqa: E402
-from simulator_client.tokenfile import find_token  # noqa: E402
-from simulator_client.up import http_ok, worker_alive  # noqa: E402
+from services.timefmt import parse_time_s  # noqa: E402
+from simulator_client.replay.client import run_replay  # noqa: E402
+from simulator_client.replay.http_client import DispatcherClient  # noqa: E402
+from simulator_client.run.embedded import run_embedded  # noqa: E402
+from simulator_client.run.kpis import deterministic_kpis  # noqa: E402
+from simulator_client.up.command import http_ok, worker_alive  # noqa: E402
+from simulator_client.up.tokenfile import find_token  # noqa: E402
 
 TARGET_RATIO = 1.3
 STARTUP_S = 300.0

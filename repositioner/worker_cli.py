@@ -1,7 +1,7 @@
 """`ridepool repositioner`: the repositioner worker process, on a Redis fleet store.
 
-Command-line glue (it borrows the scenario and repositioning options of `ridepool simulate` from
-`simulator_client`, so every command spells them alike); the worker itself is
+Command-line glue (the scenario options come from `services.cli_options`, the repositioning
+options from `repositioner.options`, as for every command that takes them); the worker itself is
 `repositioner.worker.RepositionerWorker`.
 """
 
@@ -47,7 +47,7 @@ def add_slice_options(p: argparse.ArgumentParser) -> None:
 
 def slice_s(args: argparse.Namespace) -> tuple[float, float]:
     """(start_s, end_s) of --start / --end with simulate's defaults."""
-    from simulator_client.timefmt import parse_time_s
+    from services.timefmt import parse_time_s
 
     start_s = parse_time_s(args.start) if args.start else 0.0
     default_end = 7200.0 if args.scenario == "fleetpy-example" else 86400.0
@@ -57,27 +57,9 @@ def slice_s(args: argparse.Namespace) -> tuple[float, float]:
     return start_s, end_s
 
 
-def add_repositioning_options(p: argparse.ArgumentParser) -> None:
-    """The repositioning options of `ridepool simulate`, with the same names and defaults."""
-    from simulator_client.cli_simulate import FORECASTS, REPOSITIONING, workers_arg
-
-    r = p.add_argument_group("repositioning")
-    r.add_argument("--repositioning", choices=REPOSITIONING, default="none")
-    r.add_argument("--forecast", choices=FORECASTS, default="perfect")
-    r.add_argument("--history-trips", default=None, help="historical forecast: another day")
-    r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
-    r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
-    r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
-    r.add_argument(
-        "--workers",
-        type=workers_arg,
-        default="auto",
-        help="sampling: processes for the samples, a count or 'auto' (default auto)",
-    )
-
-
 def add_repositioner_parser(sub: Any) -> None:
-    from simulator_client.cli import add_scenario_options
+    from repositioner.options import add_repositioning_options
+    from services.cli_options import add_scenario_options
 
     p = sub.add_parser(
         "repositioner",
@@ -165,8 +147,8 @@ def connect(redis_url: str) -> Any:
     after one `ridepool: error:` line."""
     import redis
 
+    from services.cli_options import stderr_line
     from services.state.redis_url import redacted, why_refused
-    from simulator_client.cli import _stderr
 
     client = redis.Redis.from_url(
         redis_url,
@@ -178,7 +160,7 @@ def connect(redis_url: str) -> Any:
         client.ping()
     except redis.RedisError as exc:
         client.close()
-        _stderr(f"ridepool: error: --redis-url {redacted(redis_url)}: {why_refused(exc)}")
+        stderr_line(f"ridepool: error: --redis-url {redacted(redis_url)}: {why_refused(exc)}")
         return None
     return client
 
@@ -186,11 +168,11 @@ def connect(redis_url: str) -> Any:
 def cmd_repositioner(args: argparse.Namespace) -> int:
     """Check the options, connect (PING), claim the run's settings (`RunMismatch`, one
     `ridepool: error:` line, if the run has others), build the scenario, run the worker."""
+    from services.cli_options import stderr_line
     from services.state.keys import Keys
     from services.state.protocol import RunLost
     from services.state.redis_store import RedisFleetStore
     from services.state.run_settings import claim_or_refuse
-    from simulator_client.cli import _stderr
 
     if args.check_health:
         return 0 if check_health(args.redis_url, args.run) else 1
@@ -212,7 +194,7 @@ def cmd_repositioner(args: argparse.Namespace) -> int:
         claim_or_refuse(store, mine, who="this worker", run=args.run)
         _run_worker(args, store, start_s, end_s, keys.prefix)
     except RunLost as exc:  # nothing to go on with: never re-create the run from zero
-        _stderr(f"ridepool: error: {exc} (the worker stops)")
+        stderr_line(f"ridepool: error: {exc} (the worker stops)")
         return 1
     finally:
         client.close()
@@ -223,19 +205,19 @@ def _run_worker(
     args: argparse.Namespace, store: Any, start_s: float, end_s: float, prefix: str
 ) -> None:
     """Build the scenario and the algorithm, then run the worker until a signal (or done)."""
+    from repositioner.choices import make_forecast_for, make_repositioner_for
     from repositioner.worker import RepositionerWorker, TickReport
+    from services.cli_options import scenario_config, stderr_line
     from services.scenario_build import build_scenario
     from services.state.redis_url import redacted
-    from simulator_client.choices import make_forecast_for, make_repositioner_for
-    from simulator_client.cli import _stderr, scenario_config
-    from simulator_client.timefmt import format_hhmm
+    from services.timefmt import format_hhmm
 
-    scenario = build_scenario(scenario_config(args), progress=_stderr)
+    scenario = build_scenario(scenario_config(args), progress=stderr_line)
     algorithm = make_repositioner_for(args)
     forecast = make_forecast_for(args, scenario)
 
     def report(r: TickReport) -> None:
-        _stderr(
+        stderr_line(
             f"repositioner: tick {r.tick} ({format_hhmm(r.now_s)}): {len(r.orders)} orders for "
             f"{r.idle} idle vehicles in {r.step_s:.3f} s (snapshot {r.snapshot_s:.3f} s)"
         )
@@ -260,7 +242,7 @@ def _run_worker(
             on_tick=report,
             live=args.clock == "live",
         )
-        _stderr(
+        stderr_line(
             f"repositioner: {args.repositioning} on {redacted(args.redis_url)} run {args.run!r} "
             f"({prefix}), ticks {format_hhmm(start_s)}-{format_hhmm(end_s)} every "
             f"{args.repositioning_interval_s:g} s, next tick {worker.next_tick()}"
@@ -269,4 +251,4 @@ def _run_worker(
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    _stderr("repositioner: stopped")
+    stderr_line("repositioner: stopped")

@@ -35,8 +35,9 @@ from services.scenario import Scenario
 from services.solver_counts import empty_block, merge
 from services.state.protocol import FleetStore
 from services.state.records import RequestStatus
-from simulator_client.embedded import finish_run
-from simulator_client.events import (
+from simulator_client.run.embedded import finish_run
+from simulator_client.run.kpis import RunResult
+from simulator_client.world.events import (
     Assigned,
     DroppedOff,
     Event,
@@ -46,8 +47,7 @@ from simulator_client.events import (
     RepositioningEnded,
     RequestReceived,
 )
-from simulator_client.kpis import RunResult
-from simulator_client.world import World
+from simulator_client.world.world import World
 
 PARAMS = ServiceParams()
 EXTERNAL_OFFSET = 100

@@ -182,7 +182,7 @@ def test_without_auth_every_caller_is_an_operator(store: FleetStore, sc) -> None
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "10.1.2.3", "::", "example.org"])
 def test_no_auth_is_refused_off_loopback_in_one_line(host, capsys) -> None:
-    from simulator_client.cli import main
+    from simulator_client.cli.main import main
 
     argv = ["dispatcher", "--scenario", "fleetpy-example", "--host", host, "--no-auth"]
     assert main(argv) == 2

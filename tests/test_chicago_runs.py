@@ -9,10 +9,10 @@ import pytest
 from dispatcher.types import AssignmentConfig
 from repositioner.registry import make_repositioner
 from services.scenario_build import ScenarioConfig, build_scenario
-from simulator_client.cli import main
-from simulator_client.embedded import run_embedded
-from simulator_client.invariants import violations
-from simulator_client.kpis import deterministic_kpis
+from simulator_client.cli.main import main
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import deterministic_kpis
+from simulator_client.world.invariants import violations
 
 pytestmark = pytest.mark.slow
 

@@ -22,7 +22,7 @@ from dispatcher.api.settings import DispatcherSettings
 from services.state.memory import MemoryFleetStore
 from services.state.protocol import FleetStore
 from services.state.redis_store import RedisFleetStore
-from simulator_client.cli import build_parser
+from simulator_client.cli.main import build_parser
 
 
 @pytest.fixture

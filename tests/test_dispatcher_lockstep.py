@@ -29,8 +29,8 @@ from repositioner.simple import React
 from services.ids import NodeId, VehicleId
 from services.state.protocol import BackendError, FleetStore
 from services.state.records import RequestStatus
-from simulator_client.embedded import run_embedded
-from simulator_client.kpis import deterministic_kpis
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import deterministic_kpis
 
 END_S = 1800.0
 INTERVAL_S = 300.0

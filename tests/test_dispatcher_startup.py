@@ -12,7 +12,7 @@ import redis
 
 from dispatcher.api.cli import redacted
 from services.state.redis_store import RedisFleetStore
-from simulator_client.cli import main
+from simulator_client.cli.main import main
 
 START_UP_S = 120  # a bound on a hung start, not a timing assertion
 

@@ -11,7 +11,7 @@ from typing import Any
 import pandas as pd
 import pytest
 
-from simulator_client.experiments import (
+from simulator_client.experiments.grid import (
     DEFAULT_DAY,
     OTHER_DAY,
     QUICK_WINDOW_S,
@@ -23,9 +23,9 @@ from simulator_client.experiments import (
     run_name,
     sensitivity_grid,
 )
-from simulator_client.experiments_runner import run_grid, simulate_namespace
-from simulator_client.figures import make_report
-from simulator_client.results_table import collect, markdown, write_tables
+from simulator_client.experiments.runner import run_grid, simulate_namespace
+from simulator_client.report.figures import make_report
+from simulator_client.report.tables import collect, markdown, write_tables
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -415,7 +415,7 @@ def test_figures_need_their_runs(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(900)  # a cold cache builds both days' tables first
 def test_quick_experiments_and_report_on_chicago(tmp_path: Path) -> None:
-    from simulator_client.cli import main
+    from simulator_client.cli.main import main
 
     assert main(["experiment", "paper", "--quick", "--out", str(tmp_path)]) == 0
     assert main(["experiment", "sensitivity", "--quick", "--out", str(tmp_path)]) == 0

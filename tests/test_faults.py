@@ -41,7 +41,7 @@ from test_services_integration import Proc as ServiceProc
 
 from services.faults import ENV
 from services.state.keys import Keys
-from simulator_client.cli import main
+from simulator_client.cli.main import main
 
 pytestmark = [pytest.mark.slow, pytest.mark.redis]
 

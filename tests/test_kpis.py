@@ -11,8 +11,16 @@ from tiny_world import greedy_assign, line_network, make_request, one_zone, rand
 from dispatcher.types import AssignmentConfig
 from services.domain import ServiceParams
 from services.scenario import Scenario
-from simulator_client.embedded import run_embedded
-from simulator_client.events import (
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import (
+    compute_kpis,
+    deterministic_kpis,
+    fleet_state_table,
+    format_kpi_table,
+    write_outputs,
+    zone_table,
+)
+from simulator_client.world.events import (
     Assigned,
     DroppedOff,
     Moved,
@@ -25,15 +33,7 @@ from simulator_client.events import (
     events_frame,
     read_events,
 )
-from simulator_client.invariants import violations
-from simulator_client.kpis import (
-    compute_kpis,
-    deterministic_kpis,
-    fleet_state_table,
-    format_kpi_table,
-    write_outputs,
-    zone_table,
-)
+from simulator_client.world.invariants import violations
 
 PARAMS = ServiceParams()
 

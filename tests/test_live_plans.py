@@ -237,7 +237,7 @@ def test_the_command_line_live_options() -> None:
 
     from dispatcher.api.cli import settings_from_args
     from dispatcher.api.settings import DispatcherSettings
-    from simulator_client.cli import build_parser
+    from simulator_client.cli.main import build_parser
 
     def parse(*argv: str):
         return settings_from_args(build_parser().parse_args(["dispatcher", *argv]))

@@ -20,10 +20,10 @@ from map_harness import ServedApp, chromium, map_scenario, next_zone_orders
 from playwright.sync_api import Browser
 
 from dispatcher.types import AssignmentConfig
-from simulator_client.cli import main
-from simulator_client.embedded import run_embedded
-from simulator_client.kpis import write_outputs
-from simulator_client.view import NODE_COLUMNS, NodeIds, create_view_app
+from simulator_client.cli.main import main
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import write_outputs
+from simulator_client.view.server import NODE_COLUMNS, NodeIds, create_view_app
 
 END_S = 900.0
 FLEET = 4

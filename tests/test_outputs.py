@@ -13,8 +13,8 @@ import pytest
 import shapely.geometry
 
 from services.scenario_build import ScenarioConfig, build_scenario
-from simulator_client.cli import main
-from simulator_client.kpis import format_kpi_table
+from simulator_client.cli.main import main
+from simulator_client.run.kpis import format_kpi_table
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "OUTPUTS.md"
 RUN = ["--scenario", "fleetpy-example", "--demand", "example_100", "--fleet", "5"]

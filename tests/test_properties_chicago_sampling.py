@@ -16,7 +16,7 @@ from dispatcher.types import AssignmentConfig
 from repositioner.forecasts import PerfectForecast
 from repositioner.sampling import SamplingRepositioner
 from services.scenario_build import ScenarioConfig, build_scenario
-from simulator_client.embedded import run_embedded
+from simulator_client.run.embedded import run_embedded
 
 pytestmark = pytest.mark.slow
 

@@ -29,7 +29,7 @@ from services.scenario import Scenario
 from services.schedules import Timing
 from services.state.memory import MemoryFleetStore
 from services.state.records import RequestRecord
-from simulator_client.embedded import run_embedded
+from simulator_client.run.embedded import run_embedded
 
 PARAMS = ServiceParams()
 H = 1800.0

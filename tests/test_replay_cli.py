@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from simulator_client.cli import main
+from simulator_client.cli.main import main
 
 
 def test_an_out_that_cannot_take_the_outputs_is_refused_before_the_run(

@@ -20,15 +20,15 @@ from repositioner.simple import React
 from repositioner.worker import RepositionerWorker
 from services.state.memory import MemoryFleetStore
 from services.state.records import RequestStatus
-from simulator_client.embedded import run_embedded
-from simulator_client.kpis import deterministic_kpis
-from simulator_client.replay import is_news, run_replay
-from simulator_client.replay_http import (
+from simulator_client.replay.client import is_news, run_replay
+from simulator_client.replay.http_client import (
     DispatcherClient,
     DispatcherRejected,
     DispatcherUnreachable,
     ReplayError,
 )
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import deterministic_kpis
 
 END_S, INTERVAL_S, FLEET, SEED = 1800.0, 300.0, 3, 7
 META = {"repositioning", "repositioning_params", "forecast", "assignment_step_s"}

@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 
-from simulator_client.replay_http import (
+from simulator_client.replay.http_client import (
     DispatcherClient,
     DispatcherFailed,
     DispatcherRejected,

@@ -21,12 +21,12 @@ from services.state.keys import Keys
 from services.state.memory import MemoryFleetStore
 from services.state.redis_store import RedisFleetStore
 from services.state.run_settings import RunMismatch, claim_or_refuse
-from simulator_client.cli import build_parser, main
-from simulator_client.embedded import run_embedded
-from simulator_client.kpis import RunResult, deterministic_kpis
-from simulator_client.replay import run_replay
-from simulator_client.replay_cli import check_run
-from simulator_client.replay_http import DispatcherClient, ReplayError
+from simulator_client.cli.main import build_parser, main
+from simulator_client.replay.client import run_replay
+from simulator_client.replay.command import check_run
+from simulator_client.replay.http_client import DispatcherClient, ReplayError
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import RunResult, deterministic_kpis
 
 END_S, INTERVAL_S, SEED = 1800.0, 300.0, 7
 DISPATCHER_RUN = {

@@ -9,9 +9,9 @@ from test_sampling import PARAMS, line_context, rates, request
 from dispatcher.types import AssignmentConfig
 from repositioner.sampling import SamplingRepositioner, auto_workers, parse_workers
 from services.scenario import Scenario
-from simulator_client.embedded import run_embedded
-from simulator_client.events import RepositioningStarted
-from simulator_client.kpis import deterministic_kpis
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import deterministic_kpis
+from simulator_client.world.events import RepositioningStarted
 
 
 def _scenario() -> Scenario:

@@ -28,9 +28,9 @@ from conftest import delete_prefix
 
 from services.state.keys import Keys
 from services.state.redis_store import RedisFleetStore
-from simulator_client.cli import main
-from simulator_client.events import read_events
-from simulator_client.kpis import deterministic_kpis
+from simulator_client.cli.main import main
+from simulator_client.run.kpis import deterministic_kpis
+from simulator_client.world.events import read_events
 
 pytestmark = [pytest.mark.slow, pytest.mark.redis]
 

@@ -24,8 +24,8 @@ from repositioner.simple import Hor, NoRepositioning
 from services.domain import ServiceParams
 from services.scenario import Scenario
 from services.solver_counts import SOLVER_KEYS, empty_block, merge, warning_line
-from simulator_client.cli_simulate import write_and_show
-from simulator_client.embedded import run_embedded
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.simulate import write_and_show
 
 P = ServiceParams()
 

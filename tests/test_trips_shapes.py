@@ -263,7 +263,7 @@ def test_exact_path_for_blank_lines_and_quoted_line_breaks(tmp_path: Path) -> No
 def test_the_command_line_shows_one_error_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from simulator_client.cli import main
+    from simulator_client.cli.main import main
 
     (tmp_path / "trips.parquet").write_bytes(b"PAR1" + bytes(32) + b"PAR1")
     code = main(["scenario", "show", "--trips", str(tmp_path / "trips.parquet")])

@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
-from simulator_client.cli import build_parser
-from simulator_client.up import redis_child, service_argv
+from simulator_client.cli.main import build_parser
+from simulator_client.up.command import redis_child, service_argv
 
 yaml = pytest.importorskip("yaml")
 
@@ -51,7 +51,7 @@ def test_compose_services_wait_on_health_and_replay_is_one_shot():
     for name in ("redis", "dispatcher", "repositioner"):
         assert services[name]["healthcheck"]["test"]
     assert services["dispatcher"]["depends_on"] == {"redis": {"condition": "service_healthy"}}
-    from simulator_client.up import REDIS_PERSISTENCE
+    from simulator_client.up.command import REDIS_PERSISTENCE
 
     redis_command = services["redis"]["command"][-1]  # sh -c "exec redis-server ..."
     assert " ".join(f'"{w}"' if w == "" else w for w in REDIS_PERSISTENCE) in redis_command
@@ -86,7 +86,7 @@ def test_compose_redis_wants_a_password_and_is_not_on_the_host():
 
 
 def test_service_argv_keeps_a_password_off_the_command_line():
-    from simulator_client.up import service_env
+    from simulator_client.up.command import service_env
 
     args = up_args()
     assert not any("pw" in w for w in service_argv(args, "dispatcher"))
@@ -112,7 +112,7 @@ def test_up_starts_redis_only_for_a_local_url(monkeypatch, tmp_path):
 def test_up_refuses_a_port_in_use_before_starting_anything(capsys):
     import socket
 
-    from simulator_client.cli import main
+    from simulator_client.cli.main import main
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

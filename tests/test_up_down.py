@@ -18,8 +18,8 @@ import redis
 from conftest import _free_port, _start_redis
 
 from services.state.keys import Keys
-from simulator_client.tokenfile import services_dir, token_path
-from simulator_client.up_children import redis_child
+from simulator_client.up.children import redis_child
+from simulator_client.up.tokenfile import services_dir, token_path
 
 pytestmark = [pytest.mark.slow, pytest.mark.redis]
 

@@ -11,7 +11,7 @@ from repositioner.base import RepositionOrder
 from services.domain import ServiceParams
 from services.ids import NodeId, VehicleId
 from services.schedules import dropoff_stop, pickup_stop, stop_times
-from simulator_client.events import (
+from simulator_client.world.events import (
     Assigned,
     DroppedOff,
     Moved,
@@ -21,8 +21,8 @@ from simulator_client.events import (
     RequestReceived,
     VehicleState,
 )
-from simulator_client.invariants import violations
-from simulator_client.world import World
+from simulator_client.world.invariants import violations
+from simulator_client.world.world import World
 
 PARAMS = ServiceParams()
 V0 = VehicleId(0)

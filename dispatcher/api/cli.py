@@ -23,7 +23,7 @@ _SCENARIO_DESTS = ("scenario", "demand", "seed")
 
 
 def add_dispatcher_parser(sub: Any) -> None:
-    from simulator_client.cli import add_scenario_options
+    from services.cli_options import add_scenario_options
 
     p = sub.add_parser(
         "dispatcher",
@@ -138,7 +138,7 @@ def add_dispatcher_parser(sub: Any) -> None:
 def settings_from_args(args: argparse.Namespace) -> Any:
     """`DispatcherSettings` of the options given (None: not given), over the environment."""
     from dispatcher.api.settings import DispatcherSettings
-    from simulator_client.timefmt import parse_time_s
+    from services.timefmt import parse_time_s
 
     given: dict[str, Any] = {
         "redis_url": args.redis_url,

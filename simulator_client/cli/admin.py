@@ -95,12 +95,12 @@ def open_redis(url: str) -> Any:
 
 
 def _with_redis(url: str, body: Any) -> int:
-    from simulator_client.cli import _stderr
+    from services.cli_options import stderr_line
 
     try:
         client = open_redis(url)
     except RedisUnavailable as exc:
-        _stderr(f"ridepool: error: {exc}")
+        stderr_line(f"ridepool: error: {exc}")
         return 1
     try:
         return int(body(client))
@@ -117,8 +117,8 @@ def _out(text: str) -> None:
 
 
 def cmd_tokens_create(args: argparse.Namespace) -> int:
+    from services.cli_options import stderr_line
     from services.state.tokens import RedisTokenStore, new_token
-    from simulator_client.cli import _stderr
 
     token, record = new_token(args.role, vehicle_id=args.vehicle_id, label=args.label)
 
@@ -126,7 +126,7 @@ def cmd_tokens_create(args: argparse.Namespace) -> int:
         RedisTokenStore(client).add_token(record)
         _out(token)
         bound = "" if record.vehicle_id is None else f" for vehicle {record.vehicle_id}"
-        _stderr(f"ridepool tokens: created {record.role.value} token {record.token_id}{bound}")
+        stderr_line(f"ridepool tokens: created {record.role.value} token {record.token_id}{bound}")
         return 0
 
     return _with_redis(args.redis_url, body)
@@ -151,14 +151,14 @@ def cmd_tokens_list(args: argparse.Namespace) -> int:
 
 
 def cmd_tokens_revoke(args: argparse.Namespace) -> int:
+    from services.cli_options import stderr_line
     from services.state.tokens import RedisTokenStore
-    from simulator_client.cli import _stderr
 
     def body(client: Any) -> int:
         if not RedisTokenStore(client).revoke_token(args.token_id):
-            _stderr(f"ridepool: error: no token with id {args.token_id!r} (see `tokens list`)")
+            stderr_line(f"ridepool: error: no token with id {args.token_id!r} (see `tokens list`)")
             return 1
-        _stderr(f"ridepool tokens: revoked {args.token_id}")
+        stderr_line(f"ridepool tokens: revoked {args.token_id}")
         return 0
 
     return _with_redis(args.redis_url, body)
@@ -186,13 +186,13 @@ def cmd_runs_list(args: argparse.Namespace) -> int:
 
 
 def cmd_runs_show(args: argparse.Namespace) -> int:
+    from services.cli_options import stderr_line
     from services.state.runs import run_info
-    from simulator_client.cli import _stderr
 
     def body(client: Any) -> int:
         info = run_info(client, args.run)
         if info is None:
-            _stderr(f"ridepool: error: no run {args.run!r} on {redacted(args.redis_url)}")
+            stderr_line(f"ridepool: error: no run {args.run!r} on {redacted(args.redis_url)}")
             return 1
         _out(json.dumps(info.public(), indent=2))
         return 0
@@ -201,15 +201,15 @@ def cmd_runs_show(args: argparse.Namespace) -> int:
 
 
 def cmd_runs_delete(args: argparse.Namespace) -> int:
+    from services.cli_options import stderr_line
     from services.state.runs import delete_run
-    from simulator_client.cli import _stderr
 
     def body(client: Any) -> int:
         count = delete_run(client, args.run)
         if count == 0:
-            _stderr(f"ridepool: error: no run {args.run!r} on {redacted(args.redis_url)}")
+            stderr_line(f"ridepool: error: no run {args.run!r} on {redacted(args.redis_url)}")
             return 1
-        _stderr(f"ridepool runs: deleted run {args.run!r} ({count} keys)")
+        stderr_line(f"ridepool runs: deleted run {args.run!r} ({count} keys)")
         return 0
 
     return _with_redis(args.redis_url, body)

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import argparse
 import functools
-import sys
 from pathlib import Path
 from typing import Any
 
-from simulator_client.experiments import (
+from services.cli_options import stderr_line
+from simulator_client.experiments.grid import (
     BASE_FLEET,
     OTHER_DAY,
     QUICK_BASE_FLEET,
@@ -19,7 +19,7 @@ from simulator_client.experiments import (
     quick_paper_grid,
     sensitivity_grid,
 )
-from simulator_client.experiments_runner import GridReport, run_grid, simulate_run, warm_scenarios
+from simulator_client.experiments.runner import GridReport, run_grid, simulate_run, warm_scenarios
 
 DEFAULT_OUT = Path("runs/experiments")
 QUICK_OUT = Path("runs/experiments-quick")
@@ -148,17 +148,17 @@ def cmd_experiment_sensitivity(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, specs: list[RunSpec], out: Path) -> int:
-    from simulator_client.results_table import write_tables
+    from simulator_client.report.tables import write_tables
 
     if args.dry_run:
         for spec in specs:
             print(f"{spec.name:<36} {spec.command(str(out / 'runs' / spec.name))}")  # noqa: T201
         return 0
     run_fn = functools.partial(simulate_run, keep_events=True) if args.keep_events else None
-    _stderr(f"{len(specs)} runs into {out}/runs/, {args.workers} at a time")
+    stderr_line(f"{len(specs)} runs into {out}/runs/, {args.workers} at a time")
     report = run_grid(specs, out, workers=args.workers, run_fn=run_fn, prepare=warm_scenarios)
     csv_path, md_path = write_tables(out)
-    _stderr(_summary(report, csv_path, md_path))
+    stderr_line(_summary(report, csv_path, md_path))
     return 1 if report.failed else 0
 
 
@@ -174,9 +174,9 @@ def _summary(report: GridReport, csv_path: Path, md_path: Path) -> str:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from simulator_client.figures import make_report
-    from simulator_client.report_run import is_run_folder, report_run
-    from simulator_client.results_table import write_tables
+    from simulator_client.report.figures import make_report
+    from simulator_client.report.single_run import is_run_folder, report_run
+    from simulator_client.report.tables import write_tables
 
     parser = args.report_parser
     single, grid = is_run_folder(args.dir), (args.dir / "runs").is_dir()
@@ -201,8 +201,3 @@ def cmd_report(args: argparse.Namespace) -> int:
     for p in paths:
         print(p)  # noqa: T201
     return 0
-
-
-def _stderr(msg: str) -> None:
-    sys.stderr.write(msg + "\n")
-    sys.stderr.flush()

@@ -6,10 +6,10 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
+from services.cli_options import add_scenario_options, scenario_config, stderr_line
 from services.runtime import tune_gc
-from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig, build_scenario
+from services.scenario_build import build_scenario
 
 EPILOG = """examples:
   ridepool scenario show                       summary of the default Chicago day
@@ -19,82 +19,8 @@ EPILOG = """examples:
 """
 
 
-def _stderr(msg: str) -> None:
-    sys.stderr.write(msg + "\n")
-    sys.stderr.flush()
-
-
-def add_scenario_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("scenario")
-    g.add_argument(
-        "--scenario",
-        choices=SCENARIOS,
-        default="chicago",
-        help="chicago: taxi day 2022-05-16 on the clipped TNTP network (default); "
-        "fleetpy-example: FleetPy's example network and demand",
-    )
-    g.add_argument(
-        "--trips",
-        type=Path,
-        default=None,
-        help="chicago: another Chicago Data Portal trips export (taxi or TNC columns)",
-    )
-    g.add_argument(
-        "--graphml",
-        type=Path,
-        default=None,
-        help="chicago: an osmnx GraphML street graph instead of the TNTP network",
-    )
-    g.add_argument(
-        "--demand",
-        choices=FLEETPY_DEMANDS,
-        default="example_400",
-        help="fleetpy-example: which demand file (default example_400)",
-    )
-    dates = g.add_mutually_exclusive_group()
-    dates.add_argument(
-        "--date",
-        default=None,
-        help="keep only trips starting on this date YYYY-MM-DD (default: the file must hold one)",
-    )
-    dates.add_argument(
-        "--all-dates",
-        action="store_true",
-        help="a trips file of several dates: stack them all on one day (by time of day)",
-    )
-    g.add_argument(
-        "--subsample",
-        type=float,
-        default=None,
-        help="keep this fraction of the requests (0-1], drawn from the seed",
-    )
-    g.add_argument(
-        "--time-factor",
-        type=float,
-        default=None,
-        help="travel-time factor instead of the calibrated one",
-    )
-    g.add_argument(
-        "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
-    )
-
-
-def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
-    return ScenarioConfig(
-        name=args.scenario,
-        trips=args.trips,
-        graphml=args.graphml,
-        demand=args.demand,
-        date=args.date,
-        all_dates=getattr(args, "all_dates", False),
-        subsample=args.subsample,
-        seed=args.seed,
-        time_factor=args.time_factor,
-    )
-
-
 def cmd_scenario_show(args: argparse.Namespace) -> int:
-    scenario = build_scenario(scenario_config(args), progress=None if args.json else _stderr)
+    scenario = build_scenario(scenario_config(args), progress=None if args.json else stderr_line)
     s = scenario.summary
     if args.json:
         print(json.dumps(s, sort_keys=True))  # noqa: T201
@@ -138,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.set_defaults(func=cmd_scenario_show)
 
-    from simulator_client.cli_simulate import add_simulate_parser
+    from simulator_client.run.simulate import add_simulate_parser
 
     add_simulate_parser(sub)
     from dispatcher.api.cli import add_dispatcher_parser
@@ -147,20 +73,20 @@ def build_parser() -> argparse.ArgumentParser:
     from repositioner.worker_cli import add_repositioner_parser
 
     add_repositioner_parser(sub)
-    from simulator_client.replay_cli import add_replay_parser
+    from simulator_client.replay.command import add_replay_parser
 
     add_replay_parser(sub)
-    from simulator_client.up import add_down_parser, add_up_parser
+    from simulator_client.up.command import add_down_parser, add_up_parser
 
     add_up_parser(sub)
     add_down_parser(sub)
-    from simulator_client.admin_cli import add_admin_parsers
+    from simulator_client.cli.admin import add_admin_parsers
 
     add_admin_parsers(sub)
-    from simulator_client.experiments_cli import add_experiment_parsers
+    from simulator_client.cli.experiment import add_experiment_parsers
 
     add_experiment_parsers(sub)
-    from simulator_client.view import add_view_parser
+    from simulator_client.view.server import add_view_parser
 
     add_view_parser(sub)
     return parser
@@ -187,7 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except (ValueError, KeyError, FileNotFoundError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else one_line(exc)
-        _stderr(f"ridepool: error: {message}")
+        stderr_line(f"ridepool: error: {message}")
         return 2
 
 

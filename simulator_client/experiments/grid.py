@@ -1,4 +1,4 @@
-"""The paper's case study (§5-6) as grids of runs (`RunSpec`s); `experiments_runner` runs them.
+"""The paper's case study (§5-6) as grids of runs (`RunSpec`s); `experiments.runner` runs them.
 
 Each spec is one `ridepool simulate` run (`RunSpec.simulate_argv`) in `DIR/runs/<name>/`.
 - `paper_grid`: repositioning {none, react, qt, hor, sampling} x forecast {perfect, myopic}
@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from simulator_client.timefmt import format_hhmm
+from services.timefmt import format_hhmm
 
 DAY_S = 86_400.0
 DEFAULT_DAY = "2022-05-16"

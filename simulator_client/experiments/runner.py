@@ -12,7 +12,6 @@ import argparse
 import json
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -23,7 +22,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from simulator_client.experiments import RunSpec, cost_estimate
+from services.cli_options import stderr_line
+from simulator_client.experiments.grid import RunSpec, cost_estimate
 
 # -- running -----------------------------------------------------------------------------------
 
@@ -60,7 +60,7 @@ def run_grid(
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate run names in the grid: {sorted(names)}")
     run_fn = run_fn or simulate_run
-    say = say or _stderr
+    say = say or stderr_line
     runs_dir = Path(out_dir) / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -167,7 +167,7 @@ def progress_line(name: str, kpis: Mapping[str, Any], wall_s: float) -> str:
 def simulate_namespace(spec: RunSpec, out_dir: Path) -> argparse.Namespace:
     """The arguments `ridepool simulate` would get for `spec` (its own parser and defaults)."""
     from services.scenario_build import data_dir
-    from simulator_client.cli_simulate import add_simulate_parser
+    from simulator_client.run.simulate import add_simulate_parser
 
     parser = argparse.ArgumentParser(prog="ridepool")
     add_simulate_parser(parser.add_subparsers(dest="command"))
@@ -185,14 +185,14 @@ def _scenario(config: Any) -> Any:
 def simulate_run(spec: RunSpec, out_dir: Path, *, keep_events: bool = False) -> dict[str, Any]:
     """`ridepool simulate` for `spec` into `out_dir`, without events.parquet unless asked."""
     from dispatcher.types import AssignmentConfig
-    from simulator_client.choices import (
+    from repositioner.choices import (
         make_forecast_for,
         make_repositioner_for,
         repositioning_params,
     )
-    from simulator_client.cli import scenario_config
-    from simulator_client.embedded import run_embedded
-    from simulator_client.kpis import write_outputs
+    from services.cli_options import scenario_config
+    from simulator_client.run.embedded import run_embedded
+    from simulator_client.run.kpis import write_outputs
 
     args = simulate_namespace(spec, out_dir)
     scenario = _scenario(scenario_config(args))
@@ -221,12 +221,12 @@ def simulate_run(spec: RunSpec, out_dir: Path, *, keep_events: bool = False) -> 
 def warm_scenarios(specs: Sequence[RunSpec]) -> None:
     """Build each scenario the specs need once, here, so its tables are cached on disk before
     the workers start (each would otherwise build a cold one itself)."""
+    from services.cli_options import scenario_config
     from services.scenario_build import build_scenario
-    from simulator_client.cli import scenario_config
 
     configs = {scenario_config(simulate_namespace(s, Path("."))) for s in specs}
     for config in sorted(configs, key=str):
-        build_scenario(config, progress=_stderr)
+        build_scenario(config, progress=stderr_line)
 
 
 def write_zone_geo(scenario: Any, path: Path) -> None:
@@ -243,8 +243,3 @@ def write_zone_geo(scenario: Any, path: Path) -> None:
         }
     )
     frame.to_csv(path, index=False)
-
-
-def _stderr(msg: str) -> None:
-    sys.stderr.write(msg + "\n")
-    sys.stderr.flush()

@@ -1,7 +1,7 @@
 """The replay client: a scenario slice played through the dispatcher's REST API, in lockstep.
 
-It does what the embedded loop (`simulator_client.embedded`) does, in the same order and with the
-same world, except that assignment and repositioning happen in the services. Per batch time
+It does what the embedded loop (`simulator_client.run.embedded`) does, in the same order and with
+the same world, except that assignment and repositioning happen in the services. Per batch time
 t = start + 60 k (docs/SERVICES.md):
   1. `world.advance(t)`; the vehicles' reports: their events since the last report (pick-ups,
      drop-offs, repositioning ends) and each planning position the dispatcher does not have
@@ -45,8 +45,11 @@ from services.faults import fault_point
 from services.ids import NodeId, RequestId, VehicleId
 from services.solver_counts import empty_block, merge
 from services.state.rules import settings_mismatch
-from simulator_client.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
-from simulator_client.events import (
+from services.timefmt import format_hhmm
+from simulator_client.replay.http_client import DispatcherClient, DispatcherFailed, ReplayError
+from simulator_client.run.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
+from simulator_client.run.kpis import RunResult
+from simulator_client.world.events import (
     Assigned,
     DroppedOff,
     Event,
@@ -56,10 +59,7 @@ from simulator_client.events import (
     RepositioningEnded,
     RequestReceived,
 )
-from simulator_client.kpis import RunResult
-from simulator_client.replay_http import DispatcherClient, DispatcherFailed, ReplayError
-from simulator_client.timefmt import format_hhmm
-from simulator_client.world import World
+from simulator_client.world.world import World
 
 if TYPE_CHECKING:
     from services.scenario import Scenario

@@ -13,8 +13,9 @@ DEFAULT_DISPATCHER_URL = "http://127.0.0.1:8000"
 
 
 def add_replay_parser(sub: Any) -> None:
-    from repositioner.worker_cli import add_repositioning_options, add_slice_options
-    from simulator_client.cli import add_scenario_options
+    from repositioner.options import add_repositioning_options
+    from repositioner.worker_cli import add_slice_options
+    from services.cli_options import add_scenario_options
 
     p = sub.add_parser(
         "replay",
@@ -74,14 +75,14 @@ def add_replay_parser(sub: Any) -> None:
 def cmd_replay(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
     from dispatcher.types import AssignmentConfig
+    from repositioner.choices import repositioning_params
     from repositioner.worker_cli import slice_s
+    from services.cli_options import scenario_config, stderr_line
     from services.scenario_build import build_scenario
-    from simulator_client.choices import repositioning_params
-    from simulator_client.cli import _stderr, scenario_config
-    from simulator_client.cli_simulate import write_and_show
-    from simulator_client.replay import run_replay
-    from simulator_client.replay_http import DispatcherClient, ReplayError
-    from simulator_client.tokenfile import find_token
+    from simulator_client.replay.client import run_replay
+    from simulator_client.replay.http_client import DispatcherClient, ReplayError
+    from simulator_client.run.simulate import write_and_show
+    from simulator_client.up.tokenfile import find_token
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
@@ -93,7 +94,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         with DispatcherClient(args.dispatcher, token=token) as api:
             api.health()  # before the scenario build: fail fast
             check_run(api, args)
-            scenario = build_scenario(scenario_config(args), progress=_stderr)
+            scenario = build_scenario(scenario_config(args), progress=stderr_line)
             result = run_replay(
                 scenario,
                 api,
@@ -110,7 +111,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 resume=args.resume,
             )
     except ReplayError as exc:
-        _stderr(f"ridepool: error: {exc}")
+        stderr_line(f"ridepool: error: {exc}")
         return 1
     return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
 
@@ -120,7 +121,7 @@ def check_run(api: Any, args: argparse.Namespace) -> None:
     assignment, repositioning and forecast of `GET /run`'s settings), naming each difference."""
     from repositioner.worker_cli import forecast_label
     from services.state.rules import settings_mismatch
-    from simulator_client.replay_http import ReplayError
+    from simulator_client.replay.http_client import ReplayError
 
     run = api.get_run()
     if run is None:  # a dispatcher older than GET /run: nothing to compare

@@ -24,12 +24,13 @@ Backoff: 0.5 s, doubling, at most 10 s. A 4xx, a 500 and a malformed answer are 
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
 import httpx
+
+from services.cli_options import stderr_line
 
 DEFAULT_TIMEOUT_S = 30.0
 CLOCK_TIMEOUT_S = 600.0
@@ -100,7 +101,7 @@ class DispatcherClient:
         self.retry_for_s = float(retry_for_s)
         self._sleep = sleep
         self._monotonic = monotonic
-        self._say = say or _stderr
+        self._say = say or stderr_line
         self._http = httpx.Client(
             base_url=self.base_url,
             transport=transport,
@@ -382,11 +383,6 @@ def _gave_up(exc: ReplayError, attempts: int, elapsed_s: float, retry_for_s: flo
     if isinstance(exc, DispatcherFailed):
         return DispatcherFailed(note, status_code=exc.status_code)
     return type(exc)(note)
-
-
-def _stderr(message: str) -> None:
-    sys.stderr.write(message + "\n")
-    sys.stderr.flush()
 
 
 def _error_code(response: httpx.Response) -> Any:

@@ -22,8 +22,13 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from simulator_client.experiments import ALGORITHMS, DEFAULT_DAY, DEFAULT_HORIZON_S, DEFAULT_SAMPLES
-from simulator_client.results_table import collect
+from simulator_client.experiments.grid import (
+    ALGORITHMS,
+    DEFAULT_DAY,
+    DEFAULT_HORIZON_S,
+    DEFAULT_SAMPLES,
+)
+from simulator_client.report.tables import collect
 
 COLOURS = {
     "none": "#7f7f7f",
@@ -83,7 +88,7 @@ def make_report(
     outlines: Path | None = None,
 ) -> list[Path]:
     """Every figure the runs in `out_dir` allow, into `fig_dir` (default `out_dir/figures`)."""
-    from simulator_client.figures_map import plot_unserved_map
+    from simulator_client.report.figures_map import plot_unserved_map
 
     out_dir = Path(out_dir)
     fig_dir = Path(fig_dir) if fig_dir is not None else out_dir / "figures"

@@ -17,7 +17,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.image import AxesImage
 from matplotlib.path import Path as MplPath
 
-from simulator_client.figures import new_figure, run_of, save
+from simulator_client.report.figures import new_figure, run_of, save
 
 RASTER = 320
 """Raster cells along the longer side of the map."""

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from simulator_client.figures import _pad_to, _stack_states, new_figure, save
-from simulator_client.results_table import COLUMNS, row_of
+from simulator_client.report.figures import _pad_to, _stack_states, new_figure, save
+from simulator_client.report.tables import COLUMNS, row_of
 
 
 def is_run_folder(folder: Path) -> bool:

@@ -13,14 +13,14 @@ from typing import Any
 
 import pandas as pd
 
-from simulator_client.experiments import (
+from services.timefmt import format_hhmm
+from simulator_client.experiments.grid import (
     ALGORITHMS,
     DAY_S,
     DEFAULT_DAY,
     DEFAULT_HORIZON_S,
     DEFAULT_SAMPLES,
 )
-from simulator_client.timefmt import format_hhmm
 
 FORECAST_ORDER = ("", "perfect", "myopic", "historical")
 COLUMNS = (

@@ -26,16 +26,16 @@ from services.domain import Request
 from services.ids import RequestId, VehicleId
 from services.rng import derive_rng
 from services.solver_counts import empty_block, merge
-from simulator_client.events import Assigned, Event, Reassigned, Rejected, RequestReceived
-from simulator_client.kpis import (
+from services.timefmt import format_hhmm
+from simulator_client.run.kpis import (
     RunResult,
     compute_kpis,
     fleet_state_table,
     peak_memory_mb,
     zone_table,
 )
-from simulator_client.timefmt import format_hhmm
-from simulator_client.world import World
+from simulator_client.world.events import Assigned, Event, Reassigned, Rejected, RequestReceived
+from simulator_client.world.world import World
 
 if TYPE_CHECKING:
     from repositioner.base import Forecast, Repositioner

@@ -1,6 +1,6 @@
 """The paper's KPIs (§6) and the run's tables, computed from the event log alone.
 
-Definitions (see `simulator_client.events` for when things happen):
+Definitions (see `simulator_client.world.events` for when things happen):
   - served: delivered (picked up and dropped off); wait = pick-up begin - request time;
   - relative detour = ride time / direct time - 1, ride time = drop-off arrival - pick-up departure;
   - VRH: time with at least one customer on board, summed over vehicles, per vehicle, in hours;
@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from simulator_client.events import (
+from services.timefmt import format_hhmm
+from simulator_client.world.events import (
     DroppedOff,
     Event,
     Moved,
@@ -34,7 +35,6 @@ from simulator_client.events import (
     VehicleState,
     write_events,
 )
-from simulator_client.timefmt import format_hhmm
 
 TIMING_KPIS = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
 """Measured KPIs (wall clock, memory): the only ones not reproduced exactly by a rerun with the
@@ -297,7 +297,7 @@ def zone_table(
 def write_outputs(result: RunResult, out_dir: Path, *, events_csv: bool = False) -> list[Path]:
     """Write kpis.json, events.parquet (+ events.csv), fleet_states.csv and zones.csv; with the
     scenario also requests.parquet, vehicles.parquet and zones.geojson (docs/OUTPUTS.md)."""
-    from simulator_client.outputs import write_user_files
+    from simulator_client.run.outputs import write_user_files
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

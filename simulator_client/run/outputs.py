@@ -21,7 +21,8 @@ import pandas as pd
 import shapely
 from shapely.geometry import mapping
 
-from simulator_client.events import (
+from simulator_client.run.kpis import state_intervals
+from simulator_client.world.events import (
     Assigned,
     DroppedOff,
     Event,
@@ -32,7 +33,6 @@ from simulator_client.events import (
     RequestReceived,
     VehicleState,
 )
-from simulator_client.kpis import state_intervals
 
 VERSIONED = ("ridepool", "numpy", "pandas", "pyarrow", "scipy", "ortools", "shapely", "fastapi")
 

@@ -9,17 +9,15 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from simulator_client.timefmt import parse_time_s
+from services.timefmt import parse_time_s
 
 if TYPE_CHECKING:
-    from simulator_client.kpis import RunResult
-
-REPOSITIONING = ("none", "react", "qt", "hor", "sampling")
-FORECASTS = ("perfect", "myopic", "historical", "learned")
+    from simulator_client.run.kpis import RunResult
 
 
 def add_simulate_parser(sub: Any) -> None:
-    from simulator_client.cli import add_scenario_options
+    from repositioner.options import add_repositioning_options
+    from services.cli_options import add_scenario_options
 
     p = sub.add_parser(
         "simulate",
@@ -49,60 +47,21 @@ def add_simulate_parser(sub: Any) -> None:
         default="v2rb",
         help="v2rb: bundles + ILP (paper, default); insertion: cheaper heuristic",
     )
-    r = p.add_argument_group("repositioning")
-    r.add_argument(
-        "--repositioning",
-        choices=REPOSITIONING,
-        default="none",
-        help="algorithm run every 900 s (default none)",
-    )
-    r.add_argument(
-        "--forecast",
-        choices=FORECASTS,
-        default="perfect",
-        help="demand forecast for qt, hor and sampling (default perfect)",
-    )
-    r.add_argument(
-        "--history-trips",
-        type=Path,
-        default=None,
-        help="historical and learned forecasts: trips export of another day (default: the "
-        "other taxi day in data/chicago)",
-    )
-    r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
-    r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
-    r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
-    r.add_argument(
-        "--workers",
-        type=workers_arg,
-        default="auto",
-        help="sampling: processes for the samples, a count or 'auto': one per sample up to the "
-        "cores free at each step (default auto; results do not depend on it)",
-    )
+    add_repositioning_options(p)
     p.set_defaults(func=cmd_simulate)
-
-
-def workers_arg(text: str) -> int | str:
-    """argparse type of --workers: a count >= 1 or 'auto'."""
-    from repositioner.sampling import parse_workers
-
-    try:
-        return parse_workers(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
     from dispatcher.types import AssignmentConfig
-    from services.scenario_build import build_scenario
-    from simulator_client.choices import (
+    from repositioner.choices import (
         make_forecast_for,
         make_repositioner_for,
         repositioning_params,
     )
-    from simulator_client.cli import _stderr, scenario_config
-    from simulator_client.embedded import run_embedded
+    from services.cli_options import scenario_config, stderr_line
+    from services.scenario_build import build_scenario
+    from simulator_client.run.embedded import run_embedded
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
@@ -111,7 +70,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     end_s = parse_time_s(args.end) if args.end else (7200.0 if fleetpy else 86400.0)
     if end_s <= start_s:
         raise ValueError(f"--end {args.end} must be after --start {args.start}")
-    scenario = build_scenario(scenario_config(args), progress=_stderr)
+    scenario = build_scenario(scenario_config(args), progress=stderr_line)
     repositioner = make_repositioner_for(args)
     forecast = make_forecast_for(args, scenario)
     result = run_embedded(
@@ -143,8 +102,8 @@ def write_and_show(
     and its wall time since `started_s`), its KPIs to stdout (JSON, or a table and where the
     files went); the command's exit status."""
     from services.solver_counts import warning_line
-    from simulator_client.kpis import format_kpi_table, write_outputs
-    from simulator_client.outputs import run_record
+    from simulator_client.run.kpis import format_kpi_table, write_outputs
+    from simulator_client.run.outputs import run_record
 
     write_outputs(result, out)
     if args is not None:

@@ -3,7 +3,7 @@
 `up` starts `redis-server` when one is on PATH and nothing answers at --redis-url (a local URL;
 with the URL's password as its `requirepass`), deletes the run's keys if --fresh, makes an
 operator token for the run and writes it where `ridepool replay` finds it
-(`simulator_client.tokenfile`), then starts `ridepool dispatcher` (uvicorn) and `ridepool
+(`simulator_client.up.tokenfile`), then starts `ridepool dispatcher` (uvicorn) and `ridepool
 repositioner` with the same scenario, slice, seed and run, and waits until each is healthy
 (Redis PING, the dispatcher's `/healthz`, the worker's heartbeat key).
 
@@ -29,7 +29,7 @@ from types import FrameType
 from typing import Any
 
 from services.state.redis_url import password_of, redacted
-from simulator_client.up_children import (
+from simulator_client.up.children import (
     REDIS_PERSISTENCE,
     Child,
     http_ok,
@@ -54,12 +54,9 @@ __all__ = [
 
 
 def add_up_parser(sub: Any) -> None:
-    from repositioner.worker_cli import (
-        add_repositioning_options,
-        add_slice_options,
-        add_store_options,
-    )
-    from simulator_client.cli import add_scenario_options
+    from repositioner.options import add_repositioning_options
+    from repositioner.worker_cli import add_slice_options, add_store_options
+    from services.cli_options import add_scenario_options
 
     p = sub.add_parser(
         "up",
@@ -213,13 +210,13 @@ def dispatcher_url(host: str, port: int) -> str:
 
 def cmd_up(args: argparse.Namespace) -> int:
     from repositioner.worker_cli import slice_s
-    from simulator_client.cli import _stderr
-    from simulator_client.tokenfile import services_dir
+    from services.cli_options import stderr_line
+    from simulator_client.up.tokenfile import services_dir
 
     slice_s(args)  # refuse a bad slice before starting anything
     if not port_free(args.host, args.port):
         # else the health check could pass on whoever listens there, not our dispatcher
-        _stderr(
+        stderr_line(
             f"ridepool: error: --host {args.host} --port {args.port}: the port is in use "
             "(another dispatcher? `ridepool down`); choose another --port"
         )
@@ -241,25 +238,25 @@ def cmd_up(args: argparse.Namespace) -> int:
         token_id = _start(args, url, folder, children, stop)
         started = True
         if not args.foreground:
-            _stderr(f"ridepool up: stop them with `ridepool down --host {args.host} --port "
+            stderr_line(f"ridepool up: stop them with `ridepool down --host {args.host} --port "
                     f"{args.port}`; logs in {folder}")  # fmt: skip
             return 0
-        _stderr("ridepool up: Ctrl-C stops them.")
+        stderr_line("ridepool up: Ctrl-C stops them.")
         while not stop.is_set():
             for c in children:
                 code = c.exited()
                 if code is not None:
-                    _stderr(f"ridepool up: {c.name} exited with code {code}; stopping the rest")
+                    stderr_line(f"ridepool up: {c.name} exited with code {code}; stopping the rest")
                     return 1
             stop.wait(0.2)
         return 0
     except KeyboardInterrupt:
         return 0
     except _NoRedis as exc:
-        _stderr(f"ridepool: error: {exc}")
+        stderr_line(f"ridepool: error: {exc}")
         return 1
     except RuntimeError as exc:
-        _stderr(f"ridepool: error: {exc}")
+        stderr_line(f"ridepool: error: {exc}")
         return 1
     finally:
         if args.foreground or not started:
@@ -269,7 +266,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             if token_id is not None:
                 _forget_token(args.redis_url, url, token_id, folder)
             if children:
-                _stderr("ridepool up: stopped " + ", ".join(c.name for c in reversed(children)))
+                stderr_line("ridepool up: stopped " + ", ".join(c.name for c in reversed(children)))
         for s, handler in previous.items():
             signal.signal(s, handler)
 
@@ -283,9 +280,9 @@ def _start(
 ) -> str:
     """Start every service (appended to `children`) and wait for their health; the id of the
     run's operator token."""
+    from services.cli_options import stderr_line
     from services.state.tokens import Role, new_token
-    from simulator_client.cli import _stderr
-    from simulator_client.tokenfile import write_token
+    from simulator_client.up.tokenfile import write_token
 
     out = sys.stderr
     log = None if args.foreground else folder
@@ -311,7 +308,7 @@ def _start(
             from services.state.runs import delete_run
 
             count = delete_run(client, args.run)
-            _stderr(f"ridepool up: --fresh: deleted run {args.run!r} ({count} keys)")
+            stderr_line(f"ridepool up: --fresh: deleted run {args.run!r} ({count} keys)")
         token, record = new_token(Role.OPERATOR, label=f"ridepool up {url} run {args.run}")
         from services.state.tokens import RedisTokenStore
 
@@ -337,7 +334,7 @@ def _start(
             "token_id": record.token_id,
             "pids": {c.name: c.proc.pid for c in children if c.proc is not None},
         })  # fmt: skip
-    _stderr(
+    stderr_line(
         f"ridepool up: redis {redacted(args.redis_url)} (run {args.run!r}), dispatcher {url} "
         f"(docs at /docs), repositioner {args.repositioning}; pids "
         + ", ".join(f"{c.name} {c.proc.pid}" for c in children if c.proc is not None)
@@ -359,7 +356,7 @@ def _forget_token(redis_url: str, url: str, token_id: str, folder: Path) -> None
 
     from services.state.protocol import BackendError
     from services.state.tokens import RedisTokenStore
-    from simulator_client.tokenfile import remove_token
+    from simulator_client.up.tokenfile import remove_token
 
     remove_token(url)
     client = _redis(redis_url)
@@ -372,14 +369,14 @@ def _forget_token(redis_url: str, url: str, token_id: str, folder: Path) -> None
 
 
 def cmd_down(args: argparse.Namespace) -> int:
-    from simulator_client.cli import _stderr
-    from simulator_client.tokenfile import services_dir
+    from services.cli_options import stderr_line
+    from simulator_client.up.tokenfile import services_dir
 
     url = dispatcher_url(args.host, args.port)
     folder = services_dir(url)
     state = read_state(folder)
     if state is None:
-        _stderr(f"ridepool: error: no services of `ridepool up` for {url} (no {folder}/"
+        stderr_line(f"ridepool: error: no services of `ridepool up` for {url} (no {folder}/"
                 "services.json)")  # fmt: skip
         return 1
     pids: dict[str, int] = state.get("pids", {})
@@ -393,7 +390,7 @@ def cmd_down(args: argparse.Namespace) -> int:
         _forget_token(state["redis_url"], url, state["token_id"], folder)
     for name in ("services.json", "redis.conf"):  # redis.conf holds the password
         (folder / name).unlink(missing_ok=True)
-    _stderr("ridepool down: stopped " + (", ".join(stopped) or "nothing (none was running)"))
+    stderr_line("ridepool down: stopped " + (", ".join(stopped) or "nothing (none was running)"))
     return 0
 
 

@@ -1,7 +1,7 @@
 """A finished run as frames of the fleet map (pure): the `GET /stream` message at any time t.
 
 Built from the run's event table (`events.parquet`, node ids already dense: see
-`simulator_client.view`). At time t:
+`simulator_client.view.server`). At time t:
   - a vehicle's state and occupancy are those of its last `vehicle_state` event at or before t;
     its position is interpolated along the `moved` leg it is on (straight between the leg's
     ends), else the end of its last leg, else where its first state event put it;

@@ -4,7 +4,7 @@ It reads the run folder `ridepool simulate` / `ridepool replay` write (kpis.json
 scenario, slice and fleet; events.parquet; fleet_states.csv for the time grid; zones.csv),
 builds the run's scenario again (from the cache: seconds) for the coordinates and the zones, and
 serves the dispatcher's map page in its `view` mode on 127.0.0.1: the page asks `/view/frame?t=`
-for the fleet at the slider's time (`simulator_client.view_frames`).
+for the fleet at the slider's time (`simulator_client.view.frames`).
 
 Node ids: the output files name nodes by the network's dense index today, and by its external
 id later; `NodeIds` decides once per run which (the run's own statement if kpis.json has
@@ -30,7 +30,7 @@ NODE_COLUMNS = ("node", "from_node", "to_node", "target_node", "origin", "destin
 DEFAULT_PORT = 8765
 
 
-def _stderr(msg: str) -> None:
+def stderr_line(msg: str) -> None:
     sys.stderr.write(msg + "\n")
     sys.stderr.flush()
 
@@ -150,7 +150,7 @@ def create_view_app(run_dir: Path, scenario: Any) -> Any:
 
     from dispatcher.api.geojson import NetworkGeo
     from dispatcher.api.routes_stream import page_html
-    from simulator_client.view_frames import RunFrames
+    from simulator_client.view.frames import RunFrames
 
     run = read_run(run_dir)
     net, zoning = scenario.network, scenario.zoning
@@ -217,7 +217,7 @@ def create_view_app(run_dir: Path, scenario: Any) -> Any:
 
 
 def add_view_parser(sub: Any) -> None:
-    from simulator_client.cli import add_scenario_options
+    from services.cli_options import add_scenario_options
 
     p = sub.add_parser(
         "view",
@@ -256,8 +256,8 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     import uvicorn
 
+    from services.cli_options import scenario_config
     from services.scenario_build import build_scenario
-    from simulator_client.cli import scenario_config
 
     if not is_loopback(args.host):
         raise ValueError(
@@ -267,7 +267,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     run = read_run(args.run_dir)
     args.scenario = args.scenario or run.kpis.get("scenario", "chicago")
     args.seed = run.kpis.get("seed", 0) if args.seed is None else args.seed
-    scenario = build_scenario(scenario_config(args), progress=_stderr)
+    scenario = build_scenario(scenario_config(args), progress=stderr_line)
     app = create_view_app(args.run_dir, scenario)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

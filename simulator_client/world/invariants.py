@@ -23,7 +23,7 @@ from typing import Any
 from services.ids import NodeId
 from services.network import RoadNetwork
 from services.schedules import TIME_EPS_S
-from simulator_client.events import (
+from simulator_client.world.events import (
     Assigned,
     DroppedOff,
     Event,

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from services.domain import Request, Schedule, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import StopTime, Timing, stop_times
-from simulator_client.events import (
+from simulator_client.world.events import (
     DroppedOff,
     Event,
     Moved,

@@ -21,8 +21,8 @@ from services.ids import NodeId, RequestId, VehicleId
 from services.network import RoadNetwork
 from services.rng import derive_rng
 from services.schedules import Timing
-from simulator_client.events import Event, VehicleState
-from simulator_client.vehicle import Motion, SimVehicle
+from simulator_client.world.events import Event, VehicleState
+from simulator_client.world.vehicle import Motion, SimVehicle
 
 
 def initial_nodes(network: RoadNetwork, fleet_size: int, seed: int) -> list[NodeId]:

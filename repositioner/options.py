@@ -1,0 +1,58 @@
+"""The repositioning options of every command that runs a repositioner (`ridepool simulate`,
+`repositioner`, `replay`, `up`, the experiment grid): one definition, the same names, defaults
+and help everywhere."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from repositioner.forecasts import FORECAST_NAMES
+from repositioner.registry import REPOSITIONER_NAMES
+
+REPOSITIONING = REPOSITIONER_NAMES
+FORECASTS = FORECAST_NAMES
+
+
+def add_repositioning_options(p: argparse.ArgumentParser) -> None:
+    """--repositioning, --forecast, --history-trips and the sampling parameters (one group)."""
+    r = p.add_argument_group("repositioning")
+    r.add_argument(
+        "--repositioning",
+        choices=REPOSITIONING,
+        default="none",
+        help="algorithm run every 900 s (default none)",
+    )
+    r.add_argument(
+        "--forecast",
+        choices=FORECASTS,
+        default="perfect",
+        help="demand forecast for qt, hor and sampling (default perfect)",
+    )
+    r.add_argument(
+        "--history-trips",
+        type=Path,
+        default=None,
+        help="historical and learned forecasts: trips export of another day (default: the "
+        "other taxi day in data/chicago)",
+    )
+    r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
+    r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
+    r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
+    r.add_argument(
+        "--workers",
+        type=workers_arg,
+        default="auto",
+        help="sampling: processes for the samples, a count or 'auto': one per sample up to the "
+        "cores free at each step (default auto; results do not depend on it)",
+    )
+
+
+def workers_arg(text: str) -> int | str:
+    """argparse type of --workers: a count >= 1 or 'auto'."""
+    from repositioner.sampling import parse_workers
+
+    try:
+        return parse_workers(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
