@@ -22,6 +22,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -74,6 +75,7 @@ def run(checkout: Path, trips: Path, out: Path, args: argparse.Namespace) -> dic
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
+    shutil.rmtree(out, ignore_errors=True)  # this benchmark's own folder: a fresh --out each time
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=checkout)
     wall_s = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)

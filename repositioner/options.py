@@ -36,9 +36,24 @@ def add_repositioning_options(p: argparse.ArgumentParser) -> None:
         help="historical and learned forecasts: trips export of another day (default: the "
         "other taxi day in data/chicago)",
     )
-    r.add_argument("--horizon-s", type=float, default=2700.0, help="sampling horizon H (2700)")
-    r.add_argument("--samples", type=int, default=3, help="sampling: number of samples N_S (3)")
-    r.add_argument("--gamma", type=float, default=0.5, help="sampling: discount γ (0.5)")
+    r.add_argument(
+        "--horizon-s",
+        type=float,
+        default=2700.0,
+        help="sampling: horizon H in s (default %(default)g s)",
+    )
+    r.add_argument(
+        "--samples",
+        type=int,
+        default=3,
+        help="sampling: number of samples N_S (default %(default)s)",
+    )
+    r.add_argument(
+        "--gamma",
+        type=float,
+        default=0.5,
+        help="sampling: discount factor γ, in [0, 1] (default %(default)g)",
+    )
     r.add_argument(
         "--workers",
         type=workers_arg,

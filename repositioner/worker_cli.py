@@ -14,8 +14,8 @@ import threading
 from types import FrameType
 from typing import Any
 
-DEFAULT_REDIS_URL = "redis://localhost:6379/0"
-REDIS_URL_ENV = "RIDEPOOL_REDIS_URL"
+from services.state.redis_url import DEFAULT_REDIS_URL, REDIS_URL_ENV
+
 RUN_ENV = "RIDEPOOL_RUN"
 REDIS_CONNECT_TIMEOUT_S = 5.0
 REDIS_TIMEOUT_S = 30.0
@@ -37,29 +37,9 @@ def add_store_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_slice_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("run")
-    g.add_argument("--start", default=None, help="slice start, e.g. 7h (default 0h)")
-    g.add_argument(
-        "--end", default=None, help="last request time, e.g. 9h (default 24h; fleetpy-example 2h)"
-    )
-
-
-def slice_s(args: argparse.Namespace) -> tuple[float, float]:
-    """(start_s, end_s) of --start / --end with simulate's defaults."""
-    from services.timefmt import parse_time_s
-
-    start_s = parse_time_s(args.start) if args.start else 0.0
-    default_end = 7200.0 if args.scenario == "fleetpy-example" else 86400.0
-    end_s = parse_time_s(args.end) if args.end else default_end
-    if end_s <= start_s:
-        raise ValueError(f"--end {args.end} must be after --start {args.start}")
-    return start_s, end_s
-
-
 def add_repositioner_parser(sub: Any) -> None:
     from repositioner.options import add_repositioning_options
-    from services.cli_options import add_scenario_options
+    from services.cli_options import add_scenario_options, add_window_options
 
     p = sub.add_parser(
         "repositioner",
@@ -69,7 +49,7 @@ def add_repositioner_parser(sub: Any) -> None:
         "Ctrl-C / SIGTERM; a restarted worker resumes at the first tick it had not acknowledged.",
     )
     add_scenario_options(p)
-    add_slice_options(p)
+    add_window_options(p.add_argument_group("run"))
     add_store_options(p)
     add_repositioning_options(p)
     w = p.add_argument_group("worker")
@@ -77,18 +57,24 @@ def add_repositioner_parser(sub: Any) -> None:
         "--repositioning-interval-s",
         type=float,
         default=900.0,
-        help="seconds between ticks, the dispatcher's --repositioning-interval-s (900)",
+        help="seconds between ticks, the dispatcher's --repositioning-interval-s (default "
+        "%(default)g s)",
     )
     w.add_argument(
         "--clock",
         choices=("replay", "live"),
         default="replay",
         help="the dispatcher's --clock: live follows its clock and runs only the latest tick "
-        "due (replay)",
+        "due (default %(default)s)",
     )
-    w.add_argument("--poll-s", type=float, default=0.005, help="store polling period (0.005 s)")
     w.add_argument(
-        "--heartbeat-ttl-s", type=float, default=10.0, help="heartbeat key lifetime (10 s)"
+        "--poll-s", type=float, default=0.005, help="store polling period (default %(default)g s)"
+    )
+    w.add_argument(
+        "--heartbeat-ttl-s",
+        type=float,
+        default=10.0,
+        help="heartbeat key lifetime (default %(default)g s)",
     )
     w.add_argument(
         "--exit-when-done", action="store_true", help="exit once every tick of the run is done"
@@ -168,7 +154,7 @@ def connect(redis_url: str) -> Any:
 def cmd_repositioner(args: argparse.Namespace) -> int:
     """Check the options, connect (PING), claim the run's settings (`RunMismatch`, one
     `ridepool: error:` line, if the run has others), build the scenario, run the worker."""
-    from services.cli_options import stderr_line
+    from services.cli_options import stderr_line, time_window_s
     from services.state.keys import Keys
     from services.state.protocol import RunLost
     from services.state.redis_store import RedisFleetStore
@@ -176,7 +162,7 @@ def cmd_repositioner(args: argparse.Namespace) -> int:
 
     if args.check_health:
         return 0 if check_health(args.redis_url, args.run) else 1
-    start_s, end_s = slice_s(args)
+    start_s, end_s = time_window_s(args.start, args.end, scenario=args.scenario)
     if not args.poll_s > 0:
         raise ValueError(f"--poll-s {args.poll_s} must be positive")
     if not args.repositioning_interval_s > 0:
@@ -207,12 +193,13 @@ def _run_worker(
     """Build the scenario and the algorithm, then run the worker until a signal (or done)."""
     from repositioner.choices import make_forecast_for, make_repositioner_for
     from repositioner.worker import RepositionerWorker, TickReport
-    from services.cli_options import scenario_config, stderr_line
+    from services.cli_options import scenario_config, stderr_line, warn_if_no_trips
     from services.scenario_build import build_scenario
     from services.state.redis_url import redacted
     from services.timefmt import format_hhmm
 
     scenario = build_scenario(scenario_config(args), progress=stderr_line)
+    warn_if_no_trips(scenario.requests, start_s, end_s)
     algorithm = make_repositioner_for(args)
     forecast = make_forecast_for(args, scenario)
 

@@ -9,10 +9,15 @@ The command table itself (`ridepool` and its sub-commands) is `simulator_client.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig
+from services.timefmt import format_hhmm, parse_time_s
 
 
 def stderr_line(msg: str) -> None:
@@ -35,13 +40,14 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         "--trips",
         type=Path,
         default=None,
-        help="chicago: another Chicago Data Portal trips export (taxi or TNC columns)",
+        help="chicago: another Chicago trips file: Data Portal CSV or API / BigQuery columns, "
+        ".csv.gz or .zip (default the taxi day in data/chicago)",
     )
     g.add_argument(
         "--graphml",
         type=Path,
         default=None,
-        help="chicago: an osmnx GraphML street graph instead of the TNTP network",
+        help="chicago: an osmnx GraphML street graph (default: the clipped TNTP network)",
     )
     g.add_argument(
         "--demand",
@@ -64,13 +70,14 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         "--subsample",
         type=float,
         default=None,
-        help="keep this fraction of the requests (0-1], drawn from the seed",
+        help="keep this fraction of the requests, in (0, 1], drawn from the seed (default: all)",
     )
     g.add_argument(
         "--time-factor",
         type=float,
         default=None,
-        help="travel-time factor instead of the calibrated one",
+        help="travel-time factor on the network's free-flow times (default: calibrated to the "
+        "trips' reported durations)",
     )
     g.add_argument(
         "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
@@ -90,3 +97,168 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
         seed=args.seed,
         time_factor=args.time_factor,
     )
+
+
+# -- times -------------------------------------------------------------------------------------
+
+DEFAULT_END_S = {"chicago": 86400.0, "fleetpy-example": 7200.0}
+"""The window's end when --end is not given, per scenario (its demand's span)."""
+MAX_TIME_S = 48 * 3600.0
+"""The latest --start / --end: two days after the scenario's midnight (trips of the next
+morning stacked on a day, or a slice that runs past midnight)."""
+
+
+def add_window_options(g: Any) -> None:
+    """--start and --end (text: `time_window_s` reads and checks them)."""
+    g.add_argument(
+        "--start",
+        default=None,
+        metavar="TIME",
+        help="window start, a time of the scenario's day: 7h, 7h30m, 7:30 or seconds "
+        "(default 0h, midnight; 0h to 48h)",
+    )
+    g.add_argument(
+        "--end",
+        default=None,
+        metavar="TIME",
+        help="window end: requests before it are played (default 24h; fleetpy-example 2h; "
+        "after --start, at most 48h)",
+    )
+
+
+def time_window_s(start: str | None, end: str | None, *, scenario: str) -> tuple[float, float]:
+    """(start_s, end_s) of --start / --end (text as given, None: not given, then 0h and the
+    scenario's `DEFAULT_END_S`), checked: 0 <= start < end <= 48 h. ValueError naming the
+    option and its value otherwise."""
+    start_s = time_option_s("--start", start, 0.0)
+    end_s = time_option_s("--end", end, DEFAULT_END_S[scenario])
+    if end_s <= start_s:
+        said_end = f"--end {end}" if end is not None else f"--end (default {format_hhmm(end_s)})"
+        raise ValueError(
+            f"--start {start if start is not None else '0h'} ({format_hhmm(start_s)}) is not "
+            f"before {said_end}: the window is start <= t < end, so give an --end after it "
+            f"(at most {MAX_TIME_S / 3600:g}h)"
+        )
+    return start_s, end_s
+
+
+def check_window_s(start_s: float, end_s: float) -> None:
+    """0 <= start < end <= 48 h for times that are already seconds (settings, environment)."""
+    for name, value in (("start", start_s), ("end", end_s)):
+        if not 0.0 <= value <= MAX_TIME_S:
+            raise ValueError(
+                f"--{name} {value:g} s: must be between 0 and {MAX_TIME_S:g} s "
+                f"({MAX_TIME_S / 3600:g}h)"
+            )
+    if end_s <= start_s:
+        raise ValueError(f"--end {end_s:g} s must be after --start {start_s:g} s")
+
+
+def time_option_s(option: str, text: str | None, default_s: float) -> float:
+    """Seconds of a time option's text (`default_s` if None); ValueError naming the option
+    and its value for unreadable text or a time outside 0 .. 48 h."""
+    if text is None:
+        return default_s
+    try:
+        value_s = parse_time_s(text)
+    except ValueError as exc:
+        raise ValueError(f"{option} {text}: {exc}") from None
+    if not 0.0 <= value_s <= MAX_TIME_S:
+        raise ValueError(
+            f"{option} {text}: times run from 0h (the scenario's midnight) to "
+            f"{MAX_TIME_S / 3600:g}h"
+        )
+    return value_s
+
+
+def warn_if_no_trips(requests: Sequence[Any], start_s: float, end_s: float) -> bool:
+    """One warning line on stderr if no request falls in [start_s, end_s) (the run goes on,
+    with nothing to serve); True if it warned."""
+    if any(start_s <= r.time_s < end_s for r in requests):
+        return False
+    span = (
+        f"the scenario's {len(requests):,} trips request rides between "
+        f"{format_hhmm(requests[0].time_s)} and {format_hhmm(requests[-1].time_s)}"
+        if requests
+        else "the scenario has no trips"
+    )
+    stderr_line(
+        f"ridepool: warning: no trips in the window {format_hhmm(start_s)}-"
+        f"{format_hhmm(end_s)} ({span}): the fleet has nothing to serve"
+    )
+    return True
+
+
+# -- output folders ----------------------------------------------------------------------------
+
+
+def add_out_options(p: Any, *, what: str = "the run's outputs", required: bool = True) -> None:
+    """--out DIR and --overwrite (see `out_folder`)."""
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=required,
+        help=f"folder for {what}: made if missing; an existing non-empty folder only with "
+        "--overwrite, a file never (no default: required)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a non-empty --out (files of the same name are replaced, others kept)",
+    )
+
+
+def check_out(out: Path, *, overwrite: bool, option: str = "--out") -> None:
+    """ValueError (naming the option and path) unless `out` can take a run's files: missing
+    (its nearest existing parent a writable folder), or an empty writable folder, or with
+    `overwrite` any writable folder. Nothing is made."""
+    if out.exists() or out.is_symlink():
+        if not out.is_dir():
+            raise ValueError(f"{option} {out}: exists and is not a folder")
+        if not overwrite and any(out.iterdir()):
+            raise ValueError(
+                f"{option} {out}: the folder is not empty (give --overwrite to write into it, "
+                "or another folder)"
+            )
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise ValueError(f"{option} {out}: the folder is not writable")
+        return
+    parent = out.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{option} {out}: cannot make the folder ({parent} is a file)")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {out}: cannot make the folder ({parent} is not writable)")
+
+
+@contextlib.contextmanager
+def out_folder(out: Path, *, overwrite: bool, option: str = "--out") -> Iterator[Path]:
+    """`check_out`, then the folder made (with its missing parents). If the body raises, what
+    was made here and is still empty goes again (empty sub-folders the run made in it too; a
+    file is never removed), so a failed run leaves no empty folder behind; the exception goes
+    on."""
+    check_out(out, overwrite=overwrite, option=option)
+    top = out  # the highest folder made here (None: `out` was there already)
+    made: Path | None = None
+    while not top.exists():
+        made, top = top, top.parent
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{option} {out}: cannot make the folder ({exc.strerror})") from None
+    try:
+        yield out
+    except BaseException:
+        if made is not None:
+            _remove_empty_folders(made)
+        raise
+
+
+def _remove_empty_folders(root: Path) -> None:
+    """Remove `root` and the folders under it that hold no file (deepest first)."""
+    for folder in sorted((p for p in root.rglob("*") if p.is_dir()), reverse=True):
+        with contextlib.suppress(OSError):
+            folder.rmdir()  # fails, and stays, unless empty
+    with contextlib.suppress(OSError):
+        root.rmdir()

@@ -130,6 +130,6 @@ def test_bad_options_get_clear_errors(capsys):
     assert (
         main(["simulate", "--fleet", "5", "--start", "9h", "--end", "8h", "--out", "/tmp/x"]) == 2
     )
-    assert "--end 8h must be after --start 9h" in capsys.readouterr().err
+    assert "--start 9h (09:00) is not before --end 8h" in capsys.readouterr().err
     assert main(["simulate", "--fleet", "5", "--start", "soon", "--out", "/tmp/x"]) == 2
     assert "cannot read time 'soon'" in capsys.readouterr().err

@@ -163,7 +163,7 @@ def test_settings_from_the_environment_and_the_command_line(monkeypatch) -> None
     with pytest.raises(ValueError, match="run='a:b': a run name may not contain ':'"):
         DispatcherSettings(run="a:b")
     bad = build_parser().parse_args(["dispatcher", "--start", "2h", "--end", "1h"])
-    with pytest.raises(ValueError, match=r"slice end \(3600.0 s, --end .*after its start \(7200.0"):
+    with pytest.raises(ValueError, match=r"slice start 02:00 \(--start .*not before its end 01:00"):
         settings_from_args(bad)
 
 

@@ -23,7 +23,7 @@ _SCENARIO_DESTS = ("scenario", "demand", "seed")
 
 
 def add_dispatcher_parser(sub: Any) -> None:
-    from services.cli_options import add_scenario_options
+    from services.cli_options import add_scenario_options, add_window_options
 
     p = sub.add_parser(
         "dispatcher",
@@ -38,8 +38,8 @@ def add_dispatcher_parser(sub: Any) -> None:
     add_scenario_options(p)
     p.set_defaults(**dict.fromkeys(_SCENARIO_DESTS))
     g = p.add_argument_group("dispatcher")
-    g.add_argument("--host", default="127.0.0.1", help="bind address (127.0.0.1)")
-    g.add_argument("--port", type=int, default=8000, help="port (8000)")
+    g.add_argument("--host", default="127.0.0.1", help="bind address (default %(default)s)")
+    g.add_argument("--port", type=int, default=8000, help="TCP port (default %(default)s)")
     g.add_argument(
         "--redis-url",
         default=None,
@@ -52,10 +52,19 @@ def add_dispatcher_parser(sub: Any) -> None:
         help="run name: keys under ridepool:<run> (default $RIDEPOOL_DISPATCHER_RUN, "
         "$RIDEPOOL_RUN or 'default')",
     )
-    g.add_argument("--start", default=None, help="slice start, e.g. 7h (default 0h)")
-    g.add_argument("--end", default=None, help="slice end, e.g. 9h (24h; fleetpy-example 2h)")
-    g.add_argument("--clock", choices=("replay", "live"), default=None, help="replay (default)")
-    g.add_argument("--assignment", choices=("v2rb", "insertion"), default=None, help="v2rb")
+    add_window_options(g)
+    g.add_argument(
+        "--clock",
+        choices=("replay", "live"),
+        default=None,
+        help="replay: POST /clock drives it; live: wall time (default replay)",
+    )
+    g.add_argument(
+        "--assignment",
+        choices=("v2rb", "insertion"),
+        default=None,
+        help="v2rb: bundles + ILP (paper); insertion: cheaper heuristic (default v2rb)",
+    )
     g.add_argument(
         "--no-repositioning",
         dest="repositioning",
@@ -64,43 +73,51 @@ def add_dispatcher_parser(sub: Any) -> None:
         default=None,
         help="do not wait for a repositioner at the 900 s ticks",
     )
-    g.add_argument("--repositioning-interval-s", type=float, default=None, help="900")
+    g.add_argument(
+        "--repositioning-interval-s",
+        type=float,
+        default=None,
+        help="seconds between repositioning ticks (default 900 s)",
+    )
     g.add_argument(
         "--ack-timeout-s",
         type=float,
         default=None,
-        help="how long POST /clock waits for the repositioner at a tick (120 s)",
+        help="how long POST /clock waits for the repositioner at a tick (default 120 s)",
     )
     g.add_argument(
         "--max-snap-m",
         type=float,
         default=None,
-        help="refuse a {lat, lon} farther than this from every access node (500 m)",
+        help="refuse a {lat, lon} farther than this from every access node (default 500 m)",
     )
     g.add_argument(
         "--max-body-bytes",
         type=int,
         default=None,
-        help="answer 413 to a larger body (1048576 = 1 MiB); bulk calls: --max-bulk-body-bytes",
+        help="answer 413 to a larger body, bulk calls aside: --max-bulk-body-bytes (default "
+        "1048576 bytes = 1 MiB)",
     )
     g.add_argument(
         "--max-bulk-body-bytes",
         type=int,
         default=None,
         help="the limit of POST /requests/bulk, /vehicles/bulk, /vehicles/events and /clock "
-        "(33554432 = 32 MiB)",
+        "(default 33554432 bytes = 32 MiB)",
     )
     g.add_argument(
         "--keep-s",
         type=float,
         default=None,
-        help="keep a finished run's keys this long, then Redis drops them (604800: 7 days)",
+        help="keep a finished run's keys this long, then Redis drops them (default 604800 s = 7 "
+        "days)",
     )
     g.add_argument(
         "--speed",
         type=float,
         default=None,
-        help="live mode: clock seconds per wall second (1; e.g. 60 runs an hour in a minute)",
+        help="live mode: clock seconds per wall second, e.g. 60 runs an hour in a minute (default "
+        "1)",
     )
     g.add_argument(
         "--time-of-day",
@@ -115,9 +132,14 @@ def add_dispatcher_parser(sub: Any) -> None:
         type=float,
         default=None,
         help="live mode: clock seconds without a report after which a vehicle gets no new "
-        "requests (600)",
+        "requests (default 600 s)",
     )
-    g.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="uvicorn's (info)")
+    g.add_argument(
+        "--log-level",
+        choices=LOG_LEVELS,
+        default="info",
+        help="uvicorn's log level (default %(default)s)",
+    )
     g.add_argument(
         "--access-log",
         action="store_true",
@@ -138,7 +160,8 @@ def add_dispatcher_parser(sub: Any) -> None:
 def settings_from_args(args: argparse.Namespace) -> Any:
     """`DispatcherSettings` of the options given (None: not given), over the environment."""
     from dispatcher.api.settings import DispatcherSettings
-    from services.timefmt import parse_time_s
+    from services.cli_options import MAX_TIME_S, time_option_s
+    from services.timefmt import format_hhmm
 
     given: dict[str, Any] = {
         "redis_url": args.redis_url,
@@ -152,8 +175,8 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "subsample": args.subsample,
         "time_factor": args.time_factor,
         "seed": args.seed,
-        "start_s": None if args.start is None else parse_time_s(args.start),
-        "end_s": None if args.end is None else parse_time_s(args.end),
+        "start_s": None if args.start is None else time_option_s("--start", args.start, 0.0),
+        "end_s": None if args.end is None else time_option_s("--end", args.end, 0.0),
         "clock": args.clock,
         "assignment": args.assignment,
         "repositioning": args.repositioning,
@@ -176,10 +199,17 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     if settings.clock != "live" and (args.speed is not None or args.time_of_day):
         raise ValueError("--speed and --time-of-day are for --clock live")
     settings.live_start_s()  # a time of day after the slice end: refused here, not at start
-    if settings.slice_end_s <= settings.start_s:
+    start_s, end_s = settings.start_s, settings.slice_end_s
+    if not 0.0 <= start_s <= MAX_TIME_S or not 0.0 <= end_s <= MAX_TIME_S:
         raise ValueError(
-            f"the slice end ({settings.slice_end_s} s, --end or RIDEPOOL_DISPATCHER_END_S) must "
-            f"be after its start ({settings.start_s} s, --start or RIDEPOOL_DISPATCHER_START_S)"
+            f"the slice {start_s:g}-{end_s:g} s (--start/--end or RIDEPOOL_DISPATCHER_START_S/"
+            f"_END_S): times run from 0 to {MAX_TIME_S:g} s (48h)"
+        )
+    if end_s <= start_s:
+        raise ValueError(
+            f"the slice start {format_hhmm(start_s)} (--start or RIDEPOOL_DISPATCHER_START_S) "
+            f"is not before its end {format_hhmm(end_s)} (--end or RIDEPOOL_DISPATCHER_END_S; "
+            "default 24h, fleetpy-example 2h)"
         )
     return settings
 
@@ -204,6 +234,7 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
     import uvicorn
 
     from dispatcher.api.app import create_app, finished_hook, open_redis_store
+    from services.cli_options import warn_if_no_trips
     from services.scenario_build import build_scenario
 
     settings = settings_from_args(args)
@@ -220,6 +251,7 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
             where = redacted(settings.redis_url)
             raise StartupError(f"Redis at {where} does not answer: {exc}") from None
         scenario = build_scenario(settings.scenario_config())
+        warn_if_no_trips(scenario.requests, settings.start_s, settings.slice_end_s)
         app = create_app(settings, store=store, scenario=scenario)  # RunMismatch: a ValueError
         app.state.run = settings.key_prefix
         app.state.on_finished = finished_hook(client, settings)

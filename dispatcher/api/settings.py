@@ -11,11 +11,9 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from dispatcher.types import AssignmentConfig
+from services.cli_options import DEFAULT_END_S
 from services.scenario_build import FLEETPY_DEMANDS, ScenarioConfig
 from services.state.keys import Keys
-
-DEFAULT_END_S = {"chicago": 86400.0, "fleetpy-example": 7200.0}
-"""The slice end when none is given: `ridepool simulate`'s defaults."""
 
 
 class DispatcherSettings(BaseSettings):

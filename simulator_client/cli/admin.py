@@ -36,11 +36,22 @@ def add_admin_parsers(sub: Any) -> None:
     )
     tok_sub = tok.add_subparsers(dest="action", required=True, metavar="ACTION")
     create = tok_sub.add_parser("create", help="make a token; print it (only it) on stdout")
-    create.add_argument("--role", required=True, choices=("operator", "vehicle", "rider"))
     create.add_argument(
-        "--vehicle-id", type=int, default=None, help="the vehicle a vehicle token speaks for"
+        "--role",
+        required=True,
+        choices=("operator", "vehicle", "rider"),
+        help="operator: every endpoint; vehicle: its own vehicle's; rider: its own requests "
+        "(required)",
     )
-    create.add_argument("--label", default=None, help="a note shown by `tokens list`")
+    create.add_argument(
+        "--vehicle-id",
+        type=int,
+        default=None,
+        help="--role vehicle: the vehicle id the token speaks for (required there; default none)",
+    )
+    create.add_argument(
+        "--label", default=None, help="a note shown by `tokens list` (default none)"
+    )
     add_redis_option(create)
     create.set_defaults(func=cmd_tokens_create)
     listing = tok_sub.add_parser("list", help="the tokens (never the secrets), oldest first")
@@ -65,11 +76,11 @@ def add_admin_parsers(sub: Any) -> None:
     add_redis_option(rl)
     rl.set_defaults(func=cmd_runs_list)
     rs = runs_sub.add_parser("show", help="one run as JSON")
-    rs.add_argument("run", metavar="RUN")
+    rs.add_argument("run", metavar="RUN", help="the run's name (`ridepool runs list`)")
     add_redis_option(rs)
     rs.set_defaults(func=cmd_runs_show)
     rd = runs_sub.add_parser("delete", help="delete every key of a run (stop its services first)")
-    rd.add_argument("run", metavar="RUN")
+    rd.add_argument("run", metavar="RUN", help="the run's name (`ridepool runs list`)")
     add_redis_option(rd)
     rd.set_defaults(func=cmd_runs_delete)
 

@@ -8,7 +8,7 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from services.cli_options import stderr_line
+from services.cli_options import check_out, out_folder, stderr_line
 from simulator_client.experiments.grid import (
     BASE_FLEET,
     OTHER_DAY,
@@ -66,10 +66,19 @@ def add_experiment_parsers(sub: Any) -> None:
     report.add_argument("dir", type=Path, metavar="DIR", help="a run folder or a grid folder")
     where = report.add_mutually_exclusive_group()
     where.add_argument(
-        "--out", type=Path, default=None, help="the folder for the tables and figures"
+        "--out",
+        type=Path,
+        default=None,
+        help="the folder for the tables and figures: made if missing; a non-empty folder only "
+        "with --overwrite, a file never (no default: --out or --in-place)",
     )
     where.add_argument(
         "--in-place", action="store_true", help="write into DIR itself (as earlier versions did)"
+    )
+    report.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a non-empty --out (files of the same name are replaced)",
     )
     report.add_argument(
         "--figures",
@@ -91,10 +100,19 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
         "--out",
         type=Path,
         default=None,
-        help=f"results folder (default {DEFAULT_OUT}; with --quick {QUICK_OUT})",
+        help=f"results folder (default {DEFAULT_OUT}; with --quick {QUICK_OUT}): a grid "
+        "folder there is resumed; another non-empty folder only with --overwrite, a file never",
     )
     p.add_argument(
-        "--workers", type=int, default=2, help="simulations run at once, one process each (2)"
+        "--overwrite",
+        action="store_true",
+        help="write into a non-empty --out that is not a grid folder (its files are kept)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="simulations run at once, one process each (default %(default)s)",
     )
     p.add_argument(
         "--quick",
@@ -105,8 +123,8 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
         "--base-fleet",
         type=int,
         default=None,
-        help=f"base fleet size (default {BASE_FLEET}: sampling with the perfect forecast "
-        f"serves about 89 %% of the day; with --quick {QUICK_BASE_FLEET})",
+        help=f"base fleet size in vehicles (default {BASE_FLEET}: sampling with the perfect "
+        f"forecast serves about 89 %% of the day; with --quick {QUICK_BASE_FLEET})",
     )
     p.add_argument(
         "--keep-events", action="store_true", help="keep each run's events.parquet (large)"
@@ -155,9 +173,11 @@ def _run(args: argparse.Namespace, specs: list[RunSpec], out: Path) -> int:
             print(f"{spec.name:<36} {spec.command(str(out / 'runs' / spec.name))}")  # noqa: T201
         return 0
     run_fn = functools.partial(simulate_run, keep_events=True) if args.keep_events else None
-    stderr_line(f"{len(specs)} runs into {out}/runs/, {args.workers} at a time")
-    report = run_grid(specs, out, workers=args.workers, run_fn=run_fn, prepare=warm_scenarios)
-    csv_path, md_path = write_tables(out)
+    resume = (out / "runs").is_dir()  # a grid folder: its finished runs are kept
+    with out_folder(out, overwrite=args.overwrite or resume):
+        stderr_line(f"{len(specs)} runs into {out}/runs/, {args.workers} at a time")
+        report = run_grid(specs, out, workers=args.workers, run_fn=run_fn, prepare=warm_scenarios)
+        csv_path, md_path = write_tables(out)
     stderr_line(_summary(report, csv_path, md_path))
     return 1 if report.failed else 0
 
@@ -189,15 +209,18 @@ def cmd_report(args: argparse.Namespace) -> int:
             f"give --out DIR for the tables and figures, or --in-place to write into {args.dir}"
         )
     out = args.dir if args.in_place else args.out
-    if out.exists() and not out.is_dir():
-        parser.error(f"--out {out}: exists and is not a folder")
-    if single:
-        paths = report_run(args.dir, out)
-    else:
-        csv_path, md_path = write_tables(args.dir, dest=out)
-        fig_dir = args.figures if args.figures is not None else out / "figures"
-        paths = [csv_path, md_path]
-        paths += make_report(args.dir, fig_dir=fig_dir, base_fleet=args.base_fleet)
+    try:
+        check_out(out, overwrite=args.overwrite or args.in_place)
+    except ValueError as exc:
+        parser.error(str(exc))
+    with out_folder(out, overwrite=True):
+        if single:
+            paths = report_run(args.dir, out)
+        else:
+            csv_path, md_path = write_tables(args.dir, dest=out)
+            fig_dir = args.figures if args.figures is not None else out / "figures"
+            paths = [csv_path, md_path]
+            paths += make_report(args.dir, fig_dir=fig_dir, base_fleet=args.base_fleet)
     for p in paths:
         print(p)  # noqa: T201
     return 0

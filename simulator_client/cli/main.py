@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib.metadata
 import json
 import sys
 from collections.abc import Sequence
@@ -16,6 +18,11 @@ EPILOG = """examples:
   ridepool scenario show --json                the same as one JSON object
   ridepool simulate --fleet 200 --out runs/a   a whole day embedded, no repositioning
   ridepool simulate --fleet 200 --repositioning sampling --forecast perfect --out runs/b
+
+`ridepool COMMAND --help` shows a command's options, each with its default and unit.
+`ridepool` alone prints this help (exit status 0). Exit status: 0 done, 1 a run or service
+failed, 2 a usage or input error (one `ridepool: error:` line naming the option and value).
+Environment variables (RIDEPOOL_*, an option given always wins): `ridepool env` lists them.
 """
 
 
@@ -53,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.add_argument("--version", action="version", version=f"ridepool {package_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     scen = sub.add_parser("scenario", help="build or inspect a scenario")
     scen_sub = scen.add_subparsers(dest="action", required=True, metavar="ACTION")
@@ -89,7 +97,42 @@ def build_parser() -> argparse.ArgumentParser:
     from simulator_client.view.server import add_view_parser
 
     add_view_parser(sub)
+    envp = sub.add_parser("env", help="list the environment variables ridepool reads (RIDEPOOL_*)")
+    envp.set_defaults(func=cmd_env)
+    help_when_bare(parser)
     return parser
+
+
+def help_when_bare(parser: argparse.ArgumentParser) -> None:
+    """`ridepool` or a command group (`ridepool scenario`, `tokens`, ...) without its
+    sub-command prints that parser's help (exit status 0) instead of a usage error."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            action.required = False
+            parser.set_defaults(func=functools.partial(_print_help, parser))
+            for child in dict.fromkeys(action.choices.values()):
+                help_when_bare(child)
+
+
+def _print_help(parser: argparse.ArgumentParser, _args: argparse.Namespace) -> int:
+    parser.print_help()
+    return 0
+
+
+def package_version() -> str:
+    """The installed distribution's version (pyproject.toml), or "unknown" from a bare
+    checkout that was never installed."""
+    try:
+        return importlib.metadata.version("ridepool")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def cmd_env(_args: argparse.Namespace) -> int:
+    from services.env_vars import listing
+
+    print(listing())  # noqa: T201
+    return 0
 
 
 def one_line(exc: BaseException) -> str:

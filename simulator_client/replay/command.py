@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from pathlib import Path
 from typing import Any
 
 DISPATCHER_URL_ENV = "RIDEPOOL_DISPATCHER_URL"
@@ -14,8 +13,7 @@ DEFAULT_DISPATCHER_URL = "http://127.0.0.1:8000"
 
 def add_replay_parser(sub: Any) -> None:
     from repositioner.options import add_repositioning_options
-    from repositioner.worker_cli import add_slice_options
-    from services.cli_options import add_scenario_options
+    from services.cli_options import add_out_options, add_scenario_options, add_window_options
 
     p = sub.add_parser(
         "replay",
@@ -47,10 +45,10 @@ def add_replay_parser(sub: Any) -> None:
         help="refuse a dispatcher that serves another run (default $RIDEPOOL_RUN; none: any)",
     )
     add_scenario_options(p)
-    add_slice_options(p)
-    g = p.add_argument_group("output")
-    g.add_argument("--fleet", type=int, required=True, help="number of vehicles")
-    g.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    g = p.add_argument_group("run")
+    add_window_options(g)
+    g.add_argument("--fleet", type=int, required=True, help="number of vehicles (required)")
+    add_out_options(g)
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--json", action="store_true", help="print kpis.json instead of the table")
     g.add_argument(
@@ -67,7 +65,12 @@ def add_replay_parser(sub: Any) -> None:
         "outputs are those of a run that never stopped (give the same options as the first)",
     )
     a = p.add_argument_group("labels")
-    a.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")
+    a.add_argument(
+        "--assignment",
+        choices=("v2rb", "insertion"),
+        default="v2rb",
+        help="the dispatcher's --assignment, for kpis.json's labels (default %(default)s)",
+    )
     add_repositioning_options(p)
     p.set_defaults(func=cmd_replay)
 
@@ -76,8 +79,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
     from dispatcher.types import AssignmentConfig
     from repositioner.choices import repositioning_params
-    from repositioner.worker_cli import slice_s
-    from services.cli_options import scenario_config, stderr_line
+    from services.cli_options import (
+        out_folder,
+        scenario_config,
+        stderr_line,
+        time_window_s,
+        warn_if_no_trips,
+    )
     from services.scenario_build import build_scenario
     from simulator_client.replay.client import run_replay
     from simulator_client.replay.http_client import DispatcherClient, ReplayError
@@ -86,34 +94,40 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
-    _check_out(args.out)  # before the run: a fresh run cannot be replayed into the same services
-    start_s, end_s = slice_s(args)
+    start_s, end_s = time_window_s(args.start, args.end, scenario=args.scenario)
     uses_forecast = args.repositioning not in ("none", "react")
     token = find_token(args.dispatcher, args.token)
     try:
-        with DispatcherClient(args.dispatcher, token=token) as api:
-            api.health()  # before the scenario build: fail fast
-            check_run(api, args)
-            scenario = build_scenario(scenario_config(args), progress=stderr_line)
-            result = run_replay(
-                scenario,
-                api,
-                fleet_size=args.fleet,
-                start_s=start_s,
-                end_s=end_s,
-                seed=args.seed,
-                progress=not args.no_progress,
-                assignment_config=AssignmentConfig(method=args.assignment),
-                repositioning_name=args.repositioning,
-                repositioning_params=repositioning_params(args),
-                forecast_name=args.forecast if uses_forecast else None,
-                overlap=not args.sequential,
-                resume=args.resume,
+        # --out is made before the run (a fresh run cannot be replayed into the same
+        # services), and removed again if the run fails before writing into it
+        # (--resume: the same --out as the replay that died)
+        with out_folder(args.out, overwrite=args.overwrite or args.resume):
+            with DispatcherClient(args.dispatcher, token=token) as api:
+                api.health()  # before the scenario build: fail fast
+                check_run(api, args)
+                scenario = build_scenario(scenario_config(args), progress=stderr_line)
+                warn_if_no_trips(scenario.requests, start_s, end_s)
+                result = run_replay(
+                    scenario,
+                    api,
+                    fleet_size=args.fleet,
+                    start_s=start_s,
+                    end_s=end_s,
+                    seed=args.seed,
+                    progress=not args.no_progress,
+                    assignment_config=AssignmentConfig(method=args.assignment),
+                    repositioning_name=args.repositioning,
+                    repositioning_params=repositioning_params(args),
+                    forecast_name=args.forecast if uses_forecast else None,
+                    overlap=not args.sequential,
+                    resume=args.resume,
+                )
+            return write_and_show(
+                result, args.out, as_json=args.json, args=args, started_s=started_s
             )
     except ReplayError as exc:
         stderr_line(f"ridepool: error: {exc}")
         return 1
-    return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
 
 
 def check_run(api: Any, args: argparse.Namespace) -> None:
@@ -143,15 +157,3 @@ def check_run(api: Any, args: argparse.Namespace) -> None:
             f"{differ}: replay with the services' options (`ridepool runs show "
             f"{run.get('run')}`), or start the services with the replay's"
         )
-
-
-def _check_out(out: Path) -> None:
-    """`--out` can take the outputs: a folder (made now if missing) that we may write in."""
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"--out {out}: cannot make the folder ({exc.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise ValueError(f"--out {out}: the folder is not writable")

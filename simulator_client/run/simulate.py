@@ -9,15 +9,13 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from services.timefmt import parse_time_s
-
 if TYPE_CHECKING:
     from simulator_client.run.kpis import RunResult
 
 
 def add_simulate_parser(sub: Any) -> None:
     from repositioner.options import add_repositioning_options
-    from services.cli_options import add_scenario_options
+    from services.cli_options import add_out_options, add_scenario_options, add_window_options
 
     p = sub.add_parser(
         "simulate",
@@ -29,15 +27,8 @@ def add_simulate_parser(sub: Any) -> None:
     add_scenario_options(p)
     g = p.add_argument_group("run")
     g.add_argument("--fleet", type=int, required=True, help="number of vehicles")
-    g.add_argument(
-        "--start",
-        default=None,
-        help="simulation start, e.g. 0h, 7h30m (default 0h; fleetpy-example 0h)",
-    )
-    g.add_argument(
-        "--end", default=None, help="last request time, e.g. 24h (default 24h; fleetpy-example 2h)"
-    )
-    g.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    add_window_options(g)
+    add_out_options(g)
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--json", action="store_true", help="print kpis.json instead of the table")
     a = p.add_argument_group("assignment")
@@ -59,35 +50,39 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         make_repositioner_for,
         repositioning_params,
     )
-    from services.cli_options import scenario_config, stderr_line
+    from services.cli_options import (
+        out_folder,
+        scenario_config,
+        stderr_line,
+        time_window_s,
+        warn_if_no_trips,
+    )
     from services.scenario_build import build_scenario
     from simulator_client.run.embedded import run_embedded
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
-    fleetpy = args.scenario == "fleetpy-example"
-    start_s = parse_time_s(args.start) if args.start else 0.0
-    end_s = parse_time_s(args.end) if args.end else (7200.0 if fleetpy else 86400.0)
-    if end_s <= start_s:
-        raise ValueError(f"--end {args.end} must be after --start {args.start}")
-    scenario = build_scenario(scenario_config(args), progress=stderr_line)
-    repositioner = make_repositioner_for(args)
-    forecast = make_forecast_for(args, scenario)
-    result = run_embedded(
-        scenario,
-        fleet_size=args.fleet,
-        repositioner=repositioner,
-        forecast=forecast,
-        assignment_config=AssignmentConfig(method=args.assignment),
-        start_s=start_s,
-        end_s=end_s,
-        seed=args.seed,
-        progress=not args.no_progress,
-        repositioning_name=args.repositioning,
-        repositioning_params=repositioning_params(args),
-        forecast_name=args.forecast if forecast is not None else None,
-    )
-    return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
+    start_s, end_s = time_window_s(args.start, args.end, scenario=args.scenario)
+    with out_folder(args.out, overwrite=args.overwrite):
+        scenario = build_scenario(scenario_config(args), progress=stderr_line)
+        warn_if_no_trips(scenario.requests, start_s, end_s)
+        repositioner = make_repositioner_for(args)
+        forecast = make_forecast_for(args, scenario)
+        result = run_embedded(
+            scenario,
+            fleet_size=args.fleet,
+            repositioner=repositioner,
+            forecast=forecast,
+            assignment_config=AssignmentConfig(method=args.assignment),
+            start_s=start_s,
+            end_s=end_s,
+            seed=args.seed,
+            progress=not args.no_progress,
+            repositioning_name=args.repositioning,
+            repositioning_params=repositioning_params(args),
+            forecast_name=args.forecast if forecast is not None else None,
+        )
+        return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
 
 
 def write_and_show(

@@ -55,8 +55,8 @@ __all__ = [
 
 def add_up_parser(sub: Any) -> None:
     from repositioner.options import add_repositioning_options
-    from repositioner.worker_cli import add_slice_options, add_store_options
-    from services.cli_options import add_scenario_options
+    from repositioner.worker_cli import add_store_options
+    from services.cli_options import add_scenario_options, add_window_options
 
     p = sub.add_parser(
         "up",
@@ -69,12 +69,21 @@ def add_up_parser(sub: Any) -> None:
         "with `ridepool replay` using the same scenario options, --start/--end and --seed.",
     )
     add_scenario_options(p)
-    add_slice_options(p)
+    add_window_options(p.add_argument_group("run"))
     add_store_options(p)
     g = p.add_argument_group("dispatcher")
-    g.add_argument("--host", default="127.0.0.1", help="dispatcher bind address (127.0.0.1)")
-    g.add_argument("--port", type=int, default=8000, help="dispatcher port (8000)")
-    g.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")
+    g.add_argument(
+        "--host", default="127.0.0.1", help="dispatcher bind address (default %(default)s)"
+    )
+    g.add_argument(
+        "--port", type=int, default=8000, help="dispatcher TCP port (default %(default)s)"
+    )
+    g.add_argument(
+        "--assignment",
+        choices=("v2rb", "insertion"),
+        default="v2rb",
+        help="v2rb: bundles + ILP (paper); insertion: cheaper heuristic (default %(default)s)",
+    )
     g.add_argument(
         "--log-level",
         choices=("critical", "error", "warning", "info", "debug", "trace"),
@@ -114,7 +123,8 @@ def add_up_parser(sub: Any) -> None:
         "--startup-timeout-s",
         type=float,
         default=300.0,
-        help="how long each service may take to become healthy (300 s: a cold scenario build)",
+        help="how long each service may take to become healthy (default %(default)g s: a cold "
+        "scenario build)",
     )
     p.set_defaults(func=cmd_up)
 
@@ -127,8 +137,15 @@ def add_down_parser(sub: Any) -> None:
         "dispatcher at --host/--port (SIGTERM, then SIGKILL after 10 s), revoke the operator "
         "token it made and delete its token file. The run's keys stay in Redis.",
     )
-    p.add_argument("--host", default="127.0.0.1", help="as given to `ridepool up` (127.0.0.1)")
-    p.add_argument("--port", type=int, default=8000, help="as given to `ridepool up` (8000)")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="as given to `ridepool up` (default %(default)s)"
+    )
+    p.add_argument(
+        "--port",
+        type=int,
+        default=8000,
+        help="TCP port, as given to `ridepool up` (default %(default)s)",
+    )
     p.set_defaults(func=cmd_down)
 
 
@@ -209,11 +226,10 @@ def dispatcher_url(host: str, port: int) -> str:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from repositioner.worker_cli import slice_s
-    from services.cli_options import stderr_line
+    from services.cli_options import stderr_line, time_window_s
     from simulator_client.up.tokenfile import services_dir
 
-    slice_s(args)  # refuse a bad slice before starting anything
+    time_window_s(args.start, args.end, scenario=args.scenario)  # before starting anything
     if not port_free(args.host, args.port):
         # else the health check could pass on whoever listens there, not our dispatcher
         stderr_line(

@@ -1,0 +1,234 @@
+"""One consistent command line (README, Command line): help without a command, --version,
+the environment variables in one list, times checked, a window without trips, --out checked
+before any work."""
+
+from __future__ import annotations
+
+import ast
+import importlib.metadata
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from services.cli_options import out_folder
+from services.env_vars import COMPOSE_ONLY, ENVIRONMENT
+from simulator_client.cli.main import main
+
+ROOT = Path(__file__).resolve().parents[1]
+RIDEPOOL = [sys.executable, "-m", "simulator_client.cli"]
+SMALL = ["--scenario", "fleetpy-example", "--demand", "example_100", "--fleet", "3"]
+SMALL += ["--no-progress", "--json"]
+
+
+def ridepool(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*RIDEPOOL, *args], capture_output=True, text=True, timeout=120)
+
+
+def error_lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if line.startswith("ridepool: error:")]
+
+
+# -- help and version --------------------------------------------------------------------------
+
+
+def test_bare_ridepool_prints_the_help() -> None:
+    done = ridepool()
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("usage: ridepool")
+    for command in ("simulate", "replay", "experiment", "report", "env"):
+        assert re.search(rf"^\s+{command}\s", done.stdout, re.M), command
+    assert "ridepool env" in done.stdout  # the epilog points to the variables
+
+
+@pytest.mark.parametrize("group", ["scenario", "tokens", "runs", "experiment"])
+def test_a_bare_command_group_prints_its_help(
+    group: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main([group]) == 0
+    assert capsys.readouterr().out.startswith(f"usage: ridepool {group}")
+
+
+def test_version_is_the_package_version() -> None:
+    done = ridepool("--version")
+    assert done.returncode == 0
+    assert done.stdout.strip() == f"ridepool {importlib.metadata.version('ridepool')}"
+
+
+# -- environment variables ---------------------------------------------------------------------
+
+
+def names_in_code() -> set[str]:
+    """Every RIDEPOOL_* name a string literal of the packages spells (f-string parts too)."""
+    found: set[str] = set()
+    for top in ("services", "dispatcher", "repositioner", "simulator_client"):
+        for path in (ROOT / top).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                    found.update(re.findall(r"\bRIDEPOOL_[A-Z0-9_]+", node.value))
+    return found
+
+
+def listed(name: str) -> bool:
+    families = [v.name.split("<")[0] for v in ENVIRONMENT if "<" in v.name]
+    names = {v.name for v in ENVIRONMENT} | set(COMPOSE_ONLY)
+    return name in names or any(name.startswith(f) for f in families)
+
+
+def test_every_variable_the_code_reads_is_listed() -> None:
+    names = names_in_code()
+    assert {"RIDEPOOL_CACHE_DIR", "RIDEPOOL_REDIS_URL", "RIDEPOOL_TOKEN"} <= names
+    assert sorted(n for n in names if not listed(n)) == []
+
+
+def test_ridepool_env_and_the_readme_list_them_all(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["env"]) == 0
+    out = capsys.readouterr().out
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Environment variables", 1)[1].split("\n## ", 1)[0]
+    for v in ENVIRONMENT:
+        assert re.search(rf"^{re.escape(v.name)}$", out, re.M), v.name
+        assert f"`{v.name}`" in section, v.name
+    for name in COMPOSE_ONLY:
+        assert name in out and f"`{name}`" in section, name
+        assert "${" + name in (ROOT / "docker-compose.yml").read_text(), name
+
+
+def test_the_listing_check_catches_a_stray_name() -> None:
+    assert listed("RIDEPOOL_DISPATCHER_MAX_SNAP_M")  # a dispatcher setting: the family
+    assert not listed("RIDEPOOL_CACHEDIR")
+
+
+# -- times -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("times", "says"),
+    [
+        (["--start", "25h"], "--start 25h (25:00) is not before --end (default 02:00)"),
+        (["--start", "2h", "--end", "1h"], "--start 2h (02:00) is not before --end 1h"),
+        (["--end", "49h"], "--end 49h: times run from 0h (the scenario's midnight) to 48h"),
+        (["--start", "7x"], "--start 7x: cannot read time '7x'"),
+    ],
+)
+@pytest.mark.parametrize("command", ["simulate", "replay"])
+def test_a_bad_window_is_one_line_naming_the_option(
+    command: str,
+    times: list[str],
+    says: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out = tmp_path / "run"
+    argv = [command, *SMALL, *times, "--out", str(out)]
+    if command == "replay":  # nobody listens there: the check comes before any call
+        argv += ["--dispatcher", "http://127.0.0.1:9"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(error_lines(err)) == 1 and says in err, err
+    assert not out.exists()
+
+
+def test_the_dispatcher_and_worker_check_their_window(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dispatcher", "--scenario", "fleetpy-example", "--start", "25h"]) == 2
+    assert "slice start 25:00" in capsys.readouterr().err
+    argv = ["repositioner", "--scenario", "fleetpy-example", "--end", "50h"]
+    assert main([*argv, "--redis-url", "redis://127.0.0.1:9/0"]) == 2
+    assert "--end 50h: times run from 0h" in capsys.readouterr().err
+
+
+# -- a window without trips, --out ------------------------------------------------------------
+
+
+def test_a_window_without_trips_is_a_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "late"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    argv = ["simulate", *SMALL, "--start", "40h", "--end", "41h", "--out", str(out)]
+    assert main(argv) == 2  # a non-empty folder, no --overwrite: refused, untouched
+    err = capsys.readouterr().err
+    assert f"--out {out}: the folder is not empty (give --overwrite" in err
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+    assert main([*argv, "--overwrite"]) == 0
+    err = capsys.readouterr().err
+    warnings = [line for line in err.splitlines() if line.startswith("ridepool: warning:")]
+    assert len(warnings) == 1 and "no trips in the window 40:00-41:00" in warnings[0]
+    assert not error_lines(err)
+    assert (out / "kpis.json").exists() and (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_failed_run_leaves_no_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "a" / "b"
+    missing = tmp_path / "no-such-trips.csv"
+    argv = ["simulate", *SMALL, "--repositioning", "qt", "--forecast", "historical"]
+    argv += ["--history-trips", str(missing), "--out", str(out)]
+    assert main(argv) == 2  # the other day's trips are read after --out was made
+    assert len(error_lines(capsys.readouterr().err)) == 1
+    assert not (tmp_path / "a").exists()
+
+
+def test_a_failed_replay_leaves_no_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "replay"
+    argv = ["replay", *SMALL, "--dispatcher", "http://127.0.0.1:9", "--out", str(out)]
+    assert main(argv) == 1  # nobody answers: a ReplayError after --out was made
+    assert error_lines(capsys.readouterr().err)
+    assert not out.exists()
+
+
+def test_a_file_as_out_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["simulate", *SMALL, "--out", str(blocker)]) == 2
+    assert f"--out {blocker}: exists and is not a folder" in capsys.readouterr().err
+    assert main(["experiment", "paper", "--quick", "--out", str(blocker)]) == 2
+    assert f"--out {blocker}: exists and is not a folder" in capsys.readouterr().err
+    assert blocker.read_text() == "x"
+
+
+def test_experiment_refuses_a_folder_that_is_not_a_grid(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "other.txt").write_text("x")
+    assert main(["experiment", "paper", "--quick", "--out", str(tmp_path)]) == 2
+    assert "the folder is not empty" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.txt"]
+
+
+def test_report_refuses_a_non_empty_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "kpis.json").write_text("{}")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "x").write_text("x")
+    with pytest.raises(SystemExit) as stop:
+        main(["report", str(run), "--out", str(out)])
+    assert stop.value.code == 2
+    assert "the folder is not empty (give --overwrite" in capsys.readouterr().err
+
+
+def test_out_folder_removes_only_what_it_made_and_left_empty(tmp_path: Path) -> None:
+    target = tmp_path / "x" / "y"
+    with pytest.raises(RuntimeError), out_folder(target, overwrite=False):
+        (target / "sub" / "deeper").mkdir(parents=True)
+        raise RuntimeError("the run failed")
+    assert list(tmp_path.iterdir()) == []  # x, y, sub, deeper: all made here, all empty
+
+    with pytest.raises(RuntimeError), out_folder(target, overwrite=False):
+        (target / "sub").mkdir()
+        (target / "sub" / "part.csv").write_text("written before the failure")
+        raise RuntimeError("the run failed")
+    assert (target / "sub" / "part.csv").exists()  # a file is never removed
+
+    kept = tmp_path / "existing"
+    kept.mkdir()
+    with pytest.raises(RuntimeError), out_folder(kept, overwrite=False):
+        raise RuntimeError("the run failed")
+    assert kept.is_dir()  # not made here: left alone
