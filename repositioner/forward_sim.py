@@ -35,11 +35,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from repositioner.forward_kernel import run_sample_kernel
 from repositioner.sub_tours import SubTour, sub_tours
-from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
-from services.fleet_arrays import FleetArrays
-from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import TIME_EPS_S, ScheduleArrays, Timing, best_insertion, inserted
+from services.domain import Request, ServiceParams, Stop, StopKind, VehiclePlan
+from services.ids import NodeId, RequestId
+from services.schedule_kernel import PICKUP
+from services.schedules import ScheduleArrays, Timing
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,10 +84,40 @@ class SampleOutcome:
     hypothetical: int
 
 
-def sample_requests(
+@dataclass(frozen=True, slots=True)
+class SampledRequests:
+    """A sample's requests as arrays, sorted by (time, id); ids are consecutive from `first_id`
+    in draw order. The fields of `Request`, computed as `Request.create` computes them."""
+
+    id: np.ndarray
+    time_s: np.ndarray
+    origin: np.ndarray
+    destination: np.ndarray
+    direct_time_s: np.ndarray
+    direct_distance_m: np.ndarray
+    latest_pickup_s: np.ndarray
+    max_ride_time_s: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.id.shape[0])
+
+    def request(self, k: int) -> Request:
+        return Request(
+            RequestId(int(self.id[k])),
+            float(self.time_s[k]),
+            NodeId(int(self.origin[k])),
+            NodeId(int(self.destination[k])),
+            float(self.direct_time_s[k]),
+            float(self.direct_distance_m[k]),
+            float(self.latest_pickup_s[k]),
+            float(self.max_ride_time_s[k]),
+        )
+
+
+def draw_requests(
     world: SampleWorld, rng: np.random.Generator, *, first_id: int
-) -> list[Request]:
-    """Poisson draw of the forecast over the horizon, sorted by (time, id)."""
+) -> SampledRequests:
+    """Poisson draw of the forecast over the horizon (the module docstring)."""
     rates = np.where(np.isfinite(world.rates), np.maximum(world.rates, 0.0), 0.0)
     sizes = np.array([len(nodes) for nodes in world.zone_nodes], dtype=np.int64)
     rates[:, sizes == 0, :] = 0.0
@@ -106,197 +137,143 @@ def sample_requests(
     dests = flat[
         offset[dzone] + np.minimum((u_dest * sizes[dzone]).astype(np.int64), sizes[dzone] - 1)
     ]
-    out = []
-    for i in range(total):
-        o, d = int(origins[i]), int(dests[i])
-        out.append(
-            Request.create(
-                RequestId(first_id + i),
-                float(times[i]),
-                NodeId(o),
-                NodeId(d),
-                direct_time_s=float(world.time_s[o, d]),
-                direct_distance_m=float(world.distance_m[o, d]),
-                params=world.params,
-            )
-        )
-    out.sort(key=lambda r: (r.time_s, r.id))
-    return out
-
-
-class _SimVehicle:
-    """A simulated vehicle: its schedule, the plan that schedule is timed from, its position."""
-
-    __slots__ = (
-        "plan",
-        "schedule",
-        "arrays",
-        "arrival",
-        "begin",
-        "departure",
-        "free_s",
-        "pos",
-        "stamp",
-        "path",
-        "history",
-        "dirty",
-    )
-
-    def __init__(
-        self, plan: VehiclePlan, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing
-    ) -> None:
-        self.free_s = plan.time_s  # when the schedule last became empty
-        self.stamp = -math.inf
-        self.history: list[Stop] = []  # served stops (kept for hypothetical vehicles' tours)
-        self._follow(plan, schedule, rq, tm)
-
-    def _follow(
-        self, plan: VehiclePlan, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing
-    ) -> None:
-        self.plan = plan  # the position the stop times are computed from
-        self.pos = plan  # planning position at step `stamp`
-        self.schedule = schedule
-        self.arrays: ScheduleArrays | None = ScheduleArrays.of(plan, schedule, rq)
-        self.dirty = True  # the schedule changed since the fleet arrays got this vehicle's row
-        arrival, begin, departure = self.arrays.times(plan, tm).tolist()
-        self.arrival: list[float] = arrival
-        self.begin: list[float] = begin
-        self.departure: list[float] = departure
-        self.path: tuple[np.ndarray, np.ndarray] | None = None  # nodes, times to the next stop
-
-    @property
-    def end_s(self) -> float:
-        return self.departure[-1] if self.departure else self.pos.time_s
-
-    def schedule_arrays(self, rq: Mapping[RequestId, Request]) -> ScheduleArrays:
-        """The kernel's view of the schedule (valid for `pos`: same on-board requests)."""
-        if self.arrays is None:
-            self.arrays = ScheduleArrays.of(self.plan, self.schedule, rq)
-        return self.arrays
-
-    def advance(self, t: float, world: SampleWorld, rq: Mapping[RequestId, Request]) -> None:
-        """Drop the stops begun by `t` and set the planning position at `t` (module docstring)."""
-        if self.stamp == t:
-            return
-        self.stamp = t
-        self._drop_begun(t, rq)
-        plan, sched = self.plan, self.schedule
-        if not sched or plan.time_s >= t:
-            self.pos = plan if plan.time_s >= t else _moved(plan, plan.node, t)
-        elif self.arrival[0] <= t:  # waiting at the next stop for its request time
-            self.pos = _moved(plan, sched[0].node, t)
-        else:
-            if self.path is None:
-                nodes = _path(world.predecessor, int(plan.node), int(sched[0].node))
-                arrive = plan.time_s + world.time_s[plan.node, nodes].astype(np.float64)
-                self.path = (nodes, arrive)
-            nodes, arrive = self.path
-            i = int(np.argmax(arrive >= t))
-            self.pos = _moved(plan, NodeId(int(nodes[i])), float(arrive[i]))
-
-    def _drop_begun(self, t: float, rq: Mapping[RequestId, Request]) -> None:
-        sched, begin, departure = self.schedule, self.begin, self.departure
-        m, i = len(sched), 0
-        while i < m and begin[i] <= t:
-            g = i + 1
-            while g < m and sched[g].node == sched[i].node:
-                g += 1
-            i = g
-        if i == 0:
-            return
-        plan = self.plan
-        onboard = set(plan.onboard)
-        deadlines = dict(plan.ride_deadline_s)
-        for stop, dep_s in zip(sched[:i], departure[:i], strict=True):
-            if stop.kind is StopKind.PICKUP:
-                onboard.add(stop.request_id)
-                deadlines[stop.request_id] = dep_s + rq[stop.request_id].max_ride_time_s
-            else:
-                onboard.discard(stop.request_id)
-                deadlines.pop(stop.request_id, None)
-        self.history.extend(sched[:i])
-        self.plan = VehiclePlan(
-            plan.id,
-            sched[i - 1].node,
-            departure[i - 1],
-            plan.capacity_seats,
-            tuple(sorted(onboard)),
-            deadlines,
-        )
-        self.schedule, self.path, self.arrays, self.dirty = sched[i:], None, None, True
-        self.arrival, self.begin, self.departure = self.arrival[i:], begin[i:], departure[i:]
-        if not self.schedule:
-            self.free_s = self.plan.time_s
-
-    def assign(self, schedule: Schedule, rq: Mapping[RequestId, Request], tm: Timing) -> None:
-        """Follow `schedule` from the current position (an insertion planned from it)."""
-        self._follow(self.pos, schedule, rq, tm)
-
-
-def _moved(plan: VehiclePlan, node: NodeId, time_s: float) -> VehiclePlan:
-    """`replace(plan, node=node, time_s=time_s)`, without `replace`'s cost (a hot path)."""
-    return VehiclePlan(
-        plan.id,
-        node,
-        time_s,
-        plan.capacity_seats,
-        plan.onboard,
-        plan.ride_deadline_s,
-        plan.schedule,
+    order = np.argsort(times, kind="stable")  # by (time, id): ids rise in draw order
+    times, origins, dests = times[order], origins[order], dests[order]
+    direct_s = world.time_s[origins, dests].astype(np.float64)
+    params = world.params
+    return SampledRequests(
+        id=first_id + order.astype(np.int64),
+        time_s=times,
+        origin=origins,
+        destination=dests,
+        direct_time_s=direct_s,
+        direct_distance_m=world.distance_m[origins, dests].astype(np.float64),
+        latest_pickup_s=times + params.max_wait_s,
+        max_ride_time_s=direct_s * (1.0 + params.max_detour),
     )
 
 
-def _path(predecessor: np.ndarray, a: int, b: int) -> np.ndarray:
-    """Nodes of the fastest path a -> b, both included."""
-    row = predecessor[a]
-    nodes = [b]
-    node = b
-    while node != a:
-        node = int(row[node])
-        if node < 0:
-            raise ValueError(f"no path from node {a} to node {b}")
-        nodes.append(node)
-    nodes.reverse()
-    return np.asarray(nodes, dtype=np.int64)
+def sample_requests(
+    world: SampleWorld, rng: np.random.Generator, *, first_id: int
+) -> list[Request]:
+    """`draw_requests` as `Request`s, sorted by (time, id)."""
+    drawn = draw_requests(world, rng, first_id=first_id)
+    return [drawn.request(k) for k in range(len(drawn))]
+
+
+def _fleet_state(world: SampleWorld, rows: int) -> tuple:
+    """The forward kernel's rows (`repositioner.forward_kernel`), real vehicles filled in."""
+    real = world.vehicles
+    arrays = [ScheduleArrays.of(v, v.schedule, world.requests) for v in real]
+    width = max([8, *(len(a) + 2 for a in arrays)])
+    nodes = np.zeros((rows, width), np.int64)
+    pick_of = np.zeros((rows, width), np.int64)
+    floats = np.zeros((rows, width, 4), np.float64)
+    rids = np.zeros((rows, width), np.int64)
+    times = np.zeros((rows, 3, width), np.float64)
+    lens = np.zeros(rows, np.int64)
+    plan_node = np.zeros(rows, np.int64)
+    plan_time = np.zeros(rows, np.float64)
+    load = np.zeros(rows, np.int64)
+    cap = np.zeros(rows, np.int64)
+    free_s = np.zeros(rows, np.float64)
+    end_s = np.zeros(rows, np.float64)
+    tm = world.timing
+    for k, (v, a) in enumerate(zip(real, arrays, strict=True)):
+        m = len(a)
+        lens[k], plan_node[k], plan_time[k] = m, v.node, v.time_s
+        load[k], cap[k], free_s[k] = len(v.onboard), v.capacity_seats, v.time_s
+        nodes[k, :m], pick_of[k, :m], floats[k, :m] = a.nodes, a.pick_of, a.floats
+        rids[k, :m] = [s.request_id for s in v.schedule]
+        times[k, :, :m] = a.times(v, tm)
+        end_s[k] = times[k, 2, m - 1] if m else v.time_s
+    state = (nodes, pick_of, floats, rids, times, lens, plan_node, plan_time, load, free_s)
+    return state, plan_node.copy(), plan_time.copy(), cap, end_s
 
 
 def simulate_sample(world: SampleWorld, rng: np.random.Generator) -> SampleOutcome:
     """Algorithm 1 for one sample: insert the requests, open hypothetical vehicles, cut tours."""
-    rq: dict[RequestId, Request] = dict(world.requests)
-    first_id = max(rq, default=-1) + 1
-    sampled = sample_requests(world, rng, first_id=first_id)
-    for r in sampled:
-        rq[r.id] = r
+    first_id = max(world.requests, default=-1) + 1
+    drawn = draw_requests(world, rng, first_id=first_id)
+    real = len(world.vehicles)
+    state, pos_node, pos_time, cap, end_s = _fleet_state(world, real + len(drawn))
+    step = np.floor((drawn.time_s - world.now_s) / world.step_s)
+    step_t = world.now_s + step * world.step_s
     tm = world.timing
-    fleet = [_SimVehicle(v, v.schedule, rq, tm) for v in world.vehicles]
-    real = len(fleet)
-    rows = FleetArrays(real + len(sampled))
-    for i, v in enumerate(fleet):
-        rows.set_position(i, v.pos, v.end_s)
-    stamp = np.full(real + len(sampled), -math.inf)  # each row's `_SimVehicle.stamp`
-    pooled = 0
-    step_index = np.floor((np.array([r.time_s for r in sampled]) - world.now_s) / world.step_s)
-    for r, k in zip(sampled, step_index, strict=True):
-        t = world.now_s + float(k) * world.step_s
-        best = _best_vehicle(r, t, fleet, rows, stamp, world, rq)
-        if best is not None:
-            idx, i, j = best
-            v = fleet[idx]
-            v.assign(inserted(v.schedule, r, i, j), rq, tm)
-            _update_row(rows, idx, v, rq)
-            pooled += idx < real
-            continue
-        u = len(fleet) - real
-        v = _hypothetical(VehicleId(-1 - u), r, world, rq)
-        v.stamp = stamp[len(fleet)] = t
-        _update_row(rows, len(fleet), v, rq)
-        fleet.append(v)
+    log_size = int(state[5].sum()) + 2 * len(drawn)
+    state, rows, pooled, log, n_log = run_sample_kernel(
+        state,
+        pos_node,
+        pos_time,
+        cap,
+        end_s,
+        real,
+        (
+            drawn.id,
+            drawn.time_s,
+            drawn.origin,
+            drawn.destination,
+            drawn.latest_pickup_s,
+            drawn.max_ride_time_s,
+        ),
+        step_t,
+        world.centroids[world.zone_of_node],
+        int(world.params.capacity_seats),
+        tm.tt_array,
+        tm.node_count,
+        float(tm.boarding_s),
+        world.predecessor,
+        log_size,
+    )
+    nodes, pick_of, _, rids, times, lens, plan_node, _, _, free_s = state
+    tours = _tours(world, drawn, first_id, real, rows, (nodes, pick_of, rids, lens), log, n_log)
+    return SampleOutcome(
+        tours=tuple(tours),
+        idle_gain=_idle_gain(world, real, nodes, times, lens, plan_node, free_s),
+        requests=len(drawn),
+        pooled=int(pooled),
+        hypothetical=int(rows) - real,
+    )
+
+
+def _tours(
+    world: SampleWorld,
+    drawn: SampledRequests,
+    first_id: int,
+    real: int,
+    rows: int,
+    sched: tuple[np.ndarray, ...],
+    log: tuple[np.ndarray, ...],
+    n_log: int,
+) -> list[SubTour]:
+    """The sub-tours of every hypothetical vehicle: its served stops, then its remaining ones."""
+    nodes, pick_of, rids, lens = sched
+    full: list[list[Stop]] = [[] for _ in range(rows - real)]
+    log_row, log_node, log_rid, log_pick = (a[:n_log].tolist() for a in log)
+    for v, node, rid, pick in zip(log_row, log_node, log_rid, log_pick, strict=True):
+        if v >= real:
+            full[v - real].append(_stop(node, rid, pick))
+    for u in range(rows - real):
+        m = int(lens[real + u])
+        for node, rid, p in zip(
+            nodes[real + u, :m].tolist(),
+            rids[real + u, :m].tolist(),
+            pick_of[real + u, :m].tolist(),
+            strict=True,
+        ):
+            full[u].append(_stop(node, rid, p == PICKUP))
+    slot = np.empty(len(drawn), np.int64)
+    slot[drawn.id - first_id] = np.arange(len(drawn))
+    rq: dict[RequestId, Request] = {}
     tours: list[SubTour] = []
-    for u, v in enumerate(fleet[real:]):
-        full = tuple(v.history) + v.schedule
+    tm = world.timing
+    for u, stops in enumerate(full):
+        for s in stops:
+            if s.request_id not in rq:
+                rq[s.request_id] = drawn.request(int(slot[s.request_id - first_id]))
         tours.extend(
             sub_tours(
-                full,
+                tuple(stops),
                 rq,
                 vehicle=u,
                 timing=tm,
@@ -308,73 +285,30 @@ def simulate_sample(world: SampleWorld, rng: np.random.Generator) -> SampleOutco
                 reward_s=world.params.assignment_reward_s,
             )
         )
-    return SampleOutcome(
-        tours=tuple(tours),
-        idle_gain=_idle_gain(fleet[:real], world),
-        requests=len(sampled),
-        pooled=pooled,
-        hypothetical=len(fleet) - real,
-    )
+    return tours
 
 
-def _best_vehicle(
-    r: Request,
-    t: float,
-    fleet: list[_SimVehicle],
-    rows: FleetArrays,
-    stamp: np.ndarray,
+def _stop(node: int, rid: int, pickup: bool) -> Stop:
+    return Stop(NodeId(node), RequestId(rid), StopKind.PICKUP if pickup else StopKind.DROPOFF)
+
+
+def _idle_gain(
     world: SampleWorld,
-    rq: Mapping[RequestId, Request],
-) -> tuple[int, int, int] | None:
-    """(index, pick-up, drop-off position) of the vehicle `r` lengthens least (ties: lowest
-    index).
-
-    Rows are kept current: a vehicle's row changes when it advances to a new step (here) and
-    when it gets a new schedule (the caller), nowhere else."""
-    m = len(fleet)
-    latest = r.latest_pickup_s + TIME_EPS_S
-    reach = rows.pos_time[:m] + world.time_s[rows.pos_node[:m], r.origin].astype(np.float64)
-    candidates = np.flatnonzero(reach <= latest)
-    for idx in candidates[stamp[candidates] != t].tolist():
-        v = fleet[idx]
-        v.advance(t, world, rq)
-        stamp[idx] = t
-        _update_row(rows, idx, v, rq)
-    return rows.best_vehicle(candidates, r, world.timing)
-
-
-def _update_row(
-    rows: FleetArrays, idx: int, v: _SimVehicle, rq: Mapping[RequestId, Request]
-) -> None:
-    rows.set_position(idx, v.pos, v.end_s)
-    if v.dirty:
-        rows.set_schedule(idx, v.schedule_arrays(rq))
-        v.dirty = False
-
-
-def _hypothetical(
-    vid: VehicleId, r: Request, world: SampleWorld, rq: Mapping[RequestId, Request]
-) -> _SimVehicle:
-    """A new vehicle at the centroid of r's origin zone (at the origin if that is too far)."""
-    node = NodeId(int(world.centroids[world.zone_of_node[r.origin]]))
-    cap = world.params.capacity_seats
-    plan = VehiclePlan(vid, node, r.time_s, cap)
-    ins = best_insertion(plan, (), r, rq, world.timing)
-    if ins is None:
-        plan = VehiclePlan(vid, r.origin, r.time_s, cap)
-        ins = best_insertion(plan, (), r, rq, world.timing)
-    schedule = ins.schedule if ins is not None else ()
-    return _SimVehicle(plan, schedule, rq, world.timing)
-
-
-def _idle_gain(real: list[_SimVehicle], world: SampleWorld) -> np.ndarray:
+    real: int,
+    nodes: np.ndarray,
+    times: np.ndarray,
+    lens: np.ndarray,
+    plan_node: np.ndarray,
+    free_s: np.ndarray,
+) -> np.ndarray:
     """ΔV_sTo: where and in which bin each real vehicle's final schedule ends."""
     gain = np.zeros((world.bins, len(world.centroids)), dtype=np.int64)
-    for v in real:
-        if v.schedule:
-            end_s, node = v.departure[-1], v.schedule[-1].node
+    for v in range(real):
+        m = int(lens[v])
+        if m:
+            end_s, node = float(times[v, 2, m - 1]), int(nodes[v, m - 1])
         else:
-            end_s, node = v.free_s, v.plan.node
+            end_s, node = float(free_s[v]), int(plan_node[v])
         b = max(0, math.floor((end_s - world.now_s) / world.bin_s))
         if b < world.bins:
             gain[b, world.zone_of_node[node]] += 1
