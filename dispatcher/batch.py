@@ -9,14 +9,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from itertools import combinations
 
-from dispatcher.bundles import (
-    Shareability,
-    VehicleBundles,
-    reach_s,
-    unpicked_ids,
-    vehicle_bundles,
-)
-from dispatcher.candidates import candidate_lists
+from dispatcher.bundles import Shareability, VehicleBundles, unpicked_ids, vehicle_bundles
+from dispatcher.candidates import capped_candidate_lists
 from dispatcher.ilp import current_choice, solve_assignment
 from dispatcher.insertion import assign_by_insertion
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult, BatchStats
@@ -72,14 +66,11 @@ def _assign_v2rb(
     share = Shareability(timing, capacity_seats=params.capacity_seats, known=known)
     per_vehicle: list[VehicleBundles] = []
     always = [[requests[rid] for rid in unpicked[v.id]] if reassign else [] for v in vehicles]
-    # more than the cap lets in for every vehicle: where one is left over, the cap bound
-    limit = config.max_candidate_requests
-    ask = max([limit, *(len(a) for a in always)]) + 1
-    candidates = candidate_lists(vehicles, pool, timing, limit=ask, always=always)
-    candidate_cap_hits = 0
-    for v, keep, got in zip(vehicles, always, candidates, strict=True):
-        cands, bound = _capped(v, got, keep, timing, limit)
-        candidate_cap_hits += bound
+    candidates, bound = capped_candidate_lists(
+        vehicles, pool, timing, limit=config.max_candidate_requests, always=always
+    )
+    candidate_cap_hits = sum(bound)
+    for v, cands in zip(vehicles, candidates, strict=True):
         per_vehicle.append(
             vehicle_bundles(
                 v,
@@ -147,28 +138,6 @@ def _assign_v2rb(
     return BatchResult(
         schedules, dict(sorted(assigned.items())), rejected, stats, dict(sorted(reassigned.items()))
     )
-
-
-def _capped(
-    vehicle: VehiclePlan,
-    got: tuple[Request, ...],
-    always: Sequence[Request],
-    timing: Timing,
-    limit: int,
-) -> tuple[tuple[Request, ...], bool]:
-    """The vehicle's candidates under the cap `limit`, from `got` (asked with room for more),
-    and whether the cap left a reachable request out. The nearest of the others (by arrival,
-    ties by id, as `candidate_lists` ranks them) are kept, which gives exactly the capped
-    answer."""
-    keep = {r.id for r in always}
-    allowed = max(0, limit - len(keep))
-    extra = sorted(
-        (r for r in got if r.id not in keep), key=lambda r: (reach_s(vehicle, r, timing), r.id)
-    )
-    if len(extra) <= allowed:
-        return got, False
-    kept = keep | {r.id for r in extra[:allowed]}
-    return tuple(r for r in got if r.id in kept), True
 
 
 def _owners(vehicles: Sequence[VehiclePlan]) -> dict[RequestId, VehicleId]:

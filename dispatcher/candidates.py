@@ -25,10 +25,22 @@ def candidate_lists(
     always: Sequence[Sequence[Request]] | None = None,
 ) -> list[tuple[Request, ...]]:
     """The candidates of each vehicle (see the module docstring), in the order of `vehicles`."""
+    return capped_candidate_lists(vehicles, pool, timing, limit=limit, always=always)[0]
+
+
+def capped_candidate_lists(
+    vehicles: Sequence[VehiclePlan],
+    pool: Sequence[Request],
+    timing: Timing,
+    *,
+    limit: int,
+    always: Sequence[Sequence[Request]] | None = None,
+) -> tuple[list[tuple[Request, ...]], list[bool]]:
+    """`candidate_lists`, and per vehicle whether the cap left a reachable request out."""
     if always is None:
         always = [()] * len(vehicles)
     if not pool or not vehicles:
-        return [tuple(sorted(a, key=lambda r: r.id)) for a in always]
+        return [tuple(sorted(a, key=lambda r: r.id)) for a in always], [False] * len(always)
     origin = np.array([r.origin for r in pool], dtype=np.int64)
     time_s = np.array([r.time_s for r in pool], dtype=np.float64)
     latest_s = np.array([r.latest_pickup_s for r in pool], dtype=np.float64) + TIME_EPS_S
@@ -41,15 +53,20 @@ def candidate_lists(
     ok = reach <= latest_s[None, :]
     counts = ok.sum(axis=1)
     out: list[tuple[Request, ...]] = []
+    bound: list[bool] = []
     for k, extra in enumerate(always):
         keep = {r.id: r for r in extra}
         room = max(0, limit - len(keep))
-        if counts[k] and room:
+        left_out = False
+        if counts[k]:
             idx = np.flatnonzero(ok[k])
             if keep:
                 idx = idx[~np.isin(ids[idx], list(keep))]
-            order = idx[np.lexsort((ids[idx], reach[k, idx]))][:room]
-            for i in order.tolist():
-                keep[pool[i].id] = pool[i]
+            left_out = len(idx) > room
+            if room:
+                order = idx[np.lexsort((ids[idx], reach[k, idx]))][:room]
+                for i in order.tolist():
+                    keep[pool[i].id] = pool[i]
         out.append(tuple(keep[rid] for rid in sorted(keep)))
-    return out
+        bound.append(left_out)
+    return out, bound

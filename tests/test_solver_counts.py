@@ -12,9 +12,8 @@ from test_dispatcher import _city, batch, line, req, veh
 from test_sampling import TWO_ZONES, line_context, outcome, plan, rates, snapshot, tour
 from tiny_world import line_network, make_request, one_zone
 
-from dispatcher.batch import _capped
 from dispatcher.bundles import candidate_requests
-from dispatcher.candidates import candidate_lists
+from dispatcher.candidates import capped_candidate_lists
 from dispatcher.types import AssignmentConfig
 from repositioner import zone_lp
 from repositioner.base import call_counted
@@ -42,8 +41,7 @@ def test_the_candidate_cap_is_seen_exactly_and_changes_nothing(seed):
     always = pool[:2] if seed % 2 else []
     v = veh(1, rnd.randrange(12))
     limit = rnd.randrange(0, 8)
-    (asked,) = candidate_lists([v], pool, tm, limit=max(limit, len(always)) + 1, always=[always])
-    got, bound = _capped(v, asked, always, tm, limit)
+    (got,), (bound,) = capped_candidate_lists([v], pool, tm, limit=limit, always=[always])
     assert got == candidate_requests(v, pool, tm, limit=limit, always=always)
     unlimited = candidate_requests(v, pool, tm, limit=100, always=always)
     assert bound == (len(unlimited) > max(limit, len(always)))
