@@ -20,7 +20,6 @@ import time
 t0 = time.perf_counter()
 import numpy as np
 from services.domain import Request, ServiceParams, VehiclePlan
-from services.fleet_arrays import FleetArrays
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import Timing, best_insertion, stop_times
 t1 = time.perf_counter()
@@ -33,9 +32,14 @@ r = Request.create(RequestId(1), 0.0, NodeId(1), NodeId(3), direct_time_s=200.0,
 v = VehiclePlan(VehicleId(1), NodeId(0), 0.0, 4)
 ins = best_insertion(v, (), r, {r.id: r}, timing)
 stop_times(v, ins.schedule, {r.id: r}, timing)
-rows = FleetArrays(1)
-rows.set_position(0, v, 0.0)
-rows.best_vehicle(np.array([0]), r, timing)
+from repositioner.forward_sim import SampleWorld, simulate_sample
+line = np.arange(n)
+pred = np.where(line[None, :] > line[:, None], line[None, :] - 1, line[None, :] + 1)
+busy = VehiclePlan(VehicleId(2), NodeId(0), 0.0, 4, schedule=ins.schedule)
+world = SampleWorld(0.0, tt, tt, pred.astype(np.int32), timing, np.zeros(n, np.int64),
+                    np.array([0]), (line,), np.full((1, 1, 1), 3.0), (busy,), {r.id: r}, p,
+                    900.0, 60.0)
+simulate_sample(world, np.random.default_rng(0))
 t2 = time.perf_counter()
 print(f"{t1 - t0} {t2 - t1}")
 """

@@ -30,8 +30,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parents[1]
 TIMING = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
 CPU_CLOCK = (
-    "import sys, time; time.perf_counter = time.process_time; "
-    "from simulator_client.cli.main import main; sys.exit(main(sys.argv[1:]))"
+    "import sys, time; time.perf_counter = time.process_time\n"
+    "try:\n from simulator_client.cli.main import main\n"
+    "except ImportError:\n from simulator_client.cli import main\n"  # before the cli restructure
+    "sys.exit(main(sys.argv[1:]))"
 )
 
 

@@ -7,9 +7,9 @@ import pytest
 from test_schedules import brute_force, req
 
 from services.domain import ServiceParams, VehiclePlan
-from services.fleet_arrays import FleetArrays
 from services.ids import NodeId, VehicleId
 from services.schedule_arrays import ScheduleArrays
+from services.schedule_kernel import best_vehicle_kernel
 from services.schedules import Timing, best_insertion, dropoff_stop, end_time_s, pickup_stop
 
 PARAMS = ServiceParams(max_wait_s=600.0, max_detour=0.8)
@@ -72,12 +72,7 @@ def test_best_vehicle_is_the_least_lengthened_vehicle_ties_to_the_first(seed):
     tm = grid_timing(rng)
     fleet = [loaded_vehicle(rng, tm, vid, stops=int(rng.integers(1, 12))) for vid in range(6)]
     fleet.append(fleet[2])  # an exact copy: a tie that must go to row 2
-    rows = FleetArrays(len(fleet), stops=2)  # schedules longer than 2 stops grow the rows
-    rq = {}
-    for k, (v, sched, vrq) in enumerate(fleet):
-        rq.update(vrq)
-        rows.set_position(k, v, end_time_s(v, sched, vrq, tm))
-        rows.set_schedule(k, ScheduleArrays.of(v, sched, vrq))
+    rows = _rows(fleet, tm)
     for trial in range(10):
         o, d = rng.choice(tm.node_count, size=2, replace=False)
         new = req(7 + trial, float(rng.integers(100, 300)), int(o), int(d), tm, PARAMS)
@@ -89,13 +84,36 @@ def test_best_vehicle_is_the_least_lengthened_vehicle_ties_to_the_first(seed):
             inc = ins.end_s - end_time_s(v, sched, vrq, tm)
             if inc < best_inc:
                 best_inc, expected = inc, (k, ins.schedule)
-        got = rows.best_vehicle(np.arange(len(fleet)), new, tm)
+        k, i, j = best_vehicle_kernel(
+            np.arange(len(fleet)), *rows, int(new.origin), int(new.destination), new.time_s,
+            new.latest_pickup_s, new.max_ride_time_s, tm.tt_array, tm.node_count, tm.boarding_s,
+        )  # fmt: skip
         if expected is None:
-            assert got is None
+            assert k == -1
             continue
-        assert got is not None
-        k, i, j = got
         sched = fleet[k][1]
         merged = sched[:i] + (pickup_stop(new),) + sched[i:j] + (dropoff_stop(new),) + sched[j:]
         assert (k, merged) == expected
         assert k != 6  # the copy of row 2 never wins
+
+
+def _rows(fleet, tm: Timing) -> tuple[np.ndarray, ...]:
+    """The fleet as the kernel's rows: positions, loads, capacities, end times, schedules."""
+    arrays = [ScheduleArrays.of(v, sched, vrq) for v, sched, vrq in fleet]
+    width = max(len(a) for a in arrays)
+    nodes = np.zeros((len(fleet), width), np.int64)
+    pick_of = np.zeros((len(fleet), width), np.int64)
+    floats = np.zeros((len(fleet), width, 4), np.float64)
+    for k, a in enumerate(arrays):
+        nodes[k, : len(a)], pick_of[k, : len(a)], floats[k, : len(a)] = a.nodes, a.pick_of, a.floats
+    return (
+        np.array([v.node for v, _, _ in fleet], np.int64),
+        np.array([v.time_s for v, _, _ in fleet], np.float64),
+        np.array([len(v.onboard) for v, _, _ in fleet], np.int64),
+        np.array([v.capacity_seats for v, _, _ in fleet], np.int64),
+        np.array([end_time_s(v, s, vrq, tm) for v, s, vrq in fleet], np.float64),
+        np.array([len(a) for a in arrays], np.int64),
+        nodes,
+        pick_of,
+        floats,
+    )
