@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from services.domain import Request, Schedule, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import Timing, check, objective_s, stop_times
+from services.schedule_kernel import F_LATEST, F_MAX_RIDE, F_RQ_TIME, PICKUP
+from services.schedules import TIME_EPS_S, ScheduleArrays, Timing, objective_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,20 +102,29 @@ def latest_start(
     timing: Timing,
     capacity_seats: int,
 ) -> tuple[float, float] | None:
-    """(τ, end time when started at τ) for an empty vehicle leaving `node`; None if infeasible."""
-    rids = {s.request_id for s in schedule}
-    no_wait = {rid: replace(requests[rid], time_s=-math.inf) for rid in rids}
+    """(τ, end time when started at τ) for an empty vehicle leaving `node`; None if infeasible.
+
+    On the schedule's arrays: the no-wait pass times the pick-ups with request times −∞; the
+    feasibility test from τ is `services.schedules.check`'s rules (pick-up by its latest
+    pick-up, capacity, drop-off by pick-up departure + max ride time) on the kernel's times."""
     probe = VehiclePlan(VehicleId(-1), node, 0.0, capacity_seats)
-    times = stop_times(probe, schedule, no_wait, timing)
-    slack = [
-        requests[s.request_id].latest_pickup_s - st.begin_s
-        for s, st in zip(schedule, times, strict=True)
-        if s.kind is StopKind.PICKUP
-    ]
-    if not slack:
+    arrays = ScheduleArrays.of(probe, schedule, requests)
+    pick = arrays.pick_of == PICKUP
+    if not pick.any():
         return None
-    tau = min(slack)
+    no_wait = arrays.floats.copy()
+    no_wait[:, F_RQ_TIME] = -math.inf
+    begin = ScheduleArrays(arrays.nodes, arrays.pick_of, no_wait).times(probe, timing)[1]
+    latest = arrays.floats[pick, F_LATEST]
+    tau = float(np.min(latest - begin[pick]))
     plan = VehiclePlan(VehicleId(-1), node, tau, capacity_seats)
-    if check(plan, schedule, requests, timing) is not None:
+    arrival, begin, departure = arrays.times(plan, timing)
+    if (begin[pick] > latest + TIME_EPS_S).any():
         return None
-    return tau, stop_times(plan, schedule, requests, timing)[-1].departure_s
+    if np.cumsum(np.where(pick, 1, -1)).max() > capacity_seats:
+        return None
+    drop = ~pick
+    deadline = departure[arrays.pick_of[drop]] + arrays.floats[drop, F_MAX_RIDE]
+    if (arrival[drop] > deadline + TIME_EPS_S).any():
+        return None
+    return tau, float(departure[-1])

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -15,7 +16,14 @@ from repositioner.sub_tours import SubTour, cut_points, latest_start, sub_tours
 from services.domain import Request, ServiceParams, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
 from services.network import RoadNetwork
-from services.schedules import Timing, best_insertion, check, dropoff_stop, pickup_stop
+from services.schedules import (
+    Timing,
+    best_insertion,
+    check,
+    dropoff_stop,
+    pickup_stop,
+    stop_times,
+)
 from services.zones import Zoning
 
 PARAMS = ServiceParams()
@@ -441,3 +449,54 @@ def test_lp_and_cp_sat_reach_the_same_optimum():
     assert auto.status == cp.status == "OPTIMAL"
     assert auto.objective_s == cp.objective_s < 0
     assert len(auto.served) == len(cp.served) > 0
+
+
+def _latest_start_by_check(sched, rq, node, tm, capacity):
+    """The definition: τ from a no-wait pass (`stop_times`), then `check` from τ."""
+    no_wait = {rid: replace(r, time_s=-math.inf) for rid, r in rq.items()}
+    times = stop_times(_empty(node, 0.0, capacity), sched, no_wait, tm)
+    slack = [rq[s.request_id].latest_pickup_s - st.begin_s
+             for s, st in zip(sched, times, strict=True) if s.is_pickup]  # fmt: skip
+    if not slack:
+        return None
+    start = _empty(node, min(slack), capacity)
+    if check(start, sched, rq, tm) is not None:
+        return None
+    return min(slack), stop_times(start, sched, rq, tm)[-1].departure_s
+
+
+def _empty(node, t, capacity):
+    return VehiclePlan(VehicleId(-1), NodeId(node), t, capacity)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_latest_start_agrees_with_check_including_capacity_and_ride_times(seed):
+    rng = np.random.default_rng(seed)
+    ctx = line_context(sorted(rng.uniform(0, 1500, 10).round()), [0] * 10, [int(rng.integers(10))])
+    tm = timing_of(ctx)
+    rq = {}
+    for rid in range(3):
+        o, d = rng.choice(10, size=2, replace=False)
+        rq[rid] = request(ctx, rid, float(rng.integers(0, 900)), int(o), int(d))
+    # any order with each pick-up before its drop-off: ride times and windows may break
+    order = list(rng.permutation([*rq, *rq]))
+    seen: set = set()
+    sched = []
+    for rid in order:
+        sched.append(dropoff_stop(rq[rid]) if rid in seen else pickup_stop(rq[rid]))
+        seen.add(rid)
+    sched = tuple(sched)
+    node = NodeId(int(rng.integers(10)))  # any start node: a far one can break the windows
+    for capacity in (1, 2, 4):  # below the schedule's peak load: infeasible from any start
+        assert latest_start(sched, rq, node, tm, capacity) == _latest_start_by_check(
+            sched, rq, node, tm, capacity
+        )
+
+
+def test_latest_start_is_none_when_a_ride_time_breaks_from_any_start():
+    ctx = line_context([0, 100, 1400, 1500], [0] * 4, [0])
+    tm = timing_of(ctx)
+    a, b = request(ctx, 0, 0.0, 0, 1), request(ctx, 1, 1400.0, 2, 3)  # both windows hold
+    sched = (pickup_stop(a), pickup_stop(b), dropoff_stop(b), dropoff_stop(a))  # a rides 3000 m
+    assert latest_start(sched, {0: a, 1: b}, NodeId(0), tm, 4) is None
+    assert _latest_start_by_check(sched, {0: a, 1: b}, NodeId(0), tm, 4) is None
