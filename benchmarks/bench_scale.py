@@ -191,7 +191,7 @@ def figure(report: dict, path: Path) -> None:
         x = [r["requests"] for r in runs]
         for k, (label, get) in enumerate(costs):
             ax.loglog(x, [get(r) for r in runs], style, color=f"C{k}", label=f"{label}, {which}")
-    ax.set_xlabel("requests per day (demand × 1, 2, 4; fleet scaled alike)")
+    ax.set_xlabel("requests in the run (demand × 1, 2, 4; fleet scaled alike)")
     ax.set_title(f"Cost against demand ({report['start']}–{report['end']}, sampling, N_S = 3)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
