@@ -1,7 +1,9 @@
 """On-disk cache of derived arrays (network tables, zones), keyed by a digest of the inputs.
 
-The cache lives in $RIDEPOOL_CACHE_DIR, else ~/.cache/ridepool. An entry is one uncompressed
-.npz file (fast to load); a corrupt or partial entry is treated as missing and rebuilt.
+The cache lives in $RIDEPOOL_CACHE_DIR, else ~/.cache/ridepool. An entry is a folder
+`<kind>-<key>/` of one `.npy` file per array; arrays are memory-mapped read-only when loaded
+(`np.memmap`), so a large table costs memory only for the pages read, and processes reading the
+same entry share them. A corrupt or partial entry is treated as missing and rebuilt.
 """
 
 from __future__ import annotations
@@ -9,16 +11,19 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import tempfile
-import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-CACHE_FORMAT = 1
-"""Bump when the meaning of a cached array changes, so old entries are not reused."""
+CACHE_FORMAT = 2
+"""Bump when the meaning or layout of cached arrays changes, so old entries are not reused.
+2: a folder of .npy files, memory-mapped (1: one .npz file, read into memory)."""
+MMAP_MIN_BYTES = 1 << 16
+"""Smaller arrays are read into memory (a mapping costs a page and a file handle)."""
 
 
 def cache_dir() -> Path:
@@ -39,28 +44,41 @@ def digest(*, files: Iterable[Path] = (), params: dict[str, Any] | None = None) 
     return h.hexdigest()[:20]
 
 
+def entry_path(kind: str, key: str) -> Path:
+    return cache_dir() / f"{kind}-{key}"
+
+
 def load_arrays(kind: str, key: str) -> dict[str, np.ndarray] | None:
-    path = cache_dir() / f"{kind}-{key}.npz"
-    if not path.exists():
+    """The arrays of an entry (large ones memory-mapped, read-only), None if absent or corrupt."""
+    path = entry_path(kind, key)
+    if not path.is_dir():
         return None
+    out: dict[str, np.ndarray] = {}
     try:
-        with np.load(path, allow_pickle=False) as data:
-            return {name: data[name] for name in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile):
+        for file in sorted(path.glob("*.npy")):
+            big = file.stat().st_size >= MMAP_MIN_BYTES
+            out[file.stem] = np.load(file, mmap_mode="r" if big else None, allow_pickle=False)
+    except (OSError, ValueError):
         return None
+    return out or None
 
 
 def save_arrays(kind: str, key: str, arrays: dict[str, np.ndarray]) -> Path:
-    """Write atomically (temp file + rename), so a killed build never leaves a partial entry."""
+    """Write atomically (temp folder + rename), so a killed build never leaves a partial entry."""
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{kind}-{key}.npz"
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz.tmp")
+    path = entry_path(kind, key)
+    tmp = Path(tempfile.mkdtemp(dir=folder, suffix=".tmp"))
     try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)  # type: ignore[arg-type]
-        os.replace(tmp, path)
+        for name, array in arrays.items():
+            with open(tmp / f"{name}.npy", "wb") as fh:
+                np.save(fh, np.asarray(array), allow_pickle=False)
+        try:
+            os.replace(tmp, path)
+        except OSError:  # another process wrote the same entry first: keep theirs
+            if not path.is_dir():
+                raise
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
     return path

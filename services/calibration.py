@@ -17,7 +17,7 @@ def calibration_factor(trips: TripTable, network: RoadNetwork) -> float:
     has_time = np.isfinite(trips.reported_s)
     if not has_time.any():
         raise ValueError(f"none of the {len(trips)} trips has a reported time to calibrate on")
-    raw_s = network.raw_time_s[trips.origin[has_time], trips.destination[has_time]]
+    raw_s = network.raw_times_s(trips.origin[has_time], trips.destination[has_time])
     raw_s = raw_s.astype(np.float64)
     unreachable = ~np.isfinite(raw_s)
     if unreachable.any():

@@ -144,6 +144,8 @@ def make_requests(
     tt, dist = network.tt_flat, network.dist_flat
     out = []
     for k in range(len(trips)):
+        if k % 64 == 0:  # on-demand routing: the origins' rows, 64 trips at a time
+            network.ensure_rows(trips.origin[k : k + 64])
         o, d = int(trips.origin[k]), int(trips.destination[k])
         out.append(
             Request.create(

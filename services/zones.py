@@ -130,7 +130,9 @@ def build_zones(
     if not time_limit_s > 0:
         raise ValueError(f"time_limit_s must be > 0, not {time_limit_s!r}")
     if network_key is None:
-        h = hashlib.sha256(np.ascontiguousarray(network.time_s).tobytes())
+        h = hashlib.sha256(network.key.encode())
+        if not network.key:  # not from the cache: the times themselves
+            h.update(np.ascontiguousarray(network.time_s).tobytes())
         h.update(np.ascontiguousarray(network.access).tobytes())
         network_key = h.hexdigest()
     key = cache.digest(
@@ -157,6 +159,7 @@ def _solve_zones(
     network: RoadNetwork, max_wait_s: float, node_limit: int, time_limit_s: float
 ) -> Zoning:
     access_nodes = network.access_nodes
+    network.ensure_rows(access_nodes)  # on-demand routing: the set cover needs every access row
     times = network.time_s[np.ix_(access_nodes, access_nodes)]
     covers = times <= np.float32(max_wait_s)
     np.fill_diagonal(covers, True)  # a centroid serves its own node
@@ -164,6 +167,7 @@ def _solve_zones(
     chosen, solver, status, bound = _min_cover(covers, near, node_limit, time_limit_s)
     centroids = access_nodes[chosen]
     optimal = status == "OPTIMAL" or math.ceil(bound - 1e-6) >= centroids.size
+    network.ensure_rows(centroids)
     return Zoning(
         centroids=centroids,
         zone_of_node=_nearest_centroid(network.time_s, centroids),

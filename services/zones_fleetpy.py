@@ -52,6 +52,7 @@ def read_fleetpy_zones(path: str | Path, network: RoadNetwork) -> Zoning:
                 raise ValueError(f"{path.name} line {line}: zone_id {zone} has a second centroid")
             centroid_of[zone] = node
     labels = np.array(sorted({z for z in zone_of_ext.values() if z >= 0}), dtype=np.int64)
+    network.ensure_rows(np.array(sorted(centroid_of.values()), dtype=np.int64))
     dense = {int(label): z for z, label in enumerate(labels)}
     zone_of_node = np.full(network.node_count, -1, dtype=np.int32)
     for member, label in zone_of_ext.items():
@@ -60,11 +61,12 @@ def read_fleetpy_zones(path: str | Path, network: RoadNetwork) -> Zoning:
         [
             centroid_of[int(label)]
             if int(label) in centroid_of
-            else _minimax_node(network.time_s, np.flatnonzero(zone_of_node == z))
+            else _minimax_node(network, np.flatnonzero(zone_of_node == z))
             for z, label in enumerate(labels)
         ],
         dtype=np.int32,
     )
+    network.ensure_rows(centroids)
     return Zoning(
         centroids=centroids,
         zone_of_node=zone_of_node,
@@ -94,9 +96,10 @@ def _flag_field(row: dict[str, str], name: str, path: Path, line: int) -> bool:
     raise ValueError(f"{path.name} line {line}: {name} {row[name]!r} is not 0 or 1")
 
 
-def _minimax_node(time_s: np.ndarray, nodes: np.ndarray, chunk: int = 512) -> int:
+def _minimax_node(network: RoadNetwork, nodes: np.ndarray, chunk: int = 512) -> int:
     """The node of `nodes` minimising its max time_s to `nodes` (lowest on ties)."""
-    worst = [
-        time_s[np.ix_(nodes[i : i + chunk], nodes)].max(axis=1) for i in range(0, nodes.size, chunk)
-    ]
+    worst = []
+    for i in range(0, nodes.size, chunk):
+        network.ensure_rows(nodes[i : i + chunk])
+        worst.append(network.time_s[np.ix_(nodes[i : i + chunk], nodes)].max(axis=1))
     return int(nodes[int(np.argmin(np.concatenate(worst)))])

@@ -164,7 +164,7 @@ def test_scc_with_a_stop_splitting_an_edge_keeps_its_tail() -> None:
 def test_cache_round_trip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("RIDEPOOL_CACHE_DIR", str(tmp_path))
     first = build_network(arrays_of(5, FIVE), params={"test": 1})
-    entries = sorted(tmp_path.glob("network-*.npz"))
+    entries = sorted(tmp_path.glob("network-*"))
     assert len(entries) == 1
 
     def no_rebuild(*args: object, **kwargs: object) -> None:
@@ -182,9 +182,9 @@ def test_cache_round_trip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> No
     changed = [(0, 1, 10, 100), *FIVE[1:]]
     changed[2] = (0, 2, 50, 300)  # a changed edge time is a new entry, not a stale hit
     assert build_network(arrays_of(5, changed), params={"test": 1}).path(0, 4) == [0, 1, 4]
-    assert len(list(tmp_path.glob("network-*.npz"))) == 2
+    assert len(list(tmp_path.glob("network-*"))) == 2
 
-    entries[0].write_bytes(b"not a zip file")  # a corrupt entry is rebuilt
+    (entries[0] / "raw_time_s.npy").write_bytes(b"not an array")  # a corrupt entry is rebuilt
     again = build_network(arrays_of(5, FIVE), params={"test": 1})
     assert again.time_s[0, 4] == 15
 

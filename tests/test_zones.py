@@ -225,7 +225,7 @@ def test_zoning_arrays_are_read_only() -> None:
 def test_cache_round_trip(cache_in_tmp: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     net = line(7)
     first = build_zones(net, max_wait_s=150.0)
-    entries = sorted(cache_in_tmp.glob("zones-*.npz"))
+    entries = sorted(cache_in_tmp.glob("zones-*"))
     assert len(entries) == 1
 
     def no_solve(*args: object) -> None:
@@ -241,8 +241,8 @@ def test_cache_round_trip(cache_in_tmp: Path, monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setenv("RIDEPOOL_CACHE_DIR", str(cache_in_tmp))
     build_zones(net, max_wait_s=150.0, network_key="line7")  # a caller's key: a new entry
     build_zones(net, max_wait_s=250.0)  # another radius: a new entry
-    assert len(list(cache_in_tmp.glob("zones-*.npz"))) == 3
-    entries[0].write_bytes(b"not a zip file")  # a corrupt entry is rebuilt
+    assert len(list(cache_in_tmp.glob("zones-*"))) == 3
+    (entries[0] / "centroids.npy").write_bytes(b"not an array")  # a corrupt entry: rebuilt
     assert build_zones(net, max_wait_s=150.0).zone_count == 3
 
 

@@ -155,6 +155,7 @@ def load_fleetpy_network(
     name: str | None = None,
     largest_scc: bool = True,
     use_cache: bool = True,
+    routing: str = "auto",
 ) -> RoadNetwork:
     """A RoadNetwork from a FleetPy network folder (largest strongly connected part by default).
 
@@ -190,6 +191,7 @@ def load_fleetpy_network(
         source_files=sources,
         params={"loader": "fleetpy", "scc": largest_scc},
         use_cache=use_cache,
+        routing=routing,
     )
     network.geographic = epsg is not None  # without crs.info, lon/lat hold projected x/y
     return network

@@ -120,6 +120,7 @@ def load_graphml(
     default_speed_kph: float = DEFAULT_SPEED_KPH,
     largest_scc: bool = True,
     use_cache: bool = True,
+    routing: str = "auto",
 ) -> RoadNetwork:
     """A RoadNetwork from an osmnx GraphML file (restricted to its largest strongly connected part).
 
@@ -175,4 +176,5 @@ def load_graphml(
         source_files=(path,),
         params=params,
         use_cache=use_cache,
+        routing=routing,
     )

@@ -19,12 +19,14 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, connected_components, dijkstra
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from services import cache
-from services.network.core import RoadNetwork
+from services.network.core import RoadNetwork, resolve_routing
+from services.network.rows import RowSolver, split_stop_only
 
 CACHE_KIND = "network"
+TIME_CACHE_KIND = "network-time"
 _CHUNK_CELLS = 1 << 23
 """Dijkstra rows are processed in chunks of about this many table cells, to bound memory."""
 
@@ -119,25 +121,6 @@ def fastest_parallel_edges(
     return order[first & (f != t)]
 
 
-def _split_stop_only(
-    n: int, edge_from: np.ndarray, stop_only: np.ndarray | None
-) -> tuple[int, np.ndarray, np.ndarray]:
-    """(node count of the split graph, edge sources in it, the split graph's node of each source).
-
-    A stop-only node keeps its index for its incoming edges; its outgoing edges leave from a new
-    node n + j, which is also where Dijkstra starts for paths from it.
-    """
-    sources = np.arange(n, dtype=np.int64)
-    if stop_only is None or not stop_only.any():
-        return n, np.asarray(edge_from, dtype=np.int64), sources
-    stops = np.flatnonzero(stop_only)
-    out_copy = np.full(n, -1, dtype=np.int64)
-    out_copy[stops] = n + np.arange(stops.shape[0])
-    split_from = np.where(stop_only[edge_from], out_copy[edge_from], edge_from)
-    sources[stops] = out_copy[stops]
-    return n + int(stops.shape[0]), split_from, sources
-
-
 def _reachable(graph: sp.csr_matrix, start: np.ndarray) -> np.ndarray:
     """Bool mask of the nodes reachable from any node where `start` is true (start included)."""
     size = graph.shape[0]
@@ -171,7 +154,7 @@ def routable_part(
     if n == 0:
         return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
     stops = np.zeros(n, dtype=bool) if stop_only is None else np.asarray(stop_only, dtype=bool)
-    size, split_from, sources = _split_stop_only(n, edge_from, stops)
+    size, split_from, sources = split_stop_only(n, edge_from, stops)
     edge_to = np.asarray(edge_to, dtype=np.int64)
     graph = sp.csr_matrix((np.ones(split_from.shape[0]), (split_from, edge_to)), shape=(size, size))
     _, labels = connected_components(graph, directed=True, connection="strong")
@@ -191,51 +174,6 @@ def routable_part(
     return core | tails | kept_stops, core
 
 
-def _incoming(
-    n: int, e_from: np.ndarray, e_to: np.ndarray, e_len: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(source, length) of each node's incoming edges, padded to (max in-degree, n) with -1 / 0."""
-    order = np.argsort(e_to, kind="stable")
-    to_sorted = e_to[order]
-    in_degree = np.bincount(e_to, minlength=n)
-    rank = np.arange(order.shape[0]) - np.repeat(np.cumsum(in_degree) - in_degree, in_degree)
-    width = int(in_degree.max()) if order.shape[0] else 0
-    src = np.full((width, n), -1, dtype=np.int32)
-    length = np.zeros((width, n), dtype=np.float64)
-    src[rank, to_sorted] = e_from[order]
-    length[rank, to_sorted] = e_len[order]
-    return src, length
-
-
-def _path_lengths(pred: np.ndarray, in_src: np.ndarray, in_len: np.ndarray) -> np.ndarray:
-    """Length of the tree path to every column, by pointer doubling over each predecessor row.
-
-    Invariant: `dist[b]` is the length from `jump[b]` to b along the row's tree; each round
-    doubles the jump, so rounds = log2(depth of the tree). Roots and unreachable nodes point to
-    themselves with length 0. Rows are looped over (each vectorised): a row fits in cache, which
-    makes the gathers several times faster than one gather over the whole block.
-    """
-    dist = np.zeros(pred.shape, dtype=np.float64)
-    for src, length in zip(in_src, in_len, strict=True):  # one pass per in-degree slot
-        cols = np.flatnonzero(src >= 0)  # the columns with an edge in this slot
-        if 2 * cols.shape[0] > pred.shape[1]:
-            # src broadcasts along the rows; a padding slot (-1, length 0) only meets roots.
-            np.copyto(dist, length, where=pred == src)
-        else:
-            block = dist[:, cols]
-            np.copyto(block, length[cols], where=pred[:, cols] == src[cols])
-            dist[:, cols] = block
-    jumps = np.where(pred >= 0, pred, np.arange(pred.shape[1], dtype=pred.dtype))
-    for jump, row in zip(jumps, dist, strict=True):
-        while True:
-            next_jump = jump[jump]
-            if np.array_equal(next_jump, jump):
-                break
-            row += row[jump]
-            jump = next_jump
-    return dist
-
-
 def all_pairs_tables(
     n: int,
     edge_from: np.ndarray,
@@ -251,37 +189,36 @@ def all_pairs_tables(
     predecessor is -1 on the diagonal and for unreachable pairs (whose time and distance are inf).
     Parallel edges: the fastest counts.
     """
-    keep = fastest_parallel_edges(edge_from, edge_to, edge_time_s, edge_length_m)
-    e_from = np.asarray(edge_from, dtype=np.int64)[keep]
-    e_to = np.asarray(edge_to, dtype=np.int64)[keep]
-    e_time = np.asarray(edge_time_s, dtype=np.float64)[keep]
-    in_src, in_len = _incoming(n, e_from, e_to, np.asarray(edge_length_m, dtype=np.float64)[keep])
-    stop_only = None if stop_only is None else np.asarray(stop_only, dtype=bool)
-
-    size, split_from, sources = _split_stop_only(n, e_from, stop_only)
-    graph = sp.csr_matrix((e_time, (split_from, e_to)), shape=(size, size))
+    solver = row_solver(n, edge_from, edge_to, edge_time_s, edge_length_m, stop_only=stop_only)
     raw_time_s = np.empty((n, n), dtype=np.float32)
     distance_m = np.empty((n, n), dtype=np.float32)
     predecessor = np.empty((n, n), dtype=np.int32)
-    stops = np.zeros(0, dtype=np.int64) if stop_only is None else np.flatnonzero(stop_only)
-    chunk = max(1, _CHUNK_CELLS // max(size, 1))
+    chunk = max(1, _CHUNK_CELLS // max(solver.graph_size, 1))
     for start in range(0, n, chunk):
         rows = np.arange(start, min(n, start + chunk))
-        time, pred = dijkstra(graph, directed=True, indices=sources[rows], return_predecessors=True)
-        time, pred = time[:, :n], pred[:, :n]
-        pred[pred < 0] = -1
-        if size > n:  # an out copy n + j stands for stop-only node j's own index
-            out_copy = pred >= n
-            pred[out_copy] = stops[pred[out_copy] - n]
-            local = np.arange(rows.shape[0])
-            time[local, rows] = 0.0  # the shortest cycle through s is not the time from s to s
-            pred[local, rows] = -1
-        dist = _path_lengths(pred, in_src, in_len)
-        dist[~np.isfinite(time)] = np.inf
-        raw_time_s[rows] = time
-        distance_m[rows] = dist
-        predecessor[rows] = pred
+        raw_time_s[rows], distance_m[rows], predecessor[rows] = solver.rows(rows)
     return raw_time_s, distance_m, predecessor
+
+
+def row_solver(
+    n: int,
+    edge_from: np.ndarray,
+    edge_to: np.ndarray,
+    edge_time_s: np.ndarray,
+    edge_length_m: np.ndarray,
+    *,
+    stop_only: np.ndarray | None = None,
+) -> RowSolver:
+    """The fastest-path row solver of a network (parallel edges: the fastest counts)."""
+    keep = fastest_parallel_edges(edge_from, edge_to, edge_time_s, edge_length_m)
+    return RowSolver(
+        n,
+        np.asarray(edge_from)[keep],
+        np.asarray(edge_to)[keep],
+        np.asarray(edge_time_s, dtype=np.float64)[keep],
+        np.asarray(edge_length_m, dtype=np.float64)[keep],
+        stop_only=stop_only,
+    )
 
 
 def _content_digest(arrays: NetworkArrays) -> str:
@@ -309,6 +246,25 @@ def _cached_tables(key: str, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return tables
 
 
+def calibrated_times(raw_time_s: np.ndarray, factor: float, tables_key: str) -> np.ndarray:
+    """`raw_time_s * factor` as float32, cached (kind "network-time") and memory-mapped."""
+    key = cache.digest(params={"tables": tables_key, "factor": repr(float(factor))})
+    entry = cache.load_arrays(TIME_CACHE_KIND, key)
+    n = raw_time_s.shape[0]
+    if entry is not None and "time_s" in entry:
+        table = entry["time_s"]
+        if table.shape == (n, n) and table.dtype == np.float32:
+            return table
+    table = np.empty((n, n), dtype=np.float32)
+    chunk = max(1, _CHUNK_CELLS // max(n, 1))
+    for start in range(0, n, chunk):  # row blocks: no float64 temporary of the whole table
+        block = raw_time_s[start : start + chunk]
+        table[start : start + chunk] = (block * np.float32(factor)).astype(np.float32)
+    cache.save_arrays(TIME_CACHE_KIND, key, {"time_s": table})
+    entry = cache.load_arrays(TIME_CACHE_KIND, key)
+    return entry["time_s"] if entry is not None else table
+
+
 def build_network(
     arrays: NetworkArrays,
     *,
@@ -316,8 +272,10 @@ def build_network(
     source_files: Iterable[Path] = (),
     params: dict[str, Any] | None = None,
     use_cache: bool = True,
+    routing: str = "auto",
 ) -> RoadNetwork:
-    """A RoadNetwork with its all-pairs tables, read from the cache when the inputs match.
+    """A RoadNetwork with dense tables (read from the cache when the inputs match) or on-demand
+    rows, by `routing` ("dense", "on-demand", "auto": by node count, see `resolve_routing`).
 
     The cache key (kind "network") digests `source_files`, `params` and the edge arrays
     themselves. The network keeps only the fastest of parallel edges and no self-loops.
@@ -326,6 +284,30 @@ def build_network(
         arrays.edge_from, arrays.edge_to, arrays.edge_time_s, arrays.edge_length_m
     )
     n = arrays.node_count
+    mode = resolve_routing(routing, n)
+    common: dict[str, Any] = {
+        "external_ids": arrays.external_ids,
+        "lon": arrays.lon,
+        "lat": arrays.lat,
+        "edge_from": arrays.edge_from[keep],
+        "edge_to": arrays.edge_to[keep],
+        "edge_length_m": arrays.edge_length_m[keep],
+        "edge_time_s": arrays.edge_time_s[keep],
+        "access": arrays.access,
+        "name": name,
+    }
+    if mode == "on-demand":
+        solver = row_solver(
+            n,
+            arrays.edge_from,
+            arrays.edge_to,
+            arrays.edge_time_s,
+            arrays.edge_length_m,
+            stop_only=arrays.stop_only,
+        )
+        none = None
+        return RoadNetwork(**common, raw_time_s=none, distance_m=none, predecessor=none,
+                           solver=solver)
     tables = None
     key = ""
     if use_cache:
@@ -346,20 +328,15 @@ def build_network(
         if use_cache:
             names = ("raw_time_s", "distance_m", "predecessor")
             cache.save_arrays(CACHE_KIND, key, dict(zip(names, tables, strict=True)))
+            tables = _cached_tables(key, n) or tables  # memory-mapped, the built copy freed
     raw_time_s, distance_m, predecessor = tables
     return RoadNetwork(
-        external_ids=arrays.external_ids,
-        lon=arrays.lon,
-        lat=arrays.lat,
-        edge_from=arrays.edge_from[keep],
-        edge_to=arrays.edge_to[keep],
-        edge_length_m=arrays.edge_length_m[keep],
-        edge_time_s=arrays.edge_time_s[keep],
+        **common,
         raw_time_s=raw_time_s,
         distance_m=distance_m,
         predecessor=predecessor,
-        access=arrays.access,
-        name=name,
+        tables_key=key,
+        time_cache=calibrated_times if use_cache else None,
     )
 
 

@@ -219,6 +219,7 @@ def load_tntp_chicago(
     boundary_buffer_m: float = BOUNDARY_BUFFER_M,
     freeway_link_types: tuple[int, ...] = FREEWAY_LINK_TYPES,
     use_cache: bool = True,
+    routing: str = "auto",
 ) -> RoadNetwork:
     """The TNTP network without zones, clipped to the city, as its largest strongly connected part.
 
@@ -280,4 +281,5 @@ def load_tntp_chicago(
         source_files=(net_path, node_csv_path, boundary_geojson_path),
         params=params,
         use_cache=use_cache,
+        routing=routing,
     )
