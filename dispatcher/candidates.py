@@ -35,6 +35,7 @@ def candidate_lists(
     ids = np.array([r.id for r in pool], dtype=np.int64)
     v_node = np.array([v.node for v in vehicles], dtype=np.int64)
     v_time = np.array([v.time_s for v in vehicles], dtype=np.float64)
+    timing.need(v_node)
     tt = timing.tt_array[v_node[:, None] * timing.node_count + origin[None, :]]
     arrival = v_time[:, None] + tt.astype(np.float64)  # float64 sums, as `reach_s`
     reach = np.where(arrival >= time_s[None, :], arrival, time_s[None, :])

@@ -107,6 +107,7 @@ def sample_requests(
         offset[dzone] + np.minimum((u_dest * sizes[dzone]).astype(np.int64), sizes[dzone] - 1)
     ]
     out = []
+    world.timing.need(origins)  # on-demand routing: the rows read below
     for i in range(total):
         o, d = int(origins[i]), int(dests[i])
         out.append(
@@ -187,6 +188,7 @@ class _SimVehicle:
             self.pos = _moved(plan, sched[0].node, t)
         else:
             if self.path is None:
+                world.timing.need((int(plan.node),))
                 nodes = _path(world.predecessor, int(plan.node), int(sched[0].node))
                 arrive = plan.time_s + world.time_s[plan.node, nodes].astype(np.float64)
                 self.path = (nodes, arrive)
@@ -333,6 +335,7 @@ def _best_vehicle(
     when it gets a new schedule (the caller), nowhere else."""
     m = len(fleet)
     latest = r.latest_pickup_s + TIME_EPS_S
+    world.timing.need(rows.pos_node[:m])
     reach = rows.pos_time[:m] + world.time_s[rows.pos_node[:m], r.origin].astype(np.float64)
     candidates = np.flatnonzero(reach <= latest)
     for idx in candidates[stamp[candidates] != t].tolist():

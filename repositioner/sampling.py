@@ -29,6 +29,7 @@ from repositioner.base import Context, FleetSnapshot, Forecast, RepositionOrder
 from repositioner.forward_sim import SampleOutcome, SampleWorld, simulate_sample
 from repositioner.sampling_ilp import IlpInput, IlpResult, solve_sampling_ilp
 from services.ids import NodeId, VehicleId, ZoneId
+from services.network import RoadNetwork
 from services.schedules import Timing
 
 
@@ -156,8 +157,8 @@ def build_world(
         time_s=net.time_s,
         distance_m=net.distance_m,
         predecessor=net.predecessor,
-        timing=Timing(tt_flat=net.tt_flat, node_count=net.node_count, boarding_s=params.boarding_s),
-        zone_of_node=zone_map(net.time_s, zoning.zone_of_node, zoning.centroids),
+        timing=Timing.of(net, params.boarding_s),
+        zone_of_node=zone_map(net, zoning.zone_of_node, zoning.centroids),
         centroids=np.asarray(zoning.centroids, dtype=np.int64),
         zone_nodes=tuple(
             np.asarray(zoning.nodes_of_zone(ZoneId(z)), dtype=np.int64) for z in range(zones)
@@ -171,13 +172,15 @@ def build_world(
     )
 
 
-def zone_map(time_s: np.ndarray, zone_of_node: np.ndarray, centroids: np.ndarray) -> np.ndarray:
+def zone_map(net: RoadNetwork, zone_of_node: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     """Zone of every node; a node in no zone (-1) gets the zone of its nearest centroid by time."""
     out = np.asarray(zone_of_node, dtype=np.int64).copy()
     missing = np.flatnonzero(out < 0)
-    if missing.size:
-        cents = np.asarray(centroids, dtype=np.int64)
-        out[missing] = np.argmin(time_s[np.ix_(missing, cents)], axis=1)
+    cents = np.asarray(centroids, dtype=np.int64)
+    for start in range(0, missing.size, 256):  # on-demand routing: 256 rows at a time
+        part = missing[start : start + 256]
+        net.ensure_rows(part)
+        out[part] = np.argmin(net.time_s[np.ix_(part, cents)], axis=1)
     return out
 
 
@@ -256,6 +259,7 @@ def orders_from_moves(
     orders = []
     for (o, d), n in sorted(moves.items()):
         target = NodeId(int(world.centroids[d]))
+        world.timing.need([v.node for v in pool[o]])
         ranked = sorted(
             (float(world.time_s[v.node, target]), v.id) for v in pool[o] if v.id not in used
         )

@@ -65,8 +65,8 @@ class React:
         vehicle_ids = sorted(snapshot.idle)
         vehicle_nodes = np.array([plans[v].node for v in vehicle_ids], dtype=np.int64)
         origin_nodes = np.array([r.origin for r in rejected], dtype=np.int64)
-        time_s = np.asarray(context.network.time_s, dtype=np.float64)
-        cost = time_s[np.ix_(vehicle_nodes, origin_nodes)]
+        context.network.ensure_rows(vehicle_nodes)
+        cost = context.network.time_s[np.ix_(vehicle_nodes, origin_nodes)].astype(np.float64)
         allowed = np.isfinite(cost) & (vehicle_nodes[:, None] != origin_nodes[None, :])
         if not self.allow_same_zone:
             zone_of_node = np.asarray(context.zoning.zone_of_node)

@@ -108,9 +108,7 @@ class RepositionerWorker:
         self.on_tick = on_tick
         self.live = live
         net = scenario.network
-        self.timing = Timing(
-            tt_flat=net.tt_flat, node_count=net.node_count, boarding_s=scenario.params.boarding_s
-        )
+        self.timing = Timing.of(net, scenario.params.boarding_s)
         self.context = Context(net, scenario.zoning, scenario.params)
         self.ticks = math.ceil((self.end_s - self.start_s) / self.interval_s)
         """Ticks of the run: 0 .. ticks - 1 (tick times before end_s)."""

@@ -57,10 +57,20 @@ class FleetArrays:
             wider[:, :old] = arr
             setattr(self, name, wider)
 
+    def _nodes_in_play(self, candidates: np.ndarray, request: Request) -> np.ndarray:
+        """Every node whose travel-time row the kernel may read for these candidates."""
+        rows = np.asarray(candidates, dtype=np.int64)
+        stops = self.nodes[rows]
+        used = np.arange(stops.shape[1])[None, :] < self.lens[rows][:, None]
+        ends = np.array([request.origin, request.destination], dtype=np.int64)
+        return np.concatenate([self.pos_node[rows].astype(np.int64), stops[used], ends])
+
     def best_vehicle(
         self, candidates: np.ndarray, request: Request, timing: Timing
     ) -> tuple[int, int, int] | None:
         """(row, pick-up position, drop-off position) of the best insertion, or None."""
+        if timing.rows is not None:
+            timing.need(self._nodes_in_play(candidates, request))
         v, i, j = best_vehicle_kernel(
             np.ascontiguousarray(candidates, dtype=np.int64),
             self.pos_node,

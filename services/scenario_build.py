@@ -15,6 +15,7 @@ from services.calibration import calibration_factor
 from services.domain import Request, ServiceParams
 from services.ids import NodeId, RequestId
 from services.network import RoadNetwork, load_fleetpy_network, load_graphml, load_tntp_chicago
+from services.network.core import parse_routing
 from services.scenario import Scenario
 from services.trips import DropReport, TripTable, load_trips
 from services.trips_fleetpy import load_fleetpy_demand
@@ -52,8 +53,11 @@ class ScenarioConfig:
     time_factor: float | None = None
     """Override the calibration factor (default: calibrated from the trips' reported times)."""
     params: ServiceParams = ServiceParams()
+    routing: str = "auto"
+    """Travel-time lookup: "dense" tables, "on-demand" rows, "auto" by node count."""
 
     def __post_init__(self) -> None:
+        parse_routing(self.routing)
         if self.name not in SCENARIOS:
             raise ValueError(f"scenario {self.name!r} is unknown; choose one of {list(SCENARIOS)}")
         if self.name == "fleetpy-example" and self.demand not in FLEETPY_DEMANDS:
@@ -77,7 +81,7 @@ def _build_chicago(config: ScenarioConfig, say: Progress) -> Scenario:
     chicago = data_dir() / "chicago"
     if config.graphml is not None:
         say(f"loading street graph {config.graphml}")
-        network = load_graphml(config.graphml)
+        network = load_graphml(config.graphml, routing=config.routing)
     else:
         say("loading the TNTP road network (all-pairs tables)")
         tntp = chicago / "network_tntp"
@@ -85,6 +89,7 @@ def _build_chicago(config: ScenarioConfig, say: Progress) -> Scenario:
             tntp / "ChicagoRegional_net.tntp",
             tntp / "ChicagoRegional_node_wgs84.csv",
             chicago / "city_boundary.geojson",
+            routing=config.routing,
         )
     trips_path = Path(config.trips) if config.trips else chicago / DEFAULT_TRIPS
     say(f"loading trips {trips_path.name}")
@@ -118,7 +123,7 @@ def _build_chicago(config: ScenarioConfig, say: Progress) -> Scenario:
 def _build_fleetpy(config: ScenarioConfig, say: Progress) -> Scenario:
     root = data_dir() / "fleetpy_example"
     say("loading the FleetPy example network")
-    network = load_fleetpy_network(root / "network")
+    network = load_fleetpy_network(root / "network", routing=config.routing)
     factor = config.time_factor or 1.0
     network = network.with_time_factor(factor)
     demand_path = root / "demand" / f"{config.demand}.csv"
@@ -180,6 +185,7 @@ def _assemble(
         "source": source,
         "nodes": network.node_count,
         "edges": network.edge_count,
+        "routing": network.routing,
         "access_nodes": int(network.access.sum()),
         "zones": zoning.zone_count,
         "zones_optimal": bool(getattr(zoning, "optimal", True)),

@@ -84,6 +84,8 @@ class ScheduleArrays:
 
     def times(self, vehicle: VehiclePlan, timing: Timing) -> np.ndarray:
         """float64 (3, m): arrival, service begin and departure at every stop."""
+        if timing.rows is not None:
+            timing.need(np.append(self.nodes, int(vehicle.node)))
         return stop_times_kernel(
             int(vehicle.node),
             float(vehicle.time_s),
@@ -99,6 +101,9 @@ class ScheduleArrays:
         self, vehicle: VehiclePlan, request: Request, timing: Timing
     ) -> tuple[int, int, float] | None:
         """(pick-up position, drop-off position, end time) of the best insertion, or None."""
+        if timing.rows is not None:
+            ends = (int(vehicle.node), int(request.origin), int(request.destination))
+            timing.need(np.append(self.nodes, ends))
         i, j, end_s = best_insertion_kernel(
             int(vehicle.node),
             float(vehicle.time_s),

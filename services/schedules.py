@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -35,13 +36,27 @@ class Timing:
     tt_flat: memoryview | list[float]
     node_count: int
     boarding_s: float
+    rows: Any = field(default=None, repr=False, compare=False)
+    """On-demand routing: the network's `RowCache`; rows must be `need`ed before they are read."""
     tt_array: np.ndarray = field(init=False, repr=False, compare=False)
     """`tt_flat` as a numpy array (shared, not copied, for the memoryview): the kernels' input."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tt_array", np.asarray(self.tt_flat))
 
+    @classmethod
+    def of(cls, network: Any, boarding_s: float) -> Timing:
+        """The timing of a `RoadNetwork` (dense or on-demand routing)."""
+        return cls(network.tt_flat, network.node_count, boarding_s, rows=network.rows)
+
+    def need(self, nodes: Any) -> None:
+        """Make the rows of `nodes` readable (on-demand routing; no-op with dense tables)."""
+        if self.rows is not None:
+            self.rows.ensure(nodes)
+
     def tt(self, a: int, b: int) -> float:
+        if self.rows is not None:
+            self.rows.ensure_one(int(a))
         return self.tt_flat[a * self.node_count + b]
 
 

@@ -140,6 +140,10 @@ class SimVehicle:
             return last.times.departure_s
         return last.depart_s + timing.tt(last.origin, last.path[-1])
 
+    def drive_origins(self) -> list[int]:
+        """Origins of the drives ahead (their travel-time rows are read while driving)."""
+        return [it.origin for it in self.items if isinstance(it, _Drive)]
+
     def repositioning_until(self, timing: Timing) -> tuple[NodeId, float] | None:
         d = self.repo_drive
         if d is None:

@@ -56,9 +56,7 @@ class World:
             raise ValueError(f"start_nodes has {len(nodes)} nodes for a fleet of {fleet_size}")
         self.network = network
         self.params = params
-        self.timing = Timing(
-            tt_flat=network.tt_flat, node_count=network.node_count, boarding_s=params.boarding_s
-        )
+        self.timing = Timing.of(network, params.boarding_s)
         self._motion = Motion(self.timing, network.dist_flat, network.path)
         self.now_s = float(start_s)
         self.start_s = float(start_s)
@@ -70,6 +68,11 @@ class World:
         for v in self._vehicles:
             v.state = ("idle", 0, v.node)
 
+    def _need_drive_rows(self) -> None:
+        """On-demand routing: the rows the vehicles' drives read (their origins' rows)."""
+        if self.timing.rows is not None:
+            self.timing.need([o for v in self._vehicles for o in v.drive_origins()])
+
     @property
     def fleet_size(self) -> int:
         return len(self._vehicles)
@@ -80,6 +83,7 @@ class World:
 
     def advance(self, to_s: float) -> list[Event]:
         """Move every vehicle up to `to_s` (everything at or before it happens)."""
+        self._need_drive_rows()
         if to_s < self.now_s:
             raise ValueError(f"cannot advance the world back from {self.now_s} s to {to_s} s")
         out: list[Event] = []
@@ -91,6 +95,7 @@ class World:
 
     def plans(self) -> list[VehiclePlan]:
         """The planning view of every vehicle at the current time, sorted by id."""
+        self._need_drive_rows()
         return [v.plan(self.now_s, self.timing) for v in self._vehicles]
 
     def apply_schedules(
@@ -101,6 +106,7 @@ class World:
         A non-empty schedule cancels a repositioning leg in progress (the vehicle still finishes
         the link it is on). `requests` must hold every request of the new schedules.
         """
+        self._need_drive_rows()
         out: list[Event] = []
         for vid in sorted(schedules):
             v = self._vehicle(vid)
@@ -114,6 +120,7 @@ class World:
 
     def start_repositioning(self, orders: Sequence[RepositionOrder]) -> list[Event]:
         """Send each ordered vehicle that is still idle to its target (others are skipped)."""
+        self._need_drive_rows()
         out: list[Event] = []
         for order in sorted(orders, key=lambda o: o.vehicle_id):
             v = self._vehicle(order.vehicle_id)
@@ -131,6 +138,7 @@ class World:
         return tuple(v.id for v in self._vehicles if v.is_idle)
 
     def repositioning_until(self) -> dict[VehicleId, tuple[NodeId, float]]:
+        self._need_drive_rows()
         out: dict[VehicleId, tuple[NodeId, float]] = {}
         for v in self._vehicles:
             until = v.repositioning_until(self.timing)

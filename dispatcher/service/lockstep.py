@@ -98,11 +98,7 @@ class Lockstep:
         self.ack_timeout_s = float(ack_timeout_s)
         self.wait_for_ack = wait_for_ack or self._poll_ack
         self.last_k = math.ceil((end_s - start_s) / batch_s)
-        self.timing = Timing(
-            tt_flat=self.network.tt_flat,
-            node_count=self.network.node_count,
-            boarding_s=params.boarding_s,
-        )
+        self.timing = Timing.of(self.network, params.boarding_s)
         self.clock_s = store.get_clock()
         """The stored clock (None before the first batch): every batch at or before it ran."""
         self.last_batch = None if self.clock_s is None else self.batch_at(self.clock_s)
