@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from services.network.core import DENSE_MAX_NODES, ROUTING_MODES
 from services.runtime import tune_gc
 from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig, build_scenario
 
@@ -77,6 +78,14 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
     )
+    g.add_argument(
+        "--routing",
+        choices=ROUTING_MODES,
+        default="auto",
+        help="travel times: dense all-pairs tables (memory-mapped from the cache), on-demand "
+        f"Dijkstra rows (bounded cache), or auto: dense up to {DENSE_MAX_NODES:,} nodes "
+        "(default auto)",
+    )
 
 
 def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
@@ -90,6 +99,7 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
         subsample=args.subsample,
         seed=args.seed,
         time_factor=args.time_factor,
+        routing=getattr(args, "routing", "auto"),
     )
 
 

@@ -147,6 +147,7 @@ def scenario_argv(args: argparse.Namespace) -> list[str]:
         ("--date", args.date),
         ("--subsample", args.subsample),
         ("--time-factor", args.time_factor),
+        ("--routing", getattr(args, "routing", None)),
         ("--start", args.start),
         ("--end", args.end),
     ):

@@ -151,6 +151,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "all_dates": args.all_dates or None,
         "subsample": args.subsample,
         "time_factor": args.time_factor,
+        "routing": args.routing,
         "seed": args.seed,
         "start_s": None if args.start is None else parse_time_s(args.start),
         "end_s": None if args.end is None else parse_time_s(args.end),

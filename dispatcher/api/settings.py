@@ -33,6 +33,7 @@ class DispatcherSettings(BaseSettings):
     """A trips file of several dates: stack them on one day (else it must hold one date)."""
     subsample: float | None = None
     time_factor: float | None = None
+    routing: Literal["dense", "on-demand", "auto"] = "auto"
     seed: int = 0
     start_s: float = Field(default=0.0, allow_inf_nan=False)
     end_s: float | None = Field(default=None, allow_inf_nan=False)
@@ -108,6 +109,7 @@ class DispatcherSettings(BaseSettings):
             subsample=self.subsample,
             seed=self.seed,
             time_factor=self.time_factor,
+            routing=self.routing,
         )
 
     def assignment_config(self) -> AssignmentConfig:
