@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import mmap
 import os
 import shutil
 import tempfile
@@ -57,10 +58,27 @@ def load_arrays(kind: str, key: str) -> dict[str, np.ndarray] | None:
     try:
         for file in sorted(path.glob("*.npy")):
             big = file.stat().st_size >= MMAP_MIN_BYTES
-            out[file.stem] = np.load(file, mmap_mode="r" if big else None, allow_pickle=False)
+            array = np.load(file, mmap_mode="r" if big else None, allow_pickle=False)
+            if big and isinstance(array, np.memmap) and hasattr(array._mmap, "madvise"):
+                # lookups are scattered: no readahead, no mapping of neighbouring pages
+                array._mmap.madvise(mmap.MADV_RANDOM)
+            out[file.stem] = array
     except (OSError, ValueError):
         return None
     return out or None
+
+
+def _drop_cached_pages(fh: Any) -> None:
+    """Write the file out and drop its pages from the page cache.
+
+    The pages a write leaves in the cache are large folios, and a memory-mapped read maps a whole
+    folio: a few scattered lookups would then count most of a table as resident. Read back
+    through the MADV_RANDOM mapping of `load_arrays`, the file comes in page by page.
+    """
+    fh.flush()
+    os.fsync(fh.fileno())
+    if hasattr(os, "posix_fadvise"):
+        os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
 
 
 def save_arrays(kind: str, key: str, arrays: dict[str, np.ndarray]) -> Path:
@@ -73,6 +91,8 @@ def save_arrays(kind: str, key: str, arrays: dict[str, np.ndarray]) -> Path:
         for name, array in arrays.items():
             with open(tmp / f"{name}.npy", "wb") as fh:
                 np.save(fh, np.asarray(array), allow_pickle=False)
+                if fh.tell() >= MMAP_MIN_BYTES:
+                    _drop_cached_pages(fh)
         try:
             os.replace(tmp, path)
         except OSError:  # another process wrote the same entry first: keep theirs
