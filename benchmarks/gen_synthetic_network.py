@@ -6,8 +6,8 @@
 
 The network is a square grid (side ceil(sqrt(N)), trimmed to N nodes) with node positions
 jittered by up to a quarter of the spacing, two-way streets of 30 km/h and every 8th row and column
-an arterial of 50 km/h; 8 % of the street pairs are removed at random (the loader keeps the
-largest strongly connected part). Positions are UTM zone 16N metres around Chicago (EPSG:32616).
+an arterial of 50 km/h, each street's speed varied by up to 20 % at random (strongly connected, so
+every zone keeps its centroid). Positions are UTM zone 16N metres around Chicago (EPSG:32616).
 Zones are blocks of 16 x 16 grid cells with the block's middle node as centroid. The demand is
 `--requests` uniform random origin-destination pairs over `--hours` hours, written as
 `demand/example_400.csv` (the name the fleetpy-example scenario accepts).
@@ -24,21 +24,18 @@ import numpy as np
 SPACING_M = 150.0
 STREET_KPH, ARTERIAL_KPH = 30.0, 50.0
 ARTERIAL_EVERY = 8
-DROP_SHARE = 0.08
+SPEED_SPREAD = 0.2
 ZONE_CELLS = 16
 ORIGIN_M = (430_000.0, 4_620_000.0)  # UTM 16N, south-west Chicago
 
 
-def grid_edges(side: int, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(from, to) of the kept two-way street pairs between grid neighbours (node = row*side+col)."""
+def grid_edges(side: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(from, to) of the two-way street pairs between grid neighbours (node = row*side+col)."""
     idx = np.arange(n)
     col = idx % side
     right = idx[(col + 1 < side) & (idx + 1 < n)]
     up = idx[idx + side < n]
-    a = np.concatenate([right, up])
-    b = np.concatenate([right + 1, up + side])
-    keep = rng.random(a.shape[0]) >= DROP_SHARE
-    return a[keep], b[keep]
+    return np.concatenate([right, up]), np.concatenate([right + 1, up + side])
 
 
 def write(out: Path, nodes: int, requests: int, hours: float, seed: int) -> None:
@@ -49,11 +46,12 @@ def write(out: Path, nodes: int, requests: int, hours: float, seed: int) -> None
     jitter = rng.uniform(-0.25, 0.25, size=(nodes, 2)) * SPACING_M
     x = ORIGIN_M[0] + col * SPACING_M + jitter[:, 0]
     y = ORIGIN_M[1] + row * SPACING_M + jitter[:, 1]
-    a, b = grid_edges(side, nodes, rng)
+    a, b = grid_edges(side, nodes)
     length = np.hypot(x[a] - x[b], y[a] - y[b])
     same_row = row[a] == row[b]
     arterial = np.where(same_row, row[a] % ARTERIAL_EVERY == 0, col[a] % ARTERIAL_EVERY == 0)
-    speed_ms = np.where(arterial, ARTERIAL_KPH, STREET_KPH) / 3.6
+    spread = rng.uniform(1 - SPEED_SPREAD, 1 + SPEED_SPREAD, a.shape[0])
+    speed_ms = np.where(arterial, ARTERIAL_KPH, STREET_KPH) / 3.6 * spread
     time_s = length / speed_ms
 
     net = out / "fleetpy_example" / "network"

@@ -99,7 +99,15 @@ def test_row_cache_is_bounded_and_rows_come_back_identical() -> None:
     inner = slice(mmap.PAGESIZE // 4 + 1, row.shape[0] - mmap.PAGESIZE // 4 - 1)
     assert not row[inner].any()
     assert_same_rows(dense, lazy, np.array([9]))
-    # one call asking for more rows than the capacity gets all of them
+    # a dropped row's pages shared with a held neighbour row are kept (12,000-byte rows)
+    for node in (20, 21, 22, 30):  # 20 is dropped when 30 comes; 21 shares a page with it
+        lazy.ensure_rows([node])
+    assert not cache.present[20] and cache.present[21]
+    assert_same_rows(dense, lazy, np.array([21]))
+    # one call asking for more rows than the capacity gets all of them, held ones included
+    lazy.ensure_rows([21, 22, 30, 1])
+    assert all(cache.present[[21, 22, 30, 1]])
+    assert_same_rows(dense, lazy, np.array([21, 22, 30, 1]))
     lazy.ensure_rows([1, 2, 3, 4, 5])
     assert all(cache.present[[1, 2, 3, 4, 5]])
     assert_same_rows(dense, lazy, np.array([1, 2, 3]))
