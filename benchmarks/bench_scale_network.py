@@ -29,32 +29,37 @@ REPOSITIONING = ["--repositioning", "sampling", "--forecast", "perfect", "--samp
 
 CASES: dict[str, dict] = {
     "chicago": {
-        "args": ["--scenario", "chicago", "--subsample", "0.1", "--fleet", "60"]
-        + ["--start", "16h", "--end", "18h"],
+        "scenario": ["--scenario", "chicago", "--subsample", "0.1"],
+        "run": ["--fleet", "60", "--start", "16h", "--end", "18h"],
     },
     "fleetpy": {
-        "args": ["--scenario", "fleetpy-example", "--demand", "example_400", "--fleet", "10"],
+        "scenario": ["--scenario", "fleetpy-example", "--demand", "example_400"],
+        "run": ["--fleet", "10"],
     },
     "fleetpy-on-demand": {
-        "args": ["--scenario", "fleetpy-example", "--demand", "example_400", "--fleet", "10"]
+        "scenario": ["--scenario", "fleetpy-example", "--demand", "example_400"]
         + ["--routing", "on-demand"],
+        "run": ["--fleet", "10"],
     },
     "synthetic-50k": {
-        "args": ["--scenario", "fleetpy-example", "--demand", "example_400", "--fleet", "50"],
+        "scenario": ["--scenario", "fleetpy-example", "--demand", "example_400"],
+        "run": ["--fleet", "50"],
         "synthetic": True,
+        "repositioning": False,  # every sampled request's origin would cost a Dijkstra row
     },
 }
 
 
-def _time_v(stderr: str) -> tuple[float, float]:
-    """(wall s, max RSS MB) from `/usr/bin/time -v` output."""
+def _time_v(stderr: str) -> tuple[float, float, float]:
+    """(wall s, user + system CPU s, max RSS MB) from `/usr/bin/time -v` output."""
     wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (\S+)", stderr)
     rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", stderr)
     if wall is None or rss is None:
         raise RuntimeError(f"no /usr/bin/time output in:\n{stderr[-2000:]}")
     parts = [float(p) for p in wall.group(1).split(":")]
     seconds = sum(p * 60**i for i, p in enumerate(reversed(parts)))
-    return seconds, int(rss.group(1)) / 1024.0
+    cpu = sum(float(x) for x in re.findall(r"(?:User|System) time \(seconds\): (\S+)", stderr))
+    return seconds, cpu, int(rss.group(1)) / 1024.0
 
 
 def run_case(name: str, case: dict, out: Path, synthetic: Path, repositioning: bool) -> dict:
@@ -64,24 +69,28 @@ def run_case(name: str, case: dict, out: Path, synthetic: Path, repositioning: b
             gen = REPO / "benchmarks" / "gen_synthetic_network.py"
             subprocess.run([sys.executable, gen, "--out", synthetic], check=True)
         env["RIDEPOOL_DATA_DIR"] = str(synthetic)
+    repositioning = repositioning and case.get("repositioning", True)
     extra = REPOSITIONING if repositioning else []
     folder = out / name
-    argv = ["/usr/bin/time", "-v", sys.executable, "-m", "simulator_client.cli", "simulate"]
-    argv += [*case["args"], *extra, "--out", str(folder), "--no-progress", "--json"]
+    cli = [sys.executable, "-m", "simulator_client.cli"]
+    argv = ["/usr/bin/time", "-v", "nice", "-n", "5", *cli, "simulate", *case["scenario"]]
+    argv += [*case["run"], *extra, "--out", str(folder), "--no-progress", "--json"]
     result = {}
+    load = os.getloadavg()[0]
     for attempt in ("cold", "warm"):
         proc = subprocess.run(argv, env=env, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             raise RuntimeError(f"{name} ({attempt}) failed:\n{proc.stderr[-3000:]}")
-        wall_s, rss_mb = _time_v(proc.stderr)
+        wall_s, cpu_s, rss_mb = _time_v(proc.stderr)
         kpis = json.loads(proc.stdout[proc.stdout.index("{") :])
         result = {
             "case": name,
             "run": attempt,
-            "nodes": kpis.get("nodes"),
+            "nodes": None,
             "routing": kpis.get("routing"),
             "repositioning": "sampling N_S=1" if repositioning else "none",
             "wall_s": round(wall_s, 2),
+            "cpu_s": round(cpu_s, 2),
             "wall_per_sim_hour_s": round(wall_s / HOURS, 2),
             "peak_rss_mb": round(rss_mb, 1),
             "peak_memory_mb_kpis": kpis.get("peak_memory_mb"),
@@ -90,8 +99,12 @@ def run_case(name: str, case: dict, out: Path, synthetic: Path, repositioning: b
             "reposition_median_s": (kpis.get("repositioning_step_s") or {}).get("median"),
             "reposition_p95_s": (kpis.get("repositioning_step_s") or {}).get("p95"),
             "served_share": kpis.get("served_share"),
+            "load_1min": round(load, 1),
         }
         print(json.dumps(result), flush=True)  # noqa: T201
+    show = [*cli, "scenario", "show", "--json", *case["scenario"]]
+    summary = subprocess.run(show, env=env, capture_output=True, text=True, check=True).stdout
+    result["nodes"] = json.loads(summary[summary.index("{") :])["nodes"]
     return result
 
 
@@ -136,7 +149,9 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in args.cases.split(","):
-        rows.append(run_case(name, CASES[name], args.out, args.synthetic, not args.no_repositioning))
+        rows.append(
+            run_case(name, CASES[name], args.out, args.synthetic, not args.no_repositioning)
+        )
     (args.out / "scale_network.json").write_text(json.dumps(rows, indent=2) + "\n")
     with open(args.out / "scale_network.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))

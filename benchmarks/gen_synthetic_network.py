@@ -63,7 +63,8 @@ def write(out: Path, nodes: int, requests: int, hours: float, seed: int) -> None
             fh.write(f"{i},False,{x[i]:.2f},{y[i]:.2f}\n")
     with open(net / "edges.csv", "w") as fh:
         fh.write("from_node,to_node,distance,travel_time\n")
-        for u, v, d, t in zip(a.tolist(), b.tolist(), length.tolist(), time_s.tolist()):
+        rows = zip(a.tolist(), b.tolist(), length.tolist(), time_s.tolist(), strict=True)
+        for u, v, d, t in rows:
             fh.write(f"{u},{v},{d:.3f},{t:.4f}\n{v},{u},{d:.3f},{t:.4f}\n")
 
     zones = out / "fleetpy_example" / "zones"

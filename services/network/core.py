@@ -46,7 +46,7 @@ def parse_routing(value: str) -> str:
 
 
 def resolve_routing(routing: str, node_count: int) -> str:
-    """"dense" or "on-demand": `auto` picks dense up to DENSE_MAX_NODES nodes."""
+    """ "dense" or "on-demand": `auto` picks dense up to DENSE_MAX_NODES nodes."""
     parse_routing(routing)
     if routing == "auto":
         return "dense" if node_count <= DENSE_MAX_NODES else "on-demand"

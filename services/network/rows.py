@@ -245,7 +245,8 @@ class RowCache:
             victims.append(node)
         self._present[victims] = False
         for node in victims:
-            for buf, table in zip(self._maps, (self.time_s, self.distance_m, self.predecessor)):
+            tables = (self.time_s, self.distance_m, self.predecessor)
+            for buf, table in zip(self._maps, tables, strict=True):
                 self._release(buf, table.itemsize, node)
 
     def _release(self, buf: mmap.mmap, itemsize: int, node: int) -> None:

@@ -305,9 +305,9 @@ def build_network(
             arrays.edge_length_m,
             stop_only=arrays.stop_only,
         )
-        none = None
-        return RoadNetwork(**common, raw_time_s=none, distance_m=none, predecessor=none,
-                           solver=solver)
+        return RoadNetwork(
+            **common, raw_time_s=None, distance_m=None, predecessor=None, solver=solver
+        )
     tables = None
     key = ""
     if use_cache:
