@@ -5,10 +5,12 @@
 
 Each case is one whole `ridepool simulate` process of a 2-hour slice, run twice (the first run
 fills the caches and compiles; the second, warm one is reported), under `/usr/bin/time -v`:
+(with sampling repositioning, N_S = 1, except on the synthetic network)
 wall time per simulated hour, assignment batch and repositioning step statistics (from
 kpis.json), peak resident memory (the process's maximum RSS, memory-mapped table pages read
 included) and the routing mode in force. Writes `scale_network.json` and `scale_network.csv`
-to --out, and with --figure a log-log plot of the costs against the node count.
+to --out (rows of earlier runs in --out are kept, a case run again replaces its row), and with
+--figure a log-log plot of the costs against the node count.
 The synthetic network comes from `benchmarks/gen_synthetic_network.py` (written on first use).
 """
 
@@ -43,7 +45,7 @@ CASES: dict[str, dict] = {
     },
     "synthetic-50k": {
         "scenario": ["--scenario", "fleetpy-example", "--demand", "example_400"],
-        "run": ["--fleet", "50"],
+        "run": ["--fleet", "10"],
         "synthetic": True,
         "repositioning": False,  # every sampled request's origin would cost a Dijkstra row
     },

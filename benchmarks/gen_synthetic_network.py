@@ -1,8 +1,8 @@
 """Write a synthetic city of N nodes as a FleetPy-example data folder, for network-scale benchmarks.
 
-    python benchmarks/gen_synthetic_network.py --nodes 50000 --requests 600 --out /tmp/synth50k
+    python benchmarks/gen_synthetic_network.py --nodes 50000 --requests 150 --out /tmp/synth50k
     RIDEPOOL_DATA_DIR=/tmp/synth50k ridepool simulate --scenario fleetpy-example \
-        --demand example_400 --fleet 50 --routing on-demand --out /tmp/run
+        --demand example_400 --fleet 10 --routing on-demand --out /tmp/run
 
 The network is a square grid (side ceil(sqrt(N)), trimmed to N nodes) with node positions
 jittered by up to a quarter of the spacing, two-way streets of 30 km/h and every 8th row and column
@@ -92,7 +92,7 @@ def write(out: Path, nodes: int, requests: int, hours: float, seed: int) -> None
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--nodes", type=int, default=50_000)
-    p.add_argument("--requests", type=int, default=600)
+    p.add_argument("--requests", type=int, default=150)
     p.add_argument("--hours", type=float, default=2.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
