@@ -118,11 +118,13 @@ def figure(rows: list[dict], path: Path) -> None:
 
     rows = sorted((r for r in rows if r["nodes"]), key=lambda r: r["nodes"])
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    series = (
-        ("wall_per_sim_hour_s", "wall per simulated hour (s)", "o-"),
-        ("batch_median_s", "assignment batch median (s)", "s-"),
-        ("reposition_median_s", "repositioning step median (s)", "^-"),
-        ("peak_rss_mb", "peak memory (MB)", "d--"),
+    for r in rows:
+        r["cpu_per_sim_hour_s"] = r["cpu_s"] / HOURS
+    series = (  # markers only: the cases differ in routing mode and workload, not only in size
+        ("cpu_per_sim_hour_s", "CPU per simulated hour (s)", "o"),
+        ("batch_median_s", "assignment batch median (s)", "s"),
+        ("reposition_median_s", "repositioning step median (s)", "^"),
+        ("peak_rss_mb", "peak memory (MB)", "d"),
     )
     for key, label, style in series:
         pts = [(r["nodes"], r[key]) for r in rows if r.get(key)]
@@ -133,7 +135,7 @@ def figure(rows: list[dict], path: Path) -> None:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("network nodes")
-    ax.set_title("Cost against network size (2-hour slices, warm runs)")
+    ax.set_title("Cost against network size (2-hour slices)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -147,16 +149,20 @@ def main() -> None:
     p.add_argument("--synthetic", type=Path, default=Path("/tmp/synth50k"))
     p.add_argument("--no-repositioning", action="store_true")
     p.add_argument("--figure", type=Path, default=None)
+    p.add_argument(
+        "--figure-only", action="store_true", help="plot the rows already in --out, run nothing"
+    )
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for name in args.cases.split(","):
-        rows.append(
-            run_case(name, CASES[name], args.out, args.synthetic, not args.no_repositioning)
-        )
-    (args.out / "scale_network.json").write_text(json.dumps(rows, indent=2) + "\n")
+    path = args.out / "scale_network.json"
+    rows = json.loads(path.read_text()) if path.exists() else []
+    if not args.figure_only:
+        for name in args.cases.split(","):
+            row = run_case(name, CASES[name], args.out, args.synthetic, not args.no_repositioning)
+            rows = [r for r in rows if r["case"] != name] + [row]  # a rerun replaces its row
+            path.write_text(json.dumps(rows, indent=2) + "\n")
     with open(args.out / "scale_network.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(fh, fieldnames=sorted({k for r in rows for k in r}))
         writer.writeheader()
         writer.writerows(rows)
     if args.figure is not None:
