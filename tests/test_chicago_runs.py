@@ -9,10 +9,10 @@ import pytest
 from dispatcher.types import AssignmentConfig
 from repositioner.registry import make_repositioner
 from services.scenario_build import ScenarioConfig, build_scenario
-from simulator_client.cli import main
-from simulator_client.embedded import run_embedded
-from simulator_client.invariants import violations
-from simulator_client.kpis import deterministic_kpis
+from simulator_client.cli.main import main
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import deterministic_kpis
+from simulator_client.world.invariants import violations
 
 pytestmark = pytest.mark.slow
 
@@ -130,6 +130,6 @@ def test_bad_options_get_clear_errors(capsys):
     assert (
         main(["simulate", "--fleet", "5", "--start", "9h", "--end", "8h", "--out", "/tmp/x"]) == 2
     )
-    assert "--end 8h must be after --start 9h" in capsys.readouterr().err
+    assert "--start 9h (09:00) is not before --end 8h" in capsys.readouterr().err
     assert main(["simulate", "--fleet", "5", "--start", "soon", "--out", "/tmp/x"]) == 2
     assert "cannot read time 'soon'" in capsys.readouterr().err

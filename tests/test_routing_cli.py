@@ -7,8 +7,9 @@ import sys
 
 import pytest
 
+from services.cli_options import scenario_config
 from services.scenario_build import ScenarioConfig
-from simulator_client.cli import build_parser, scenario_config
+from simulator_client.cli.main import build_parser
 
 
 def test_bad_routing_is_one_error_line_naming_the_value() -> None:

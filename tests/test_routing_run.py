@@ -13,8 +13,8 @@ from dispatcher.types import AssignmentConfig
 from repositioner.forecasts import make_forecast
 from repositioner.registry import make_repositioner
 from services.scenario_build import ScenarioConfig, build_scenario
-from simulator_client.embedded import run_embedded
-from simulator_client.kpis import TIMING_KPIS
+from simulator_client.run.embedded import run_embedded
+from simulator_client.run.kpis import TIMING_KPIS
 
 REPO = Path(__file__).resolve().parents[1]
 

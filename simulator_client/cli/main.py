@@ -3,108 +3,31 @@
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib.metadata
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-from services.network.core import DENSE_MAX_NODES, ROUTING_MODES
+from services.cli_options import add_scenario_options, scenario_config, stderr_line
 from services.runtime import tune_gc
-from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig, build_scenario
+from services.scenario_build import build_scenario
 
 EPILOG = """examples:
   ridepool scenario show                       summary of the default Chicago day
   ridepool scenario show --json                the same as one JSON object
   ridepool simulate --fleet 200 --out runs/a   a whole day embedded, no repositioning
   ridepool simulate --fleet 200 --repositioning sampling --forecast perfect --out runs/b
+
+`ridepool COMMAND --help` shows a command's options, each with its default and unit.
+`ridepool` alone prints this help (exit status 0). Exit status: 0 done, 1 a run or service
+failed, 2 a usage or input error (one `ridepool: error:` line naming the option and value).
+Environment variables (RIDEPOOL_*, an option given always wins): `ridepool env` lists them.
 """
 
 
-def _stderr(msg: str) -> None:
-    sys.stderr.write(msg + "\n")
-    sys.stderr.flush()
-
-
-def add_scenario_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("scenario")
-    g.add_argument(
-        "--scenario",
-        choices=SCENARIOS,
-        default="chicago",
-        help="chicago: taxi day 2022-05-16 on the clipped TNTP network (default); "
-        "fleetpy-example: FleetPy's example network and demand",
-    )
-    g.add_argument(
-        "--trips",
-        type=Path,
-        default=None,
-        help="chicago: another Chicago Data Portal trips export (taxi or TNC columns)",
-    )
-    g.add_argument(
-        "--graphml",
-        type=Path,
-        default=None,
-        help="chicago: an osmnx GraphML street graph instead of the TNTP network",
-    )
-    g.add_argument(
-        "--demand",
-        choices=FLEETPY_DEMANDS,
-        default="example_400",
-        help="fleetpy-example: which demand file (default example_400)",
-    )
-    dates = g.add_mutually_exclusive_group()
-    dates.add_argument(
-        "--date",
-        default=None,
-        help="keep only trips starting on this date YYYY-MM-DD (default: the file must hold one)",
-    )
-    dates.add_argument(
-        "--all-dates",
-        action="store_true",
-        help="a trips file of several dates: stack them all on one day (by time of day)",
-    )
-    g.add_argument(
-        "--subsample",
-        type=float,
-        default=None,
-        help="keep this fraction of the requests (0-1], drawn from the seed",
-    )
-    g.add_argument(
-        "--time-factor",
-        type=float,
-        default=None,
-        help="travel-time factor instead of the calibrated one",
-    )
-    g.add_argument(
-        "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
-    )
-    g.add_argument(
-        "--routing",
-        choices=ROUTING_MODES,
-        default="auto",
-        help="travel times: dense all-pairs tables (memory-mapped from the cache), on-demand "
-        f"Dijkstra rows (bounded cache), or auto: dense up to {DENSE_MAX_NODES:,} nodes "
-        "(default auto)",
-    )
-
-
-def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
-    return ScenarioConfig(
-        name=args.scenario,
-        trips=args.trips,
-        graphml=args.graphml,
-        demand=args.demand,
-        date=args.date,
-        all_dates=getattr(args, "all_dates", False),
-        subsample=args.subsample,
-        seed=args.seed,
-        time_factor=args.time_factor,
-        routing=getattr(args, "routing", "auto"),
-    )
-
-
 def cmd_scenario_show(args: argparse.Namespace) -> int:
-    scenario = build_scenario(scenario_config(args), progress=None if args.json else _stderr)
+    scenario = build_scenario(scenario_config(args), progress=None if args.json else stderr_line)
     s = scenario.summary
     if args.json:
         print(json.dumps(s, sort_keys=True))  # noqa: T201
@@ -137,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.add_argument("--version", action="version", version=f"ridepool {package_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     scen = sub.add_parser("scenario", help="build or inspect a scenario")
     scen_sub = scen.add_subparsers(dest="action", required=True, metavar="ACTION")
@@ -148,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.set_defaults(func=cmd_scenario_show)
 
-    from simulator_client.cli_simulate import add_simulate_parser
+    from simulator_client.run.simulate import add_simulate_parser
 
     add_simulate_parser(sub)
     from dispatcher.api.cli import add_dispatcher_parser
@@ -157,23 +81,58 @@ def build_parser() -> argparse.ArgumentParser:
     from repositioner.worker_cli import add_repositioner_parser
 
     add_repositioner_parser(sub)
-    from simulator_client.replay_cli import add_replay_parser
+    from simulator_client.replay.command import add_replay_parser
 
     add_replay_parser(sub)
-    from simulator_client.up import add_down_parser, add_up_parser
+    from simulator_client.up.command import add_down_parser, add_up_parser
 
     add_up_parser(sub)
     add_down_parser(sub)
-    from simulator_client.admin_cli import add_admin_parsers
+    from simulator_client.cli.admin import add_admin_parsers
 
     add_admin_parsers(sub)
-    from simulator_client.experiments_cli import add_experiment_parsers
+    from simulator_client.cli.experiment import add_experiment_parsers
 
     add_experiment_parsers(sub)
-    from simulator_client.view import add_view_parser
+    from simulator_client.view.server import add_view_parser
 
     add_view_parser(sub)
+    envp = sub.add_parser("env", help="list the environment variables ridepool reads (RIDEPOOL_*)")
+    envp.set_defaults(func=cmd_env)
+    help_when_bare(parser)
     return parser
+
+
+def help_when_bare(parser: argparse.ArgumentParser) -> None:
+    """`ridepool` or a command group (`ridepool scenario`, `tokens`, ...) without its
+    sub-command prints that parser's help (exit status 0) instead of a usage error."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            action.required = False
+            parser.set_defaults(func=functools.partial(_print_help, parser))
+            for child in dict.fromkeys(action.choices.values()):
+                help_when_bare(child)
+
+
+def _print_help(parser: argparse.ArgumentParser, _args: argparse.Namespace) -> int:
+    parser.print_help()
+    return 0
+
+
+def package_version() -> str:
+    """The installed distribution's version (pyproject.toml), or "unknown" from a bare
+    checkout that was never installed."""
+    try:
+        return importlib.metadata.version("ridepool")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def cmd_env(_args: argparse.Namespace) -> int:
+    from services.env_vars import listing
+
+    print(listing())  # noqa: T201
+    return 0
 
 
 def one_line(exc: BaseException) -> str:
@@ -197,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except (ValueError, KeyError, FileNotFoundError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else one_line(exc)
-        _stderr(f"ridepool: error: {message}")
+        stderr_line(f"ridepool: error: {message}")
         return 2
 
 
