@@ -127,6 +127,12 @@ def build_world(
 ) -> SampleWorld:
     """The inputs every sample shares; bins of δ = `params.repositioning_interval_s` from now."""
     net, zoning, params = context.network, context.zoning, context.params
+    if net.routing != "dense":
+        # the forward simulation is one compiled loop that may read any row of the tables
+        raise ValueError(
+            f"sampling repositioning needs dense routing; network {net.name!r} has "
+            f"{net.routing} routing (use --routing dense)"
+        )
     bin_s = params.repositioning_interval_s
     bins = max(1, math.ceil(horizon_s / bin_s - 1e-9))
     zones = int(zoning.zone_count)

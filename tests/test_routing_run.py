@@ -35,11 +35,13 @@ def city(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def _run(scenario, repositioning: bool):
+def _run(scenario, repositioning: str | None):
     repositioner = forecast = None
-    if repositioning:
+    if repositioning == "sampling":
         repositioner = make_repositioner("sampling", samples=1, horizon_s=900.0, workers=1)
         forecast = make_forecast("perfect", zoning=scenario.zoning, requests=scenario.requests)
+    elif repositioning is not None:
+        repositioner = make_repositioner(repositioning)
     return run_embedded(
         scenario,
         fleet_size=6,
@@ -53,14 +55,19 @@ def _run(scenario, repositioning: bool):
     )
 
 
-@pytest.mark.parametrize("repositioning", [False, True])
-def test_on_demand_run_equals_dense_run(
-    city: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, repositioning: bool
-) -> None:
+def _scenarios(city: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setenv("RIDEPOOL_DATA_DIR", str(city))
     monkeypatch.setenv("RIDEPOOL_CACHE_DIR", str(tmp_path))
     dense = build_scenario(ScenarioConfig(name="fleetpy-example", routing="dense"))
     lazy = build_scenario(ScenarioConfig(name="fleetpy-example", routing="on-demand"))
+    return dense, lazy
+
+
+@pytest.mark.parametrize("repositioning", [None, "react"])
+def test_on_demand_run_equals_dense_run(
+    city: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, repositioning: str | None
+) -> None:
+    dense, lazy = _scenarios(city, tmp_path, monkeypatch)
     assert dense.network.routing == "dense" and lazy.network.routing == "on-demand"
     small = replace(lazy.network, row_capacity=64)  # far fewer rows than are in play over a run
     lazy = replace(lazy, network=small)
@@ -73,3 +80,11 @@ def test_on_demand_run_equals_dense_run(
     }
     assert (a.kpis["routing"], b.kpis["routing"]) == ("dense", "on-demand")
     assert a.kpis["served"] > 0
+
+
+def test_sampling_with_on_demand_routing_is_refused(
+    city: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _, lazy = _scenarios(city, tmp_path, monkeypatch)
+    with pytest.raises(ValueError, match="sampling repositioning needs dense routing"):
+        _run(lazy, "sampling")
