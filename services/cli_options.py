@@ -16,6 +16,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from services.network.core import DENSE_MAX_NODES, ROUTING_MODES
 from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig
 from services.timefmt import format_hhmm, parse_time_s
 
@@ -82,6 +83,14 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
     )
+    g.add_argument(
+        "--routing",
+        choices=ROUTING_MODES,
+        default="auto",
+        help="travel times: dense all-pairs tables (memory-mapped from the cache), on-demand "
+        f"Dijkstra rows (bounded cache), or auto: dense up to {DENSE_MAX_NODES:,} nodes "
+        "(default auto)",
+    )
 
 
 def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
@@ -96,6 +105,7 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
         subsample=args.subsample,
         seed=args.seed,
         time_factor=args.time_factor,
+        routing=getattr(args, "routing", "auto"),
     )
 
 

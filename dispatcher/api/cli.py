@@ -174,6 +174,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "all_dates": args.all_dates or None,
         "subsample": args.subsample,
         "time_factor": args.time_factor,
+        "routing": args.routing,
         "seed": args.seed,
         "start_s": None if args.start is None else time_option_s("--start", args.start, 0.0),
         "end_s": None if args.end is None else time_option_s("--end", args.end, 0.0),
