@@ -2,23 +2,38 @@
 
 Model (per aligned bin b of `bin_s`, origin zone o, destination zone d):
 
-    λ_bod = L(now) · V_b · S_bod
+    λ_bod = L · V_b · S_bod · C_o,   rescaled over o so that Σ_od λ_bod = L · V_b
 
-- V_b: the history days' mean requests in bin b (the time-of-day volume, well estimated);
+- V_b: the history days' mean requests in bin b, averaged over the bins within `volume_bins`
+  of b (a triangular kernel over the bins the history sees). One day has ~200 requests a bin at
+  its busiest, so a single bin's count is off by ~7 % (Poisson); read raw, that noise enters the
+  forecast twice (in V_b ahead and in the V_b behind that L divides by);
 - S_bod: the share of zone pair (o, d) in bin b, from the history days' counts summed over the
-  bins within `window_bins` of b (a triangular kernel): one history day has ~0.1 requests per
+  bins within `window_bins` of b (a triangular kernel): one history day has ~0.01 requests per
   zone pair and bin, too few to read a pair's profile bin by bin (the historical forecast does,
   and its error per pair is mostly noise); pooling neighbouring bins keeps the shape of the day;
-- L(now): today's level against the history's, from the requests of the last repositioning
-  interval (the snapshot's `recent_requests`): (observed + k) / (expected + k), a ratio shrunk
-  towards 1 by the pseudo-count k and clipped to [1/4, 4]. The last interval, not the last hour:
-  the snapshot carries only that window (and a forecast must not keep state between calls, or a
-  restarted worker would forecast differently);
-- `window_bins` = 8 (± 2 h) and k = 10 were chosen on the reverse pair of days (fitted on
-  2022-05-17, scored on 2022-05-16: MAE per bin and zone pair 0.01428 against 0.01439 for ± 1 h
-  and 0.01559 for no pooling), not on the day the case study scores;
-- where the history is blind (V_b = 0: e.g. before the first hour of the history's data) the
-  forecast falls back to the myopic one for that bin.
+- L: today's level against the history's, from the requests of the last repositioning interval
+  (the snapshot's `recent_requests`): (observed + k) / (expected + k), shrunk towards 1 by the
+  pseudo-count k = `pseudo_count` and clipped to [1/4, 4];
+- C_o: today's level of origin zone o against today's overall level, from the same interval:
+  (observed_o + k_o · L) / (expected_o + k_o) / L, an empirical-Bayes ratio shrunk towards 1
+  (the overall level) by the pseudo-count k_o = `origin_pseudo_count`. A zone busier than the
+  history says keeps being busier for a while (an event, a closed road, weather), and the origin
+  zones are where the repositioning sends the idle vehicles;
+- only the last interval: the snapshot carries only that window, and a forecast must not keep
+  state between calls (a restarted worker would forecast differently). Requests outside
+  [now - interval, now) are ignored, so nothing from the future can enter; the requests of a
+  part of the interval where the history is blind count in neither observed nor expected;
+- where the history is blind (no request in the aligned bin on any history day: e.g. before 05:00
+  with the 2022-05-16 export) the forecast falls back to the myopic one for that bin.
+
+Parameters, none fitted on the day the case study scores (2022-05-17):
+- `volume_bins` = 4 (± 1 h) and `window_bins` = 8 (± 2 h): fitted on 2022-05-16 alone, by a
+  Poisson split of its requests (each request to half A or B at random, seed 20220516; fitted
+  on A, scored on B and back; MAE per bin and origin zone, 05:00-24:00, see docs/FORECAST.md);
+- k = 10 and k_o = 10: fixed a priori (ten requests' worth of history before today's count
+  outweighs it); one history day cannot show how much days differ, so a split of that day
+  cannot fit them.
 """
 
 from __future__ import annotations
@@ -40,6 +55,8 @@ from services.domain import Request
 if TYPE_CHECKING:
     from services.zones import Zoning
 
+LEVEL_CLIP = (0.25, 4.0)
+
 
 class LearnedForecast:
     """`Forecast` of the module docstring, fitted on `history_days` (one request list a day)."""
@@ -52,17 +69,23 @@ class LearnedForecast:
         bin_s: float = 900.0,
         interval_s: float = 900.0,
         window_bins: int = 8,
+        volume_bins: int = 4,
         pseudo_count: float = 10.0,
+        origin_pseudo_count: float = 10.0,
         day_s: float = DAY_S,
     ) -> None:
         if not history_days:
             raise ValueError("forecast 'learned' needs at least one history day")
-        if window_bins < 0:
-            raise ValueError(f"window_bins must be >= 0, got {window_bins!r}")
-        if not pseudo_count > 0:
-            raise ValueError(f"pseudo_count must be > 0, got {pseudo_count!r}")
-        if not interval_s > 0:
-            raise ValueError(f"interval_s must be > 0, got {interval_s!r}")
+        for name, value in (("window_bins", window_bins), ("volume_bins", volume_bins)):
+            if value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value!r}")
+        for name, value in (
+            ("pseudo_count", pseudo_count),
+            ("origin_pseudo_count", origin_pseudo_count),
+            ("interval_s", interval_s),
+        ):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value!r}")
         counts = np.mean(
             [zone_pair_counts(day, zoning, bin_s=bin_s, period_s=day_s) for day in history_days],
             axis=0,
@@ -70,22 +93,51 @@ class LearnedForecast:
         self.zoning = zoning
         self.zone_count = zoning.zone_count
         self.bin_s = float(bin_s)
+        self.day_s = float(day_s)
         self.interval_s = float(interval_s)
         self.pseudo_count = float(pseudo_count)
+        self.origin_pseudo_count = float(origin_pseudo_count)
         self.day_count = len(history_days)
-        self.volume = counts.sum(axis=(1, 2))
-        """V_b: mean requests per aligned bin."""
-        self.blind = self.volume <= 0
-        self.profile = _PiecewiseRate(_smoothed(counts, window_bins), bin_s, periodic=True)
-        self._volume = _PiecewiseRate(self.volume[:, None, None], bin_s, periodic=True)
+        self.blind = counts.sum(axis=(1, 2)) <= 0
+        """Aligned bins in which no history day has a request."""
+        self.volume = _smoothed_volume(counts.sum(axis=(1, 2)), self.blind, volume_bins)
+        """V_b: mean requests per aligned bin, smoothed (0 where blind)."""
+        self.profile = _PiecewiseRate(
+            _spread(self.volume, counts, window_bins), bin_s, periodic=True
+        )
+
+    def _recent(self, now_s: float, recent_requests: Sequence[Request]) -> list[Request]:
+        """The requests of [now - interval, now) in bins the history sees."""
+        start = now_s - self.interval_s
+        return [
+            r
+            for r in recent_requests
+            if start <= r.time_s < now_s and not self.blind[self._aligned(r.time_s)]
+        ]
+
+    def _aligned(self, t_s: float) -> int:
+        return min(int(np.mod(t_s, self.day_s) // self.bin_s), self.blind.shape[0] - 1)
+
+    def _observed_expected(
+        self, now_s: float, recent_requests: Sequence[Request]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per origin zone: requests seen in the last interval, and the history's there."""
+        observed = zone_pair_totals(self._recent(now_s, recent_requests), self.zoning)
+        expected = self.profile.over_bins(now_s - self.interval_s, self.interval_s, self.interval_s)
+        return observed.sum(axis=1), expected[0].sum(axis=1)
 
     def level(self, now_s: float, recent_requests: Sequence[Request]) -> float:
         """L(now): observed / expected requests over [now - interval, now), shrunk and clipped."""
-        observed = float(zone_pair_totals(recent_requests, self.zoning).sum())
-        start = now_s - self.interval_s
-        expected = float(self._volume.over_bins(start, self.interval_s, self.interval_s).sum())
+        observed, expected = self._observed_expected(now_s, recent_requests)
         k = self.pseudo_count
-        return float(np.clip((observed + k) / (expected + k), 0.25, 4.0))
+        return float(np.clip((observed.sum() + k) / (expected.sum() + k), *LEVEL_CLIP))
+
+    def origin_factors(self, now_s: float, recent_requests: Sequence[Request]) -> np.ndarray:
+        """C_o(now): each origin zone's level over the overall level, shrunk towards 1 (Z,)."""
+        observed, expected = self._observed_expected(now_s, recent_requests)
+        level = self.level(now_s, recent_requests)
+        k = self.origin_pseudo_count
+        return (observed + k * level) / (expected + k) / level
 
     def rates(
         self,
@@ -97,28 +149,47 @@ class LearnedForecast:
     ) -> np.ndarray:
         """(T, Z, Z): expected requests in [now_s + k bin_s, now_s + (k+1) bin_s)."""
         n = bin_count(horizon_s, bin_s)
-        learned = self.profile.over_bins(now_s, horizon_s, bin_s) * self.level(
-            now_s, recent_requests
-        )
-        myopic = zone_pair_totals(recent_requests, self.zoning) * (bin_s / self.interval_s)
-        blind = self._blind_bins(now_s, n, bin_s)
-        learned[blind] = myopic
+        base = self.profile.over_bins(now_s, horizon_s, bin_s)
+        corrected = base * self.origin_factors(now_s, recent_requests)[None, :, None]
+        before = base.sum(axis=(1, 2))
+        after = corrected.sum(axis=(1, 2))
+        scale = np.divide(before, after, out=np.zeros_like(before), where=after > 0)
+        learned = corrected * (scale * self.level(now_s, recent_requests))[:, None, None]
+        start = now_s - self.interval_s
+        window = [r for r in recent_requests if start <= r.time_s < now_s]
+        myopic = zone_pair_totals(window, self.zoning) * (bin_s / self.interval_s)
+        learned[self._blind_bins(now_s, n, bin_s)] = myopic
         return learned
 
     def _blind_bins(self, now_s: float, n: int, bin_s: float) -> np.ndarray:
         """Query bins whose middle falls in an aligned bin the history has no request in."""
         mids = now_s + (np.arange(n) + 0.5) * bin_s
-        aligned = (np.floor(np.mod(mids, DAY_S) / self.bin_s)).astype(np.int64)
-        return self.blind[np.minimum(aligned, self.blind.shape[0] - 1)]
+        return np.array([self.blind[self._aligned(float(m))] for m in mids], dtype=bool)
 
 
-def _smoothed(counts: np.ndarray, window_bins: int) -> np.ndarray:
+def _kernel(width_bins: int) -> list[tuple[int, float]]:
+    """(shift, weight) of the triangular kernel over ± width_bins."""
+    return [(s, 1.0 - abs(s) / (width_bins + 1)) for s in range(-width_bins, width_bins + 1)]
+
+
+def _smoothed_volume(volume: np.ndarray, blind: np.ndarray, width_bins: int) -> np.ndarray:
+    """Kernel mean of the volume over the seen bins around each bin (periodic); 0 where blind."""
+    seen = (~blind).astype(np.float64)
+    total = np.zeros_like(volume)
+    weight = np.zeros_like(volume)
+    for shift, w in _kernel(width_bins):
+        total += w * np.roll(volume * seen, shift)
+        weight += w * np.roll(seen, shift)
+    out = np.divide(total, weight, out=np.zeros_like(volume), where=weight > 0)
+    out[blind] = 0.0
+    return out
+
+
+def _spread(volume: np.ndarray, counts: np.ndarray, window_bins: int) -> np.ndarray:
     """V_b · S_bod: each bin's volume spread over zone pairs as in the bins around it."""
-    volume = counts.sum(axis=(1, 2))
     pooled = np.zeros_like(counts)
-    for shift in range(-window_bins, window_bins + 1):
-        weight = 1.0 - abs(shift) / (window_bins + 1)
-        pooled += weight * np.roll(counts, shift, axis=0)  # periodic: the day wraps
+    for shift, w in _kernel(window_bins):
+        pooled += w * np.roll(counts, shift, axis=0)  # periodic: the day wraps
     totals = pooled.sum(axis=(1, 2))
     out = np.zeros_like(counts)
     ok = totals > 0

@@ -1,6 +1,6 @@
-"""The learned forecast: the history's time-of-day volume, its zone-pair shares pooled over
-neighbouring bins, today's level from the last interval, and the myopic one where history is
-blind."""
+"""The learned forecast: the history's smoothed time-of-day volume, its zone-pair shares pooled
+over neighbouring bins, today's level and each origin zone's from the last interval, and the
+myopic forecast where the history is blind. Nothing after `now` may enter."""
 
 from __future__ import annotations
 
@@ -10,10 +10,11 @@ from test_repositioning_simple import FZ, req
 
 from repositioner.forecast_error import forecast_mae
 from repositioner.forecast_learned import LearnedForecast
-from repositioner.forecasts import PerfectForecast, make_forecast
+from repositioner.forecasts import MyopicForecast, PerfectForecast, make_forecast
 
 # zones 0 (nodes 0, 1) and 1 (nodes 2, 3); node 4 in no zone
 BIN = 900.0
+NOW = 30 * BIN  # 07:30
 
 
 def day(per_bin: dict[int, list[tuple[int, int]]]) -> list:
@@ -21,40 +22,91 @@ def day(per_bin: dict[int, list[tuple[int, int]]]) -> list:
     out, rid = [], 0
     for b, pairs in sorted(per_bin.items()):
         for o, d in pairs:
-            out.append(req(rid, b * BIN + 10.0 + rid, o, d))
+            out.append(req(rid, b * BIN + 10.0 + rid % 50, o, d))
             rid += 1
     return out
 
 
-HISTORY = day({b: [(0, 2)] * 4 + [(2, 0)] * 2 for b in range(20, 40)})  # 05:00-10:00, 6 a bin
+# 05:00-10:00: 4 requests zone 0 -> 1 and 2 requests zone 1 -> 0 in every bin
+HISTORY = day({b: [(0, 2)] * 4 + [(2, 0)] * 2 for b in range(20, 40)})
 
 
-def test_the_forecast_is_the_history_volume_at_the_level_seen_today():
+def recent(z0: int, z1: int, *, now: float = NOW) -> list:
+    """z0 requests from zone 0 and z1 from zone 1 in [now - 900, now)."""
+    pairs = [(0, 2)] * z0 + [(2, 0)] * z1
+    return [req(1000 + i, now - 100.0 - i, o, d) for i, (o, d) in enumerate(pairs)]
+
+
+def test_the_forecast_scales_with_the_level_seen_today():
     f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9)
-    now = 30 * BIN
-    expected_recent = 6.0  # the history's requests in [now - 900, now)
-    for seen, level in [(6, 1.0), (12, 2.0), (3, 0.5), (60, 4.0), (0, 0.25)]:
-        recent = [req(1000 + i, now - 100.0, 0, 2) for i in range(seen)]
-        assert f.level(now, recent) == pytest.approx(level)
-        got = f.rates(now, horizon_s=2700.0, bin_s=BIN, recent_requests=recent)
+    # the history's mix (2/3 from zone 0) at 1, 2 and 1/2 times its volume
+    for (z0, z1), level in [((4, 2), 1.0), ((8, 4), 2.0), ((2, 1), 0.5)]:
+        seen = recent(z0, z1)
+        assert f.level(NOW, seen) == pytest.approx(level)
+        got = f.rates(NOW, horizon_s=2700.0, bin_s=BIN, recent_requests=seen)
         assert got.shape == (3, 2, 2)
-        np.testing.assert_allclose(got.sum(axis=(1, 2)), [expected_recent * level] * 3)
+        np.testing.assert_allclose(got.sum(axis=(1, 2)), [6.0 * level] * 3)
         np.testing.assert_allclose(got[0], [[0, 4 * level], [2 * level, 0]])
+    # 10 times and 0 times: clipped to [1/4, 4]
+    for seen, level in [(recent(40, 20), 4.0), ([], 0.25)]:
+        assert f.level(NOW, seen) == pytest.approx(level)
+        got = f.rates(NOW, horizon_s=2700.0, bin_s=BIN, recent_requests=seen)
+        np.testing.assert_allclose(got.sum(axis=(1, 2)), [6.0 * level] * 3)
 
 
 def test_the_level_is_shrunk_towards_the_history():
     f = LearnedForecast([HISTORY], FZ, pseudo_count=6.0)
-    recent = [req(1000 + i, 30 * BIN - 100.0, 0, 2) for i in range(18)]
-    assert f.level(30 * BIN, recent) == pytest.approx((18 + 6) / (6 + 6))
+    assert f.level(NOW, recent(18, 0)) == pytest.approx((18 + 6) / (6 + 6))
+
+
+def test_a_busier_origin_zone_gets_more_of_the_forecast_and_the_total_stays_at_the_level():
+    f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, origin_pseudo_count=2.0)
+    seen = recent(4, 8)  # zone 1 sends four times its history share, zone 0 as usual
+    level = f.level(NOW, seen)
+    assert level == pytest.approx(2.0)
+    c = f.origin_factors(NOW, seen)
+    # (observed + k L) / (expected + k) / L, with expected 4 and 2
+    np.testing.assert_allclose(c, [(4 + 4) / (4 + 2) / 2, (8 + 4) / (2 + 2) / 2])
+    got = f.rates(NOW, horizon_s=2700.0, bin_s=BIN, recent_requests=seen)
+    np.testing.assert_allclose(got.sum(axis=(1, 2)), [6.0 * level] * 3)
+    share_z1 = got[0, 1].sum() / got[0].sum()
+    assert share_z1 == pytest.approx(2 * c[1] / (4 * c[0] + 2 * c[1]))
+    assert share_z1 > 2 / 6
+    # a large pseudo-count keeps the history's shares
+    flat = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, origin_pseudo_count=1e9)
+    got = flat.rates(NOW, horizon_s=900.0, bin_s=BIN, recent_requests=seen)
+    np.testing.assert_allclose(got[0], [[0, 8.0], [4.0, 0]], rtol=1e-6)
+
+
+def test_the_shares_sum_to_the_forecast_volume_whatever_today_shows():
+    f = LearnedForecast([HISTORY], FZ)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        z0, z1 = (int(x) for x in rng.integers(0, 30, size=2))
+        now = float(rng.uniform(21 * BIN, 36 * BIN))
+        seen = recent(z0, z1, now=now)
+        got = f.rates(now, horizon_s=2700.0, bin_s=BIN, recent_requests=seen)
+        assert (got >= 0).all()
+        np.testing.assert_allclose(got.sum(axis=(1, 2)), 6.0 * f.level(now, seen))
+
+
+def test_the_volume_is_smoothed_over_the_bins_the_history_sees():
+    spiky = day({b: [(0, 2)] * (18 if b == 30 else 6) for b in range(20, 40)})
+    f = LearnedForecast([spiky], FZ, volume_bins=4)
+    # triangular weights 1, .8, .6, .4, .2 on each side: (18 + 6 * 4) / 5
+    assert f.volume[30] == pytest.approx(8.4)
+    # at the edge only the seen bins count: bin 20's neighbours before 05:00 are blind
+    assert f.volume[20] == pytest.approx(6.0)
+    assert f.volume[19] == 0.0
+    raw = LearnedForecast([spiky], FZ, volume_bins=0)
+    assert raw.volume[30] == pytest.approx(18.0)
 
 
 def test_zone_pair_shares_are_pooled_over_neighbouring_bins_and_keep_each_bins_volume():
     # bin 30: only 0 -> 1 trips; bin 31: only 1 -> 0 trips; 6 requests each
     hist = day({30: [(0, 2)] * 6, 31: [(2, 0)] * 6})
-    f = LearnedForecast([hist], FZ, window_bins=1, pseudo_count=1e-9)
-    recent = [req(1000 + i, 30 * BIN - 10.0, 0, 2) for i in range(6)]  # level 1 needs 6 seen
-    f_level = f.level(30 * BIN, recent)
-    got = f.rates(30 * BIN, horizon_s=1800.0, bin_s=BIN, recent_requests=recent) / f_level
+    f = LearnedForecast([hist], FZ, window_bins=1)
+    got = f.rates(30 * BIN, horizon_s=1800.0, bin_s=BIN, recent_requests=[])
     np.testing.assert_allclose(got.sum(axis=(1, 2)), [6.0, 6.0])  # the volume of each bin
     # weights 1 (own bin), 1/2 (neighbour): bin 30 is 2/3 of 0 -> 1 and 1/3 of 1 -> 0
     np.testing.assert_allclose(got[0], [[0, 4.0], [2.0, 0]])
@@ -63,15 +115,77 @@ def test_zone_pair_shares_are_pooled_over_neighbouring_bins_and_keep_each_bins_v
 
 def test_where_the_history_is_blind_the_forecast_is_myopic():
     f = LearnedForecast([HISTORY], FZ)
-    now = 4 * 3600.0  # 04:00: the history starts at 05:00
-    recent = [req(1000, now - 300.0, 0, 2), req(1001, now - 200.0, 2, 3)]
-    got = f.rates(now, horizon_s=2700.0, bin_s=BIN, recent_requests=recent)
-    for k in range(3):
-        np.testing.assert_allclose(got[k], [[0, 1.0], [0, 1.0]])
-    # 04:45: the first two bins are blind, the third (05:15) is not
-    got = f.rates(now + 2700.0, horizon_s=2700.0, bin_s=BIN, recent_requests=recent)
-    np.testing.assert_allclose(got[0], [[0, 1.0], [0, 1.0]])
+    myopic = MyopicForecast(FZ)
+    for now in (0.0, 3600.0, 4 * 3600.0, 4.5 * 3600.0, 23.5 * 3600.0):  # history: 05:00-10:00
+        seen = [req(1000, now - 300.0, 0, 2), req(1001, now - 200.0, 2, 3)]
+        got = f.rates(now, horizon_s=1800.0, bin_s=BIN, recent_requests=seen)
+        want = myopic.rates(now, horizon_s=1800.0, bin_s=BIN, recent_requests=seen)
+        np.testing.assert_allclose(got, want)
+    # 04:30: the first two bins are blind, the third (05:00) is not
+    now = 4.5 * 3600.0
+    seen = [req(1000, now - 300.0, 0, 2), req(1001, now - 200.0, 2, 3)]
+    got = f.rates(now, horizon_s=2700.0, bin_s=BIN, recent_requests=seen)
+    np.testing.assert_allclose(got[:2], [[[0, 1.0], [0, 1.0]]] * 2)
     assert got[2].sum() > 0 and got[2][1, 1] == 0.0
+
+
+def test_requests_in_a_blind_part_of_the_last_interval_do_not_move_the_level():
+    f = LearnedForecast([HISTORY], FZ)
+    now = 20 * BIN  # 05:00: the last interval (04:45-05:00) is blind
+    busy = [req(1000 + i, now - 100.0 - i, 0, 2) for i in range(40)]
+    assert f.level(now, busy) == 1.0
+    np.testing.assert_allclose(f.origin_factors(now, busy), [1.0, 1.0])
+    got = f.rates(now, horizon_s=900.0, bin_s=BIN, recent_requests=busy)
+    np.testing.assert_allclose(got[0], [[0, 4.0], [2.0, 0]])
+
+
+def test_nothing_after_now_enters_the_forecast():
+    rng = np.random.default_rng(7)
+
+    def a_day(seed: int) -> list:
+        r = np.random.default_rng(seed)
+        nodes = r.integers(0, 4, size=(400, 2))
+        times = np.sort(r.uniform(0.0, 86_400.0, size=400))
+        return [req(i, float(t), int(o), int(d)) for i, (t, (o, d)) in enumerate(zip(times, nodes))]
+
+    history, today = a_day(1), a_day(2)
+    f = make_forecast("learned", zoning=FZ, other_days=[history], requests=today)
+    for now in rng.uniform(0.0, 86_400.0, size=12):
+        other = [r for r in today if r.time_s < now] + [
+            r for r in a_day(int(now)) if r.time_s >= now
+        ]
+        # the whole day as the recent requests: only [now - 900, now) may count
+        a = f.rates(float(now), horizon_s=2700.0, bin_s=BIN, recent_requests=today)
+        b = f.rates(float(now), horizon_s=2700.0, bin_s=BIN, recent_requests=other)
+        np.testing.assert_array_equal(a, b)
+        # and today's requests given to make_forecast are not read
+        g = make_forecast("learned", zoning=FZ, other_days=[history], requests=other)
+        np.testing.assert_array_equal(
+            a, g.rates(float(now), horizon_s=2700.0, bin_s=BIN, recent_requests=today)
+        )
+
+
+def test_the_forecast_is_deterministic():
+    f = LearnedForecast([HISTORY], FZ)
+    seen = recent(5, 3)
+    a = f.rates(NOW, horizon_s=2700.0, bin_s=BIN, recent_requests=seen)
+    b = LearnedForecast([HISTORY], FZ).rates(
+        NOW, horizon_s=2700.0, bin_s=BIN, recent_requests=list(reversed(seen))
+    )
+    np.testing.assert_array_equal(a, b)
+
+
+def test_bad_parameters_name_the_field():
+    for kwargs, field in [
+        ({"window_bins": -1}, "window_bins"),
+        ({"volume_bins": -2}, "volume_bins"),
+        ({"pseudo_count": 0.0}, "pseudo_count"),
+        ({"origin_pseudo_count": -1.0}, "origin_pseudo_count"),
+    ]:
+        with pytest.raises(ValueError, match=field):
+            LearnedForecast([HISTORY], FZ, **kwargs)
+    with pytest.raises(ValueError, match="history day"):
+        LearnedForecast([], FZ)
 
 
 def test_make_forecast_builds_it_from_other_days():
