@@ -148,9 +148,10 @@ def test_nothing_after_now_enters_the_forecast():
         times = np.sort(r.uniform(0.0, 86_400.0, size=400))
         return [req(i, float(t), int(o), int(d)) for i, (t, (o, d)) in enumerate(zip(times, nodes))]
 
-    history, today = a_day(1), a_day(2)
+    history = [r for r in a_day(1) if r.time_s >= 5 * 3600.0]  # blind before 05:00
+    today = a_day(2)
     f = make_forecast("learned", zoning=FZ, other_days=[history], requests=today)
-    for now in rng.uniform(0.0, 86_400.0, size=12):
+    for now in [3600.0, 4.8 * 3600.0, *rng.uniform(0.0, 86_400.0, size=10)]:
         other = [r for r in today if r.time_s < now] + [
             r for r in a_day(int(now)) if r.time_s >= now
         ]
