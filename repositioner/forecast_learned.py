@@ -76,9 +76,9 @@ class LearnedForecast:
     ) -> None:
         if not history_days:
             raise ValueError("forecast 'learned' needs at least one history day")
-        for name, value in (("window_bins", window_bins), ("volume_bins", volume_bins)):
-            if value < 0:
-                raise ValueError(f"{name} must be >= 0, got {value!r}")
+        for name, width in (("window_bins", window_bins), ("volume_bins", volume_bins)):
+            if width < 0:
+                raise ValueError(f"{name} must be >= 0, got {width!r}")
         for name, value in (
             ("pseudo_count", pseudo_count),
             ("origin_pseudo_count", origin_pseudo_count),

@@ -146,7 +146,8 @@ def test_nothing_after_now_enters_the_forecast():
         r = np.random.default_rng(seed)
         nodes = r.integers(0, 4, size=(400, 2))
         times = np.sort(r.uniform(0.0, 86_400.0, size=400))
-        return [req(i, float(t), int(o), int(d)) for i, (t, (o, d)) in enumerate(zip(times, nodes))]
+        pairs = zip(times, nodes, strict=True)
+        return [req(i, float(t), int(o), int(d)) for i, (t, (o, d)) in enumerate(pairs)]
 
     history = [r for r in a_day(1) if r.time_s >= 5 * 3600.0]  # blind before 05:00
     today = a_day(2)
