@@ -8,7 +8,8 @@ grows the *optional* part (new requests; with reassignment also unpicked ones) g
   - grade 2: the two requests are shareable (`shareable`);
   - grade n: every (n-1)-subset bundle exists.
 A new bundle's schedules come from `best_insertion` of one request into the kept schedules of each
-of its (n-1)-subset bundles; the `max_schedules_per_bundle` earliest-ending ones are kept.
+of its (n-1)-subset bundles; the `max_schedules_per_bundle` earliest-ending ones are kept (under
+the distance-and-user-times objective: the cheapest ones, `services.objective`).
 
 All work is capped by counts and done in sorted id order, so the result is deterministic.
 """
@@ -27,10 +28,11 @@ from services.schedules import (
     ScheduleArrays,
     Timing,
     best_insertion,
+    bundle_value,
     dropoff_stop,
     end_time_s,
-    objective_s,
     pickup_stop,
+    rank_key,
 )
 
 Key = tuple[RequestId, ...]
@@ -48,7 +50,9 @@ class Bundle:
     """The representative (earliest-ending) schedule."""
     end_s: float
     objective_s: float
-    """Eq. 5: (end − vehicle planning time) − π · len(request_ids)."""
+    """Eq. 5: (end − vehicle planning time) − π · len(request_ids); under the
+    distance-and-user-times objective its value − its reward per request (`services.objective`),
+    in cents despite the name."""
     is_current: bool = False
     """The vehicle's current bundle (what it is doing now)."""
     schedules: tuple[Schedule, ...] = ()
@@ -147,13 +151,19 @@ def _bundle(
     key: Key,
     kept: Sequence[tuple[float, Schedule]],
     params: ServiceParams,
+    ctx: tuple[Mapping[RequestId, Request], Timing],
     *,
     is_current: bool = False,
 ) -> Bundle:
+    """`kept` holds (rank key, schedule)s, best first (`services.schedules.rank_key`)."""
+    requests, timing = ctx
     ids = tuple(sorted(mandatory + key))
-    end_s, schedule = kept[0]
-    value = objective_s(
-        duration_s=end_s - vehicle.time_s, served=len(ids), reward_s=params.assignment_reward_s
+    rank, schedule = kept[0]
+    end_s = (
+        rank if timing.objective.is_system_time else end_time_s(vehicle, schedule, requests, timing)
+    )
+    value = bundle_value(
+        vehicle, schedule, end_s, len(ids), requests, timing, params.assignment_reward_s
     )
     alternatives = tuple(s for _, s in kept)
     return Bundle(vehicle.id, ids, key, schedule, end_s, value, is_current, alternatives)
@@ -178,21 +188,22 @@ def vehicle_bundles(
     alone (the current schedule without the unpicked requests' stops); the vehicle's unpicked
     requests must then be in `candidates`, and the current bundle sits at the grade of their count.
     """
+    ctx = (requests, timing)
     current_sched = vehicle.schedule
-    current_end = end_time_s(vehicle, current_sched, requests, timing)
+    current_end = _key(vehicle, current_sched, ctx)
     unpicked = unpicked_ids(vehicle)
     if not candidates and not (reassign_unpicked and unpicked):
         # nothing to add: the current bundle alone, as the enumeration below would give
         mandatory = tuple(sorted(set(vehicle.onboard) | set(unpicked)))
         kept = [(current_end, current_sched)]
-        current = _bundle(vehicle, mandatory, (), kept, params, is_current=True)
+        current = _bundle(vehicle, mandatory, (), kept, params, ctx, is_current=True)
         return VehicleBundles(vehicle.id, (current,), mandatory, False)
     if reassign_unpicked:
         mandatory = tuple(vehicle.onboard)
         cur_key: Key = unpicked
         onboard = set(vehicle.onboard)
         base_sched = tuple(s for s in current_sched if s.request_id in onboard)
-        base_end = end_time_s(vehicle, base_sched, requests, timing)
+        base_end = _key(vehicle, base_sched, ctx)
         cand_ids = [r.id for r in candidates]
         missing = sorted(set(unpicked) - set(cand_ids))
         if missing:
@@ -216,11 +227,11 @@ def vehicle_bundles(
     grades = levels.levels
     cur_list = grades[len(cur_key)].get(cur_key) if len(cur_key) < len(grades) else None
     cur_kept = cur_list or [(current_end, current_sched)]
-    out = [_bundle(vehicle, mandatory, cur_key, cur_kept, params, is_current=True)]
+    out = [_bundle(vehicle, mandatory, cur_key, cur_kept, params, ctx, is_current=True)]
     for grade in grades:
         for key in sorted(grade):
             if key != cur_key:
-                out.append(_bundle(vehicle, mandatory, key, grade[key], params))
+                out.append(_bundle(vehicle, mandatory, key, grade[key], params, ctx))
     # only with reassignment and max_bundles == 1 can the on-board-only bundle exceed the cap
     return VehicleBundles(vehicle.id, tuple(out[:max_bundles]), mandatory, cap_hit)
 
@@ -319,9 +330,19 @@ def _insert_all(
                 vehicle, sched, by_id[rid], arrays.requests, timing, arrays=arrays(sched)
             )
             if ins is not None and ins.schedule not in found:
-                found[ins.schedule] = (ins.end_s, len(found))
+                rank = ins.end_s if timing.objective.is_system_time else ins.cost
+                found[ins.schedule] = (rank, len(found))
     ranked = sorted(found.items(), key=lambda kv: kv[1])
     return [(end, sched) for sched, (end, _) in ranked[:max_schedules]]
+
+
+def _key(
+    vehicle: VehiclePlan, schedule: Schedule, ctx: tuple[Mapping[RequestId, Request], Timing]
+) -> float:
+    requests, timing = ctx
+    return rank_key(
+        vehicle, schedule, requests, timing, end_time_s(vehicle, schedule, requests, timing)
+    )
 
 
 class _ArraysMemo:

@@ -1,4 +1,5 @@
-"""The plain insertion heuristic: each new request into the vehicle whose objective rises least.
+"""The plain insertion heuristic: each new request into the vehicle whose objective rises least
+(eq. 5, or the distance-and-user-times objective of `Timing.objective`).
 
 Cheaper than V2RB + ILP and never reassigns. Requests are taken in id order; vehicles are tried
 in id order, and a tie in the objective rise goes to the lowest vehicle id.
@@ -12,7 +13,14 @@ from dataclasses import replace
 from dispatcher.bundles import reach_s
 from services.domain import Request, Schedule, ServiceParams, VehiclePlan
 from services.ids import RequestId, VehicleId
-from services.schedules import TIME_EPS_S, Insertion, Timing, best_insertion, end_time_s
+from services.schedules import (
+    TIME_EPS_S,
+    Insertion,
+    Timing,
+    best_insertion,
+    end_time_s,
+    schedule_value,
+)
 
 
 def insert_request(
@@ -37,7 +45,10 @@ def insert_request(
         ins = best_insertion(v, v.schedule, request, requests, timing)
         if ins is None:
             continue
-        rise = ins.end_s - end_time_s(v, v.schedule, requests, timing)
+        if timing.objective.is_system_time:
+            rise = ins.end_s - end_time_s(v, v.schedule, requests, timing)
+        else:
+            rise = ins.cost - schedule_value(v, v.schedule, requests, timing)
         if best is None or rise < best[0]:
             best = (rise, v.id, ins)
     return None if best is None else (best[1], best[2])

@@ -29,7 +29,7 @@ from repositioner.base import Context, FleetSnapshot, Forecast, RepositionOrder
 from repositioner.forward_sim import SampleOutcome, SampleWorld, simulate_sample
 from repositioner.sampling_ilp import IlpInput, IlpResult, solve_sampling_ilp
 from services.ids import NodeId, VehicleId, ZoneId
-from services.schedules import Timing
+from services.schedules import timing_for
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,7 +156,7 @@ def build_world(
         time_s=net.time_s,
         distance_m=net.distance_m,
         predecessor=net.predecessor,
-        timing=Timing(tt_flat=net.tt_flat, node_count=net.node_count, boarding_s=params.boarding_s),
+        timing=timing_for(net, params),
         zone_of_node=zone_map(net.time_s, zoning.zone_of_node, zoning.centroids),
         centroids=np.asarray(zoning.centroids, dtype=np.int64),
         zone_nodes=tuple(

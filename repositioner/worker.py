@@ -31,7 +31,7 @@ from repositioner.base import Context, FleetSnapshot, RepositionOrder, call_coun
 from repositioner.store_snapshot import snapshot_from_store
 from services.faults import fault_point
 from services.rng import derive_rng
-from services.schedules import Timing
+from services.schedules import timing_for
 from services.state.protocol import BackendError
 
 if TYPE_CHECKING:
@@ -108,9 +108,7 @@ class RepositionerWorker:
         self.on_tick = on_tick
         self.live = live
         net = scenario.network
-        self.timing = Timing(
-            tt_flat=net.tt_flat, node_count=net.node_count, boarding_s=scenario.params.boarding_s
-        )
+        self.timing = timing_for(net, scenario.params)
         self.context = Context(net, scenario.zoning, scenario.params)
         self.ticks = math.ceil((self.end_s - self.start_s) / self.interval_s)
         """Ticks of the run: 0 .. ticks - 1 (tick times before end_s)."""

@@ -29,6 +29,11 @@ class ServiceParams:
     repositioning_interval_s: float = 900.0
     assignment_reward_s: float = 100_000.0
     """π of eq. 5: reward per served request, in seconds of system time."""
+    objective: str = "system-time"
+    """How schedules are rated: "system-time" (eq. 5) or "distance-and-user-times" (FleetPy's
+    `distance_and_user_times_man`, weights below; `services.objective`)."""
+    value_of_time_ct_per_s: float = 0.45833
+    distance_cost_ct_per_m: float = 0.0694
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from services.domain import Request, VehiclePlan
+from services.objective import best_vehicle_cost_kernel
 from services.schedule_arrays import ScheduleArrays
 from services.schedule_kernel import best_vehicle_kernel
 
@@ -60,7 +61,34 @@ class FleetArrays:
     def best_vehicle(
         self, candidates: np.ndarray, request: Request, timing: Timing
     ) -> tuple[int, int, int] | None:
-        """(row, pick-up position, drop-off position) of the best insertion, or None."""
+        """(row, pick-up position, drop-off position) of the best insertion, or None: the one
+        raising its vehicle's objective value least (eq. 5: its end time)."""
+        o = timing.objective
+        if not o.is_system_time:
+            v, i, j = best_vehicle_cost_kernel(
+                o.code,
+                o.value_of_time_ct_per_s,
+                o.distance_cost_ct_per_m,
+                np.ascontiguousarray(candidates, dtype=np.int64),
+                self.pos_node,
+                self.pos_time,
+                self.load,
+                self.cap,
+                self.lens,
+                self.nodes,
+                self.pick_of,
+                self.floats,
+                int(request.origin),
+                int(request.destination),
+                request.time_s,
+                request.latest_pickup_s,
+                request.max_ride_time_s,
+                timing.tt_array,
+                timing.dist_array,
+                timing.node_count,
+                float(timing.boarding_s),
+            )
+            return None if v < 0 else (v, i, j)
         v, i, j = best_vehicle_kernel(
             np.ascontiguousarray(candidates, dtype=np.int64),
             self.pos_node,

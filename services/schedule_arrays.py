@@ -14,6 +14,7 @@ import numpy as np
 
 from services.domain import Request, Schedule, StopKind, VehiclePlan
 from services.ids import RequestId
+from services.objective import best_insertion_cost_kernel, schedule_cost
 from services.schedule_kernel import (
     ONBOARD,
     PICKUP,
@@ -51,13 +52,17 @@ class ScheduleArrays:
                 pick_of.append(PICKUP)
                 rows.append((r.time_s, r.latest_pickup_s, 0.0, 0.0))
                 continue
+            # a drop-off's request time is for the objective's user times (timing ignores it)
             p = picked_at.get(rid)
             if p is None:
+                known = requests.get(rid)
+                rq_time = known.time_s if known is not None else 0.0
                 pick_of.append(ONBOARD)
-                rows.append((0.0, 0.0, 0.0, vehicle.ride_deadline_s[rid]))
+                rows.append((rq_time, 0.0, 0.0, vehicle.ride_deadline_s[rid]))
             else:
+                r = requests[rid]
                 pick_of.append(p)
-                rows.append((0.0, 0.0, requests[rid].max_ride_time_s, 0.0))
+                rows.append((r.time_s, 0.0, r.max_ride_time_s, 0.0))
         return ScheduleArrays(
             np.array(nodes, dtype=np.int64),
             np.array(pick_of, dtype=np.int64),
@@ -95,10 +100,57 @@ class ScheduleArrays:
             float(timing.boarding_s),
         )
 
+    def value(self, vehicle: VehiclePlan, timing: Timing) -> float:
+        """The objective's value of this schedule driven by `vehicle` (`services.objective`)."""
+        o = timing.objective
+        if len(self) == 0:
+            return 0.0
+        return float(
+            schedule_cost(
+                o.code,
+                o.value_of_time_ct_per_s,
+                o.distance_cost_ct_per_m,
+                int(vehicle.node),
+                float(vehicle.time_s),
+                self.times(vehicle, timing),
+                self.nodes,
+                self.pick_of,
+                self.floats,
+                timing.dist_array,
+                timing.node_count,
+            )
+        )
+
     def best_insertion(
         self, vehicle: VehiclePlan, request: Request, timing: Timing
-    ) -> tuple[int, int, float] | None:
-        """(pick-up position, drop-off position, end time) of the best insertion, or None."""
+    ) -> tuple[int, int, float, float] | None:
+        """(pick-up position, drop-off position, end time, objective value) of the best
+        insertion, or None. Eq. 5 ranks by the end time (`best_insertion_kernel`), the
+        distance-and-user-times objective by its value (`services.objective`)."""
+        o = timing.objective
+        if not o.is_system_time:
+            i, j, end_s, cost = best_insertion_cost_kernel(
+                o.code,
+                o.value_of_time_ct_per_s,
+                o.distance_cost_ct_per_m,
+                int(vehicle.node),
+                float(vehicle.time_s),
+                len(vehicle.onboard),
+                vehicle.capacity_seats,
+                self.nodes,
+                self.pick_of,
+                self.floats,
+                int(request.origin),
+                int(request.destination),
+                request.time_s,
+                request.latest_pickup_s,
+                request.max_ride_time_s,
+                timing.tt_array,
+                timing.dist_array,
+                timing.node_count,
+                float(timing.boarding_s),
+            )
+            return None if i < 0 else (i, j, end_s, cost)
         i, j, end_s = best_insertion_kernel(
             int(vehicle.node),
             float(vehicle.time_s),
@@ -116,4 +168,4 @@ class ScheduleArrays:
             timing.node_count,
             float(timing.boarding_s),
         )
-        return None if i < 0 else (i, j, end_s)
+        return None if i < 0 else (i, j, end_s, end_s - float(vehicle.time_s))

@@ -17,32 +17,63 @@ drives `stop_times`) and the planner agree to the last bit.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from services.domain import Request, Schedule, Stop, StopKind, VehiclePlan
+from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId
+from services.objective import SYSTEM_TIME_OBJECTIVE, Objective
 from services.schedule_arrays import ScheduleArrays
 from services.schedule_kernel import TIME_EPS_S
 
 
 @dataclass(frozen=True, slots=True)
 class Timing:
-    """Travel-time table access and the stop-service parameters."""
+    """Travel-time table access, the stop-service parameters and the schedule objective."""
 
     tt_flat: memoryview | list[float]
     node_count: int
     boarding_s: float
+    dist_flat: memoryview | list[float] | None = None
+    """Distances (metres, same layout): needed by the distance-and-user-times objective only."""
+    objective: Objective = SYSTEM_TIME_OBJECTIVE
+    """How schedules are rated (`services.objective`): eq. 5 unless told otherwise."""
     tt_array: np.ndarray = field(init=False, repr=False, compare=False)
     """`tt_flat` as a numpy array (shared, not copied, for the memoryview): the kernels' input."""
+    dist_array: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tt_array", np.asarray(self.tt_flat))
+        if self.dist_flat is None and not self.objective.is_system_time:
+            raise ValueError(f"objective {self.objective.name}: Timing needs dist_flat")
+        dist = np.zeros(0, dtype=np.float32) if self.dist_flat is None else self.dist_flat
+        object.__setattr__(self, "dist_array", np.asarray(dist))
 
     def tt(self, a: int, b: int) -> float:
         return self.tt_flat[a * self.node_count + b]
+
+
+def timing_for(network: Any, params: ServiceParams) -> Timing:
+    """The `Timing` of a RoadNetwork (its tables) under `params` (boarding, objective)."""
+    return Timing(
+        tt_flat=network.tt_flat,
+        node_count=network.node_count,
+        boarding_s=params.boarding_s,
+        dist_flat=network.dist_flat,
+        objective=objective_of(params),
+    )
+
+
+def objective_of(params: ServiceParams) -> Objective:
+    return Objective.named(
+        params.objective,
+        value_of_time_ct_per_s=params.value_of_time_ct_per_s,
+        distance_cost_ct_per_m=params.distance_cost_ct_per_m,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,6 +88,8 @@ class Insertion:
     schedule: Schedule
     end_s: float
     """Departure from the last stop: when the vehicle is free again."""
+    cost: float = math.nan
+    """The objective's value of the schedule (`schedule_value`; eq. 5: its duration)."""
 
 
 def pickup_stop(request: Request) -> Stop:
@@ -160,8 +193,53 @@ def best_insertion(
     found = arrays.best_insertion(vehicle, request, timing)
     if found is None:
         return None
-    i, j, end_s = found
-    return Insertion(inserted(schedule, request, i, j), end_s)
+    i, j, end_s, cost = found
+    return Insertion(inserted(schedule, request, i, j), end_s, cost)
+
+
+def schedule_value(
+    vehicle: VehiclePlan,
+    schedule: Schedule,
+    requests: Mapping[RequestId, Request],
+    timing: Timing,
+    *,
+    arrays: ScheduleArrays | None = None,
+) -> float:
+    """The objective's value of `schedule` (eq. 5: its duration), without the reward."""
+    if arrays is None:
+        arrays = ScheduleArrays.of(vehicle, schedule, requests)
+    return arrays.value(vehicle, timing)
+
+
+def rank_key(
+    vehicle: VehiclePlan,
+    schedule: Schedule,
+    requests: Mapping[RequestId, Request],
+    timing: Timing,
+    end_s: float,
+) -> float:
+    """What ranks one vehicle's schedules, least first: the end time under eq. 5 (the same order
+    as its duration), the objective's value otherwise."""
+    if timing.objective.is_system_time:
+        return end_s
+    return schedule_value(vehicle, schedule, requests, timing)
+
+
+def bundle_value(
+    vehicle: VehiclePlan,
+    schedule: Schedule,
+    end_s: float,
+    served: int,
+    requests: Mapping[RequestId, Request],
+    timing: Timing,
+    assignment_reward_s: float,
+) -> float:
+    """A bundle's objective: the schedule's value minus the assignment reward per request."""
+    objective = timing.objective
+    reward = objective.reward_per_request(assignment_reward_s)
+    if objective.is_system_time:
+        return objective_s(duration_s=end_s - vehicle.time_s, served=served, reward_s=reward)
+    return schedule_value(vehicle, schedule, requests, timing) - reward * served
 
 
 def inserted(schedule: Schedule, request: Request, i: int, j: int) -> Schedule:
@@ -178,11 +256,15 @@ __all__ = [
     "TIME_EPS_S",
     "Timing",
     "best_insertion",
+    "bundle_value",
     "check",
     "dropoff_stop",
     "end_time_s",
     "inserted",
     "objective_s",
     "pickup_stop",
+    "rank_key",
+    "schedule_value",
     "stop_times",
+    "timing_for",
 ]

@@ -20,7 +20,7 @@ from services.domain import Request, Schedule, ServiceParams, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
 from services.network import RoadNetwork
 from services.rng import derive_rng
-from services.schedules import Timing
+from services.schedules import timing_for
 from simulator_client.events import Event, VehicleState
 from simulator_client.vehicle import Motion, SimVehicle
 
@@ -56,9 +56,7 @@ class World:
             raise ValueError(f"start_nodes has {len(nodes)} nodes for a fleet of {fleet_size}")
         self.network = network
         self.params = params
-        self.timing = Timing(
-            tt_flat=network.tt_flat, node_count=network.node_count, boarding_s=params.boarding_s
-        )
+        self.timing = timing_for(network, params)
         self._motion = Motion(self.timing, network.dist_flat, network.path)
         self.now_s = float(start_s)
         self.start_s = float(start_s)

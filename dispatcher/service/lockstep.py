@@ -41,7 +41,7 @@ from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
 from services.domain import Request
 from services.faults import fault_point
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import Timing
+from services.schedules import timing_for
 from services.state.protocol import BackendError, FleetStore, StaleWrite
 from services.state.records import OrderRecord, RequestRecord, RequestStatus, VehicleRecord
 
@@ -98,11 +98,7 @@ class Lockstep:
         self.ack_timeout_s = float(ack_timeout_s)
         self.wait_for_ack = wait_for_ack or self._poll_ack
         self.last_k = math.ceil((end_s - start_s) / batch_s)
-        self.timing = Timing(
-            tt_flat=self.network.tt_flat,
-            node_count=self.network.node_count,
-            boarding_s=params.boarding_s,
-        )
+        self.timing = timing_for(self.network, params)
         self.clock_s = store.get_clock()
         """The stored clock (None before the first batch): every batch at or before it ran."""
         self.last_batch = None if self.clock_s is None else self.batch_at(self.clock_s)
