@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 from services.ids import NodeId, RequestId, VehicleId
+from services.service_rules import check_rules, max_ride_time_s, release_time_s
 
 
 class StopKind(StrEnum):
@@ -34,6 +35,15 @@ class ServiceParams:
     `distance_and_user_times_man`, weights below; `services.objective`)."""
     value_of_time_ct_per_s: float = 0.45833
     distance_cost_ct_per_m: float = 0.0694
+    release: str = "request"
+    """When a request is released and its wait starts: "request" or "floored" to the batch step
+    (FleetPy's; `services.service_rules`)."""
+    detour_limit: str = "paper"
+    """"paper": (1 + max_detour) × direct from the pick-up's departure; "fleetpy": (1 +
+    max_detour) × (direct + boarding) from the start of boarding (`services.service_rules`)."""
+
+    def __post_init__(self) -> None:
+        check_rules(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,15 +70,16 @@ class Request:
         direct_distance_m: float,
         params: ServiceParams,
     ) -> Request:
+        released_s = release_time_s(float(time_s), params)
         return Request(
             id=id,
-            time_s=float(time_s),
+            time_s=released_s,
             origin=origin,
             destination=destination,
             direct_time_s=float(direct_time_s),
             direct_distance_m=float(direct_distance_m),
-            latest_pickup_s=float(time_s) + params.max_wait_s,
-            max_ride_time_s=float(direct_time_s) * (1.0 + params.max_detour),
+            latest_pickup_s=released_s + params.max_wait_s,
+            max_ride_time_s=max_ride_time_s(float(direct_time_s), params),
         )
 
 

@@ -23,7 +23,7 @@ from services.zones_fleetpy import read_fleetpy_zones
 
 SCENARIOS = ("chicago", "fleetpy-example")
 DEFAULT_TRIPS = "taxi_trips_2022-05-16.csv"
-FLEETPY_DEMANDS = ("example_100", "example_200", "example_400")
+FLEETPY_DEMANDS = ("example_100", "example_200", "example_400", "example_x3_1200")
 
 Progress = Callable[[str], None]
 
@@ -40,7 +40,8 @@ class ScenarioConfig:
     trips: Path | None = None
     """Chicago: a Data Portal trips export (default: the taxi day 2022-05-16)."""
     demand: str = "example_400"
-    """fleetpy-example: the demand file's name (example_100, example_200, example_400)."""
+    """fleetpy-example: a bundled demand's name (`FLEETPY_DEMANDS`) or the path of a FleetPy
+    demand CSV (`rq_time,start,end,request_id`)."""
     graphml: Path | None = None
     """Chicago: an osmnx GraphML street graph to use instead of the TNTP network."""
     date: str | None = None
@@ -57,7 +58,11 @@ class ScenarioConfig:
         if self.name not in SCENARIOS:
             raise ValueError(f"scenario {self.name!r} is unknown; choose one of {list(SCENARIOS)}")
         if self.name == "fleetpy-example" and self.demand not in FLEETPY_DEMANDS:
-            raise ValueError(f"demand {self.demand!r} is unknown; choose one of {FLEETPY_DEMANDS}")
+            if not Path(self.demand).is_file():
+                raise ValueError(
+                    f"demand {self.demand!r} is neither a bundled demand {list(FLEETPY_DEMANDS)} "
+                    "nor a FleetPy demand CSV file"
+                )
         if self.time_factor is not None and not self.time_factor > 0:
             raise ValueError(f"time factor {self.time_factor} must be positive")
         if self.date is not None and self.all_dates:
@@ -121,7 +126,11 @@ def _build_fleetpy(config: ScenarioConfig, say: Progress) -> Scenario:
     network = load_fleetpy_network(root / "network")
     factor = config.time_factor or 1.0
     network = network.with_time_factor(factor)
-    demand_path = root / "demand" / f"{config.demand}.csv"
+    demand_path = (
+        root / "demand" / f"{config.demand}.csv"
+        if config.demand in FLEETPY_DEMANDS
+        else Path(config.demand)
+    )
     trips, report = load_fleetpy_demand(demand_path, network)
     zoning = read_fleetpy_zones(root / "zones" / "node_zone_info.csv", network)
     return _assemble(

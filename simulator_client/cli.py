@@ -47,9 +47,9 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--demand",
-        choices=FLEETPY_DEMANDS,
         default="example_400",
-        help="fleetpy-example: which demand file (default example_400)",
+        help=f"fleetpy-example: a bundled demand ({', '.join(FLEETPY_DEMANDS)}; default "
+        "example_400) or the path of a FleetPy demand CSV (rq_time,start,end,request_id)",
     )
     dates = g.add_mutually_exclusive_group()
     dates.add_argument(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import sys
 import time
@@ -20,6 +22,7 @@ FORECASTS = ("perfect", "myopic", "historical", "learned")
 
 def add_simulate_parser(sub: Any) -> None:
     from simulator_client.cli import add_scenario_options
+    from simulator_client.rules_cli import add_rules_options
 
     p = sub.add_parser(
         "simulate",
@@ -42,6 +45,13 @@ def add_simulate_parser(sub: Any) -> None:
     g.add_argument("--out", type=Path, required=True, help="output folder (created)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--json", action="store_true", help="print kpis.json instead of the table")
+    g.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="run seeds --seed .. --seed + K - 1, each in <out>/seed_<s>/, and report each KPI's "
+        "mean, sd and 95 %% CI (table and <out>/seeds.json; default 1: one run in <out>)",
+    )
     a = p.add_argument_group("assignment")
     a.add_argument(
         "--assignment",
@@ -79,6 +89,7 @@ def add_simulate_parser(sub: Any) -> None:
         help="sampling: processes for the samples, a count or 'auto': one per sample up to the "
         "cores free at each step (default auto; results do not depend on it)",
     )
+    add_rules_options(p)
     p.set_defaults(func=cmd_simulate)
 
 
@@ -94,41 +105,114 @@ def workers_arg(text: str) -> int | str:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
+    from dataclasses import replace
+
     from dispatcher.types import AssignmentConfig
     from services.scenario_build import build_scenario
-    from simulator_client.choices import (
-        make_forecast_for,
-        make_repositioner_for,
-        repositioning_params,
-    )
     from simulator_client.cli import _stderr, scenario_config
-    from simulator_client.embedded import run_embedded
+    from simulator_client.rules_cli import apply_rules
 
     if args.fleet <= 0:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds {args.seeds} must be at least 1")
     fleetpy = args.scenario == "fleetpy-example"
     start_s = parse_time_s(args.start) if args.start else 0.0
     end_s = parse_time_s(args.end) if args.end else (7200.0 if fleetpy else 86400.0)
     if end_s <= start_s:
         raise ValueError(f"--end {args.end} must be after --start {args.start}")
-    scenario = build_scenario(scenario_config(args), progress=_stderr)
-    repositioner = make_repositioner_for(args)
-    forecast = make_forecast_for(args, scenario)
+    config = scenario_config(args)
+    params, assignment = apply_rules(args, config.params, AssignmentConfig(method=args.assignment))
+    config = replace(config, params=params)
+    scenario = build_scenario(config, progress=_stderr)
+    if args.seeds == 1:
+        result = _run_one(args, scenario, assignment, args.seed, start_s, end_s)
+        return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
+    return _run_seeds(args, config, scenario, assignment, start_s, end_s)
+
+
+def _run_one(
+    args: argparse.Namespace,
+    scenario: Any,
+    assignment: Any,
+    seed: int,
+    start_s: float,
+    end_s: float,
+) -> RunResult:
+    from simulator_client.choices import (
+        make_forecast_for,
+        make_repositioner_for,
+        repositioning_params,
+    )
+    from simulator_client.embedded import run_embedded
+    from simulator_client.rules_cli import read_positions, rules_record
+
+    seeded = argparse.Namespace(**{**vars(args), "seed": seed})
+    repositioner = make_repositioner_for(seeded)
+    forecast = make_forecast_for(seeded, scenario)
+    start_nodes = None
+    if args.initial_positions is not None:
+        start_nodes = read_positions(args.initial_positions, scenario.network, args.fleet, seed)
     result = run_embedded(
         scenario,
         fleet_size=args.fleet,
         repositioner=repositioner,
         forecast=forecast,
-        assignment_config=AssignmentConfig(method=args.assignment),
+        assignment_config=assignment,
         start_s=start_s,
         end_s=end_s,
-        seed=args.seed,
+        seed=seed,
         progress=not args.no_progress,
         repositioning_name=args.repositioning,
-        repositioning_params=repositioning_params(args),
+        repositioning_params=repositioning_params(seeded),
         forecast_name=args.forecast if forecast is not None else None,
+        start_nodes=start_nodes,
     )
-    return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
+    result.kpis["rules"] = rules_record(
+        args.rules, scenario.params, assignment, args.initial_positions
+    )
+    return result
+
+
+def _run_seeds(
+    args: argparse.Namespace,
+    config: Any,
+    scenario: Any,
+    assignment: Any,
+    start_s: float,
+    end_s: float,
+) -> int:
+    """K runs, seed by seed, each in its own sub-folder; the summary table and seeds.json."""
+    from dataclasses import replace
+
+    from services.scenario_build import build_scenario
+    from simulator_client.seeds import format_seed_table, seed_summary
+
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    runs = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        if config.subsample is not None and seed != args.seed:  # the subsample follows the seed
+            scenario = build_scenario(replace(config, seed=seed))
+        result = _run_one(args, scenario, assignment, seed, start_s, end_s)
+        wall_s = time.perf_counter() - t0
+        folder = Path(args.out) / f"seed_{seed}"
+        seeded = argparse.Namespace(**{**vars(args), "seed": seed, "seeds": 1})
+        with contextlib.redirect_stdout(io.StringIO()):
+            write_and_show(result, folder, as_json=True, args=seeded, started_s=t0)
+        runs.append({**result.kpis, "wall_s": wall_s})
+    summary = seed_summary(seeds, runs)
+    summary["rules"] = runs[0].get("rules")
+    summary["scenario"] = runs[0].get("scenario")
+    summary["fleet"] = args.fleet
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "seeds.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    if args.json:
+        print(json.dumps(summary, sort_keys=True, indent=2))  # noqa: T201
+    else:
+        print(format_seed_table(summary))  # noqa: T201
+        sys.stderr.write(f"outputs in {args.out} (seed_<s>/ per seed, seeds.json)\n")
+    return 0
 
 
 def write_and_show(

@@ -16,14 +16,14 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, is_dataclass
 from typing import TYPE_CHECKING, Any
 
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
 from repositioner.base import Context, call_counted
 from services.domain import Request
-from services.ids import RequestId, VehicleId
+from services.ids import NodeId, RequestId, VehicleId
 from services.rng import derive_rng
 from services.solver_counts import empty_block, merge
 from simulator_client.events import Assigned, Event, Reassigned, Rejected, RequestReceived
@@ -66,11 +66,13 @@ def run_embedded(
     repositioning_params: Mapping[str, Any] | None = None,
     forecast_name: str | None = None,
     max_drain_s: float = DEFAULT_MAX_DRAIN_S,
+    start_nodes: Sequence[NodeId] | None = None,
 ) -> RunResult:
     """Simulate [start_s, end_s) of `scenario` with `fleet_size` vehicles; events, KPIs, tables.
 
     `assign` defaults to `dispatcher.batch.assign_batch`. `repositioner=None` runs without
     repositioning. The `*_name` / `repositioning_params` arguments only label the KPIs.
+    `start_nodes`: the fleet's start nodes (default: seeded, `world.initial_nodes`).
     """
     params = scenario.params
     batch_s = params.batch_interval_s
@@ -80,7 +82,12 @@ def run_embedded(
 
         assign = assign_batch
     world = World(
-        scenario.network, fleet_size=fleet_size, params=params, start_s=start_s, seed=seed
+        scenario.network,
+        fleet_size=fleet_size,
+        params=params,
+        start_s=start_s,
+        seed=seed,
+        start_nodes=start_nodes,
     )
     run = _Loop(scenario, world, assign, assignment_config, repositioner, forecast, seed)
     batches = math.ceil((end_s - start_s) / batch_s) + 1  # the last one collects up to end_s

@@ -1,0 +1,173 @@
+"""`ridepool simulate`'s rules: the paper's or FleetPy's profile, each rule also its own option.
+
+A profile sets every rule; an explicit option overrides its rule. `--rules paper` leaves the
+re-assignment of unpicked requests at `AssignmentConfig`'s default; `--rules fleetpy` turns it on
+whatever the default. `kpis.json` records the rules in force under "rules".
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from services.objective import (
+    FLEETPY_DISTANCE_COST_CT_PER_M,
+    FLEETPY_VALUE_OF_TIME_CT_PER_S,
+    OBJECTIVES,
+)
+from services.service_rules import DETOUR_LIMITS, RELEASES
+
+if TYPE_CHECKING:
+    from dispatcher.types import AssignmentConfig
+    from services.domain import ServiceParams
+    from services.network.core import RoadNetwork
+
+PROFILES: dict[str, dict[str, Any]] = {
+    "paper": {"release": "request", "detour_limit": "paper", "objective": "system-time"},
+    "fleetpy": {
+        "release": "floored",
+        "detour_limit": "fleetpy",
+        "objective": "distance-and-user-times",
+        "reassign_unpicked": True,
+    },
+}
+
+
+def add_rules_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("rules (a profile; each rule also on its own)")
+    g.add_argument(
+        "--rules",
+        choices=tuple(PROFILES),
+        default="paper",
+        help="paper: release at the request time, detour from the pick-up's departure, eq. 5 "
+        "(default); fleetpy: FleetPy's release, detour limit, objective and re-assignment",
+    )
+    g.add_argument(
+        "--release",
+        choices=RELEASES,
+        default=None,
+        help="request: waits from the request time; floored: request time floored to the "
+        "batch step, waits from there (FleetPy)",
+    )
+    g.add_argument(
+        "--detour-limit",
+        choices=DETOUR_LIMITS,
+        default=None,
+        help="paper: 1.4 x direct from the pick-up's departure; fleetpy: 1.4 x (direct + "
+        "boarding) from the start of boarding",
+    )
+    g.add_argument(
+        "--reassign-unpicked",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="may assigned, not yet picked-up requests move to another vehicle (v2rb)",
+    )
+    g.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default=None,
+        help="system-time: eq. 5; distance-and-user-times: FleetPy's distance cost + value of "
+        "the customers' waiting and riding time",
+    )
+    g.add_argument(
+        "--value-of-time-ct-per-s",
+        type=float,
+        default=FLEETPY_VALUE_OF_TIME_CT_PER_S,
+        help="distance-and-user-times: cents per customer-second "
+        f"({FLEETPY_VALUE_OF_TIME_CT_PER_S})",
+    )
+    g.add_argument(
+        "--distance-cost-ct-per-m",
+        type=float,
+        default=FLEETPY_DISTANCE_COST_CT_PER_M,
+        help=f"distance-and-user-times: cents per vehicle metre ({FLEETPY_DISTANCE_COST_CT_PER_M})",
+    )
+    g.add_argument(
+        "--initial-positions",
+        type=Path,
+        default=None,
+        help="CSV of the fleet's start nodes (column node_index, FleetPy node numbers): one row "
+        "per vehicle, or with a probability column a distribution to draw from (FleetPy's "
+        "init_veh_dist.csv); default: seeded uniform over the access nodes",
+    )
+
+
+def rules_of(args: argparse.Namespace) -> dict[str, Any]:
+    """The rules in force: the profile's, with the explicit options over them."""
+    rules = dict(PROFILES[args.rules])
+    for name in ("release", "detour_limit", "objective", "reassign_unpicked"):
+        value = getattr(args, name, None)
+        if value is not None:
+            rules[name] = value
+    return rules
+
+
+def apply_rules(
+    args: argparse.Namespace, params: ServiceParams, config: AssignmentConfig
+) -> tuple[ServiceParams, AssignmentConfig]:
+    rules = rules_of(args)
+    params = replace(
+        params,
+        release=rules["release"],
+        detour_limit=rules["detour_limit"],
+        objective=rules["objective"],
+        value_of_time_ct_per_s=args.value_of_time_ct_per_s,
+        distance_cost_ct_per_m=args.distance_cost_ct_per_m,
+    )
+    if "reassign_unpicked" in rules:
+        config = replace(config, reassign_unpicked=bool(rules["reassign_unpicked"]))
+    return params, config
+
+
+def rules_record(
+    profile: str, params: ServiceParams, config: AssignmentConfig, positions: Path | None
+) -> dict[str, Any]:
+    """kpis.json's "rules" block."""
+    record: dict[str, Any] = {
+        "profile": profile,
+        "release": params.release,
+        "detour_limit": params.detour_limit,
+        "reassign_unpicked": config.reassign_unpicked,
+        "objective": params.objective,
+        "initial_positions": str(positions) if positions is not None else "seeded uniform",
+    }
+    if params.objective != "system-time":
+        record["value_of_time_ct_per_s"] = params.value_of_time_ct_per_s
+        record["distance_cost_ct_per_m"] = params.distance_cost_ct_per_m
+    return record
+
+
+def read_positions(path: Path, network: RoadNetwork, fleet_size: int, seed: int) -> list[int]:
+    """Dense start nodes of the fleet from `path` (see `--initial-positions`)."""
+    from services.rng import derive_rng
+
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or "node_index" not in rows[0]:
+        raise ValueError(f"--initial-positions {path}: needs a node_index column")
+    nodes = []
+    for line, row in enumerate(rows, start=2):
+        try:
+            nodes.append(network.node_of_external(int(row["node_index"])))
+        except (KeyError, ValueError):
+            raise ValueError(
+                f"--initial-positions {path} line {line}: node_index {row['node_index']!r} is "
+                f"not a node of network {network.name!r}"
+            ) from None
+    if "probability" in rows[0]:
+        import numpy as np
+
+        weights = np.array([float(r["probability"]) for r in rows])
+        if not (np.all(weights >= 0) and weights.sum() > 0):
+            raise ValueError(f"--initial-positions {path}: probabilities must be >= 0, sum > 0")
+        rng = derive_rng(seed, "fleet")
+        picks = rng.choice(len(nodes), size=fleet_size, replace=True, p=weights / weights.sum())
+        return [int(nodes[k]) for k in picks]
+    if len(nodes) != fleet_size:
+        raise ValueError(
+            f"--initial-positions {path}: {len(nodes)} rows for --fleet {fleet_size} vehicles"
+        )
+    return [int(x) for x in nodes]
