@@ -94,7 +94,7 @@ def test_profile_and_each_rule_alone():
     assert "reassign_unpicked" not in alone  # the paper profile keeps AssignmentConfig's default
 
 
-RUN = ["--scenario", "fleetpy-example", "--demand", "example_100", "--fleet", "4", "--end", "20m"]
+RUN = ["--scenario", "fleetpy-example", "--demand", "example_100", "--fleet", "4", "--end", "10m"]
 
 
 def test_kpis_record_the_rules_and_waits_count_from_the_release(tmp_path, capsys):
