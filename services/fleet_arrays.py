@@ -64,32 +64,7 @@ class FleetArrays:
         """(row, pick-up position, drop-off position) of the best insertion, or None: the one
         raising its vehicle's objective value least (eq. 5: its end time)."""
         o = timing.objective
-        if not o.is_system_time:
-            v, i, j = best_vehicle_cost_kernel(
-                o.code,
-                o.value_of_time_ct_per_s,
-                o.distance_cost_ct_per_m,
-                np.ascontiguousarray(candidates, dtype=np.int64),
-                self.pos_node,
-                self.pos_time,
-                self.load,
-                self.cap,
-                self.lens,
-                self.nodes,
-                self.pick_of,
-                self.floats,
-                int(request.origin),
-                int(request.destination),
-                request.time_s,
-                request.latest_pickup_s,
-                request.max_ride_time_s,
-                timing.tt_array,
-                timing.dist_array,
-                timing.node_count,
-                float(timing.boarding_s),
-            )
-            return None if v < 0 else (v, i, j)
-        v, i, j = best_vehicle_kernel(
+        fleet = (
             np.ascontiguousarray(candidates, dtype=np.int64),
             self.pos_node,
             self.pos_time,
@@ -100,13 +75,20 @@ class FleetArrays:
             self.nodes,
             self.pick_of,
             self.floats,
+        )
+        new = (
             int(request.origin),
             int(request.destination),
             request.time_s,
             request.latest_pickup_s,
             request.max_ride_time_s,
-            timing.tt_array,
-            timing.node_count,
-            float(timing.boarding_s),
         )
+        tt, n, boarding_s = timing.tt_array, timing.node_count, float(timing.boarding_s)
+        if not o.is_system_time:
+            weights = (o.code, o.value_of_time_ct_per_s, o.distance_cost_ct_per_m)
+            v, i, j = best_vehicle_cost_kernel(
+                *weights, *fleet, *new, tt, timing.dist_array, n, boarding_s
+            )
+        else:
+            v, i, j = best_vehicle_kernel(*fleet, *new, tt, n, boarding_s)
         return None if v < 0 else (v, i, j)

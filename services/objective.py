@@ -244,6 +244,7 @@ def best_vehicle_cost_kernel(
     pos_time,
     load,
     cap,
+    end_s,
     lens,
     nodes,
     pick_of,
@@ -258,8 +259,8 @@ def best_vehicle_cost_kernel(
     n,
     boarding_s,
 ):
-    """`best_vehicle_kernel` (fleet rows likewise) where the best insertion raises its vehicle's
-    objective value least; ties go to the earlier candidate."""
+    """`best_vehicle_kernel` (fleet rows likewise; `end_s` unused) where the best insertion
+    raises its vehicle's objective value least; ties go to the earlier candidate."""
     latest = latest_pickup_s + TIME_EPS_S
     best_inc = np.inf
     best_v = best_i = best_j = -1

@@ -128,30 +128,7 @@ class ScheduleArrays:
         insertion, or None. Eq. 5 ranks by the end time (`best_insertion_kernel`), the
         distance-and-user-times objective by its value (`services.objective`)."""
         o = timing.objective
-        if not o.is_system_time:
-            i, j, end_s, cost = best_insertion_cost_kernel(
-                o.code,
-                o.value_of_time_ct_per_s,
-                o.distance_cost_ct_per_m,
-                int(vehicle.node),
-                float(vehicle.time_s),
-                len(vehicle.onboard),
-                vehicle.capacity_seats,
-                self.nodes,
-                self.pick_of,
-                self.floats,
-                int(request.origin),
-                int(request.destination),
-                request.time_s,
-                request.latest_pickup_s,
-                request.max_ride_time_s,
-                timing.tt_array,
-                timing.dist_array,
-                timing.node_count,
-                float(timing.boarding_s),
-            )
-            return None if i < 0 else (i, j, end_s, cost)
-        i, j, end_s = best_insertion_kernel(
+        schedule = (
             int(vehicle.node),
             float(vehicle.time_s),
             len(vehicle.onboard),
@@ -159,13 +136,20 @@ class ScheduleArrays:
             self.nodes,
             self.pick_of,
             self.floats,
+        )
+        new = (
             int(request.origin),
             int(request.destination),
             request.time_s,
             request.latest_pickup_s,
             request.max_ride_time_s,
-            timing.tt_array,
-            timing.node_count,
-            float(timing.boarding_s),
         )
+        tt, n, boarding_s = timing.tt_array, timing.node_count, float(timing.boarding_s)
+        if not o.is_system_time:
+            weights = (o.code, o.value_of_time_ct_per_s, o.distance_cost_ct_per_m)
+            i, j, end_s, cost = best_insertion_cost_kernel(
+                *weights, *schedule, *new, tt, timing.dist_array, n, boarding_s
+            )
+            return None if i < 0 else (i, j, end_s, cost)
+        i, j, end_s = best_insertion_kernel(*schedule, *new, tt, n, boarding_s)
         return None if i < 0 else (i, j, end_s, end_s - float(vehicle.time_s))
