@@ -1,4 +1,4 @@
-"""FleetPy's rules (services.service_rules, simulator_client.rules_cli): floored release, the
+"""FleetPy's rules (services.service_rules, simulator_client.run.rules): floored release, the
 detour limit from the start of boarding, the profile and its options, kpis.json's record,
 --demand by path, initial positions from a CSV, and `simulate --seeds`."""
 
@@ -13,8 +13,8 @@ import pytest
 from services.domain import Request, ServiceParams, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import Timing, check, dropoff_stop, pickup_stop, stop_times
-from simulator_client.cli import build_parser, main
-from simulator_client.seeds import summarise
+from simulator_client.cli.main import build_parser, main
+from simulator_client.run.seeds import summarise
 
 FLEETPY = ServiceParams(release="floored", detour_limit="fleetpy")
 DATA = Path(__file__).resolve().parents[1] / "data" / "fleetpy_example"
@@ -69,7 +69,7 @@ def test_detour_limit_is_measured_from_the_start_of_boarding(rule, drive_s, ok):
 
 
 def test_profile_and_each_rule_alone():
-    from simulator_client.rules_cli import rules_of
+    from simulator_client.run.rules import rules_of
 
     parse = build_parser().parse_args
     base = ["simulate", "--fleet", "1", "--out", "x"]
@@ -149,7 +149,7 @@ def test_initial_positions_from_a_csv(tmp_path, capsys):
     net = build_scenario(ScenarioConfig(name="fleetpy-example", demand="example_100")).network
     kpis = json.loads((out / "kpis.json").read_text())
     assert kpis["rules"]["initial_positions"] == str(path)
-    from simulator_client.rules_cli import read_positions
+    from simulator_client.run.rules import read_positions
 
     assert read_positions(path, net, 4, 0) == [net.node_of_external(n) for n in nodes]
     with pytest.raises(ValueError, match="4 rows for --fleet 5 vehicles"):
