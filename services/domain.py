@@ -70,7 +70,7 @@ class Request:
         direct_distance_m: float,
         params: ServiceParams,
     ) -> Request:
-        released_s = release_time_s(float(time_s), params)
+        released_s = float(release_time_s(float(time_s), params))
         return Request(
             id=id,
             time_s=released_s,
@@ -79,7 +79,7 @@ class Request:
             direct_time_s=float(direct_time_s),
             direct_distance_m=float(direct_distance_m),
             latest_pickup_s=released_s + params.max_wait_s,
-            max_ride_time_s=max_ride_time_s(float(direct_time_s), params),
+            max_ride_time_s=float(max_ride_time_s(float(direct_time_s), params)),
         )
 
 

@@ -18,8 +18,9 @@ other parameters; `Request.create` applies them.
 
 from __future__ import annotations
 
-import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 if TYPE_CHECKING:
     from services.domain import ServiceParams
@@ -37,16 +38,17 @@ def check_rules(params: ServiceParams) -> None:
         )
 
 
-def release_time_s(time_s: float, params: ServiceParams) -> float:
-    """When the request is released to the dispatcher (and its wait starts)."""
+def release_time_s(time_s: Any, params: ServiceParams) -> Any:
+    """When the request is released to the dispatcher (and its wait starts); a float or a numpy
+    array of them (the forward simulation's drawn requests)."""
     if params.release == "floored":
         step = params.batch_interval_s
-        return math.floor(time_s / step) * step
-    return float(time_s)
+        return np.floor(time_s / step) * step
+    return time_s
 
 
-def max_ride_time_s(direct_time_s: float, params: ServiceParams) -> float:
-    """The longest ride from the pick-up's departure to the drop-off's arrival."""
+def max_ride_time_s(direct_time_s: Any, params: ServiceParams) -> Any:
+    """The longest ride from the pick-up's departure to the drop-off's arrival (float or array)."""
     factor = 1.0 + params.max_detour
     if params.detour_limit == "fleetpy":
         return factor * (direct_time_s + params.boarding_s) - params.boarding_s

@@ -11,9 +11,8 @@ import pytest
 from dispatcher.bundles import Shareability, vehicle_bundles
 from dispatcher.insertion import insert_request
 from services.domain import Request, ServiceParams, VehiclePlan
-from services.fleet_arrays import FleetArrays
 from services.ids import NodeId, RequestId, VehicleId
-from services.objective import DISTANCE_AND_USER_TIMES, Objective
+from services.objective import DISTANCE_AND_USER_TIMES, Objective, best_vehicle_cost_kernel
 from services.schedule_arrays import ScheduleArrays
 from services.schedules import (
     Timing,
@@ -175,6 +174,25 @@ def test_cost_insertion_is_the_cheapest_feasible_one(seed):
         sched = got.schedule
 
 
+def _rows(plans, rq, tm, stops: int = 8):
+    """The fleet rows of the best-vehicle kernels (as the forward kernel keeps them)."""
+    k = len(plans)
+    pos_node, pos_time = np.zeros(k, np.int64), np.zeros(k)
+    load, cap, end_s, lens = (np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k),
+                              np.zeros(k, np.int64))  # fmt: skip
+    nodes, pick_of = np.zeros((k, stops), np.int64), np.zeros((k, stops), np.int64)
+    floats = np.zeros((k, stops, 4))
+    for row, (v, sched) in enumerate(plans):
+        arrays = ScheduleArrays.of(v, sched, rq)
+        m = len(arrays)
+        pos_node[row], pos_time[row] = v.node, v.time_s
+        load[row], cap[row], lens[row] = len(v.onboard), v.capacity_seats, m
+        end_s[row] = arrays.times(v, tm)[2, -1] if m else v.time_s
+        nodes[row, :m], pick_of[row, :m], floats[row, :m] = (arrays.nodes, arrays.pick_of,
+                                                              arrays.floats)  # fmt: skip
+    return pos_node, pos_time, load, cap, end_s, lens, nodes, pick_of, floats
+
+
 @pytest.mark.parametrize("seed", range(20))
 def test_cost_best_vehicle_raises_the_value_least(seed):
     rng = np.random.default_rng(100 + seed)
@@ -185,13 +203,15 @@ def test_cost_best_vehicle_raises_the_value_least(seed):
     for k, v in enumerate(fleet):  # vehicles 0 and 1 carry one request each, if they can
         ins = best_insertion(v, (), reqs[k], rq, tm) if k < 2 else None
         plans.append((v, ins.schedule if ins else ()))
-    rows = FleetArrays(len(plans))
-    for k, (v, sched) in enumerate(plans):
-        arrays = ScheduleArrays.of(v, sched, rq)
-        rows.set_position(k, v, arrays.times(v, tm)[2, -1] if sched else v.time_s)
-        rows.set_schedule(k, arrays)
+    rows = _rows(plans, rq, tm)
     r = reqs[3]
-    got = rows.best_vehicle(np.arange(3), r, tm)
+    v, i, j = best_vehicle_cost_kernel(
+        tm.objective.code, tm.objective.value_of_time_ct_per_s, tm.objective.distance_cost_ct_per_m,
+        np.arange(3, dtype=np.int64), *rows, int(r.origin), int(r.destination), r.time_s,
+        r.latest_pickup_s, r.max_ride_time_s, tm.tt_array, tm.dist_array, tm.node_count,
+        float(tm.boarding_s),
+    )  # fmt: skip
+    got = None if v < 0 else (v, i, j)
     rises = []
     for k, (v, sched) in enumerate(plans):
         reach = v.time_s + tm.tt(int(v.node), int(r.origin))
