@@ -225,3 +225,33 @@ def test_cost_best_vehicle_raises_the_value_least(seed):
     best = min(rises)
     chosen = [x for x in rises if x[1] == got[0]][0]
     assert chosen[0] == pytest.approx(best[0], rel=1e-9, abs=1e-6)
+
+
+@pytest.mark.parametrize("objective", ["system-time", "distance-and-user-times"])
+def test_forward_simulation_runs_the_objective_and_the_rules(objective):
+    """The sampling repositioner's forward simulation under either objective, with FleetPy's
+    release and detour rules on the drawn requests."""
+    from dataclasses import replace
+
+    from test_properties_forward_sim import DEMAND_IN_B, busy_in_b
+    from test_sampling import TWO_ZONES, line_context, plan, snapshot
+
+    from repositioner.forward_sim import draw_requests, simulate_sample
+    from repositioner.sampling import build_world
+
+    ctx = line_context(*TWO_ZONES)
+    rules = {"release": "floored", "detour_limit": "fleetpy", "objective": objective}
+    ctx = replace(ctx, params=replace(ctx.params, **rules))
+    vehicle, table = busy_in_b(ctx)
+    snap = snapshot([plan(1, 0), vehicle], idle=(1,), requests=table)
+    world = build_world(snap, DEMAND_IN_B, ctx, horizon_s=2700.0, step_s=60.0)
+    assert world.timing.objective.name == objective
+    drawn = draw_requests(world, np.random.default_rng(0), first_id=100)
+    assert len(drawn) > 0 and np.all(drawn.time_s % 60.0 == 0.0)
+    assert np.allclose(drawn.max_ride_time_s, 1.4 * (drawn.direct_time_s + 30.0) - 30.0)
+    outs = [simulate_sample(world, np.random.default_rng(s)) for s in range(4)]
+    again = [simulate_sample(world, np.random.default_rng(s)) for s in range(4)]
+    assert [o.tours for o in outs] == [o.tours for o in again]
+    assert sum(o.requests for o in outs) > 0
+    for o in outs:
+        assert o.pooled + o.hypothetical <= o.requests
