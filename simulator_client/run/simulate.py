@@ -11,15 +11,13 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from services.timefmt import parse_time_s
-
 if TYPE_CHECKING:
     from simulator_client.run.kpis import RunResult
 
 
 def add_simulate_parser(sub: Any) -> None:
     from repositioner.options import add_repositioning_options
-    from services.cli_options import add_scenario_options
+    from services.cli_options import add_out_options, add_scenario_options, add_window_options
     from simulator_client.run.rules import add_rules_options
 
     p = sub.add_parser(
@@ -32,15 +30,8 @@ def add_simulate_parser(sub: Any) -> None:
     add_scenario_options(p)
     g = p.add_argument_group("run")
     g.add_argument("--fleet", type=int, required=True, help="number of vehicles")
-    g.add_argument(
-        "--start",
-        default=None,
-        help="simulation start, e.g. 0h, 7h30m (default 0h; fleetpy-example 0h)",
-    )
-    g.add_argument(
-        "--end", default=None, help="last request time, e.g. 24h (default 24h; fleetpy-example 2h)"
-    )
-    g.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    add_window_options(g)
+    add_out_options(g)
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--json", action="store_true", help="print kpis.json instead of the table")
     g.add_argument(
@@ -67,7 +58,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from dispatcher.types import AssignmentConfig
-    from services.cli_options import scenario_config, stderr_line
+    from services.cli_options import (
+        out_folder,
+        scenario_config,
+        stderr_line,
+        time_window_s,
+        warn_if_no_trips,
+    )
     from services.scenario_build import build_scenario
     from simulator_client.run.rules import apply_rules
 
@@ -75,19 +72,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
     if args.seeds < 1:
         raise ValueError(f"--seeds {args.seeds} must be at least 1")
-    fleetpy = args.scenario == "fleetpy-example"
-    start_s = parse_time_s(args.start) if args.start else 0.0
-    end_s = parse_time_s(args.end) if args.end else (7200.0 if fleetpy else 86400.0)
-    if end_s <= start_s:
-        raise ValueError(f"--end {args.end} must be after --start {args.start}")
-    config = scenario_config(args)
-    params, assignment = apply_rules(args, config.params, AssignmentConfig(method=args.assignment))
-    config = replace(config, params=params)
-    scenario = build_scenario(config, progress=stderr_line)
-    if args.seeds == 1:
-        result = _run_one(args, scenario, assignment, args.seed, start_s, end_s)
-        return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
-    return _run_seeds(args, config, scenario, assignment, start_s, end_s)
+    start_s, end_s = time_window_s(args.start, args.end, scenario=args.scenario)
+    with out_folder(args.out, overwrite=args.overwrite):
+        config = scenario_config(args)
+        params, assignment = apply_rules(
+            args, config.params, AssignmentConfig(method=args.assignment)
+        )
+        config = replace(config, params=params)
+        scenario = build_scenario(config, progress=stderr_line)
+        warn_if_no_trips(scenario.requests, start_s, end_s)
+        if args.seeds == 1:
+            result = _run_one(args, scenario, assignment, args.seed, start_s, end_s)
+            return write_and_show(
+                result, args.out, as_json=args.json, args=args, started_s=started_s
+            )
+        return _run_seeds(args, config, scenario, assignment, start_s, end_s)
 
 
 def _run_one(
