@@ -12,7 +12,8 @@ per vehicle (real ones first, then the hypothetical ones in the order they are o
     the schedule last became empty), `end_s` (departure from the last stop, else `pos_time`).
 Every stop dropped from a row is logged (row, node, request id, pick-up?) in order, so the
 hypothetical vehicles' whole schedules can be rebuilt. Insertion and the best vehicle are
-`services.schedule_kernel`'s (the one implementation of the timing and the objective).
+`services.schedule_kernel`'s (the one implementation of the timing and of eq. 5), or under the
+distance-and-user-times objective `services.objective`'s.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from services.objective import SYSTEM_TIME, best_vehicle_cost_kernel
 from services.schedule_kernel import (
     F_DEADLINE,
     F_LATEST,
@@ -171,7 +173,7 @@ def _insert(v, i, j, r, rq, st):
     nodes[v, j + 1] = q_dest[r]
     pick_of[v, j + 1] = i
     rids[v, j + 1] = q_id[r]
-    floats[v, j + 1, F_RQ_TIME] = 0.0
+    floats[v, j + 1, F_RQ_TIME] = q_time[r]  # the objective's user time (timing ignores it)
     floats[v, j + 1, F_LATEST] = 0.0
     floats[v, j + 1, F_MAX_RIDE] = q_max_ride[r]
     floats[v, j + 1, F_DEADLINE] = 0.0
@@ -195,10 +197,16 @@ def run_sample_kernel(
     boarding_s,
     predecessor,
     log_size,
+    objective,
+    dist,
 ):
     """Algorithm 1's loop over the sampled requests `rq` (in order), starting from `real` rows.
 
-    Returns (state, rows used, pooled count, the stop log and its length)."""
+    `objective` is (code, value of time, distance cost) of `services.objective` with `dist` its
+    distance table: the best vehicle under eq. 5 is `best_vehicle_kernel`'s, else
+    `best_vehicle_cost_kernel`'s. Returns (state, rows used, pooled count, the stop log and its
+    length)."""
+    obj_code, vot, dc = objective
     nodes, pick_of, floats, rids, times, lens, plan_node, plan_time, load, free_s = st
     q_id, q_time, q_origin, q_dest, q_latest, q_max_ride = rq
     stamp = np.full(pos_node.shape[0], -np.inf)
@@ -227,26 +235,17 @@ def run_sample_kernel(
             n_log = _advance(
                 cand[k], t, st, pos_node, pos_time, end_s, stamp, log, n_log, tt, n, predecessor
             )
-        best, bi, bj = best_vehicle_kernel(
-            cand[:c],
-            pos_node,
-            pos_time,
-            load,
-            cap,
-            end_s,
-            lens,
-            nodes,
-            pick_of,
-            floats,
-            origin,
-            q_dest[r],
-            q_time[r],
-            q_latest[r],
-            q_max_ride[r],
-            tt,
-            n,
-            boarding_s,
-        )
+        if obj_code == SYSTEM_TIME:
+            best, bi, bj = best_vehicle_kernel(
+                cand[:c], pos_node, pos_time, load, cap, end_s, lens, nodes, pick_of, floats,
+                origin, q_dest[r], q_time[r], q_latest[r], q_max_ride[r], tt, n, boarding_s,
+            )  # fmt: skip
+        else:
+            best, bi, bj = best_vehicle_cost_kernel(
+                obj_code, vot, dc, cand[:c], pos_node, pos_time, load, cap, end_s, lens, nodes,
+                pick_of, floats, origin, q_dest[r], q_time[r], q_latest[r], q_max_ride[r], tt,
+                dist, n, boarding_s,
+            )  # fmt: skip
         if best >= 0:
             if lens[best] + 2 > nodes.shape[1]:
                 wide = 2 * nodes.shape[1]

@@ -41,6 +41,7 @@ from services.domain import Request, ServiceParams, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId
 from services.schedule_kernel import PICKUP
 from services.schedules import ScheduleArrays, Timing
+from services.service_rules import max_ride_time_s, release_time_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,6 +142,7 @@ def draw_requests(
     times, origins, dests = times[order], origins[order], dests[order]
     direct_s = world.time_s[origins, dests].astype(np.float64)
     params = world.params
+    times = release_time_s(times, params)  # the release rule, as Request.create applies it
     return SampledRequests(
         id=first_id + order.astype(np.int64),
         time_s=times,
@@ -149,7 +151,7 @@ def draw_requests(
         direct_time_s=direct_s,
         direct_distance_m=world.distance_m[origins, dests].astype(np.float64),
         latest_pickup_s=times + params.max_wait_s,
-        max_ride_time_s=direct_s * (1.0 + params.max_detour),
+        max_ride_time_s=max_ride_time_s(direct_s, params),
     )
 
 
@@ -224,6 +226,12 @@ def simulate_sample(world: SampleWorld, rng: np.random.Generator) -> SampleOutco
         float(tm.boarding_s),
         world.predecessor,
         log_size,
+        (
+            tm.objective.code,
+            tm.objective.value_of_time_ct_per_s,
+            tm.objective.distance_cost_ct_per_m,
+        ),
+        tm.dist_array,
     )
     nodes, pick_of, _, rids, times, lens, plan_node, _, _, free_s = state
     tours = _tours(world, drawn, first_id, real, rows, (nodes, pick_of, rids, lens), log, n_log)
