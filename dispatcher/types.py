@@ -21,8 +21,10 @@ class AssignmentConfig:
     """Per vehicle: V2RBs kept in total (the current bundle always among them)."""
     max_schedules_per_bundle: int = 3
     """Per bundle: best schedules kept to grow the next grade from."""
-    reassign_unpicked: bool = False
-    """May a request assigned earlier but not yet picked up move to another vehicle?"""
+    reassign_unpicked: bool = True
+    """May a request assigned earlier but not yet picked up move to another vehicle? True is the
+    paper's eq. 9 (every assigned request exactly once, by any vehicle); False locks it to its
+    vehicle (`--lock-assigned`, cheaper: docs/PERFORMANCE.md)."""
     ilp_time_limit_s: float = 30.0
     """Safety net only; a batch that hits it is flagged in BatchStats.ilp_hit_time_limit."""
     ilp_seed: int = 0

@@ -12,10 +12,15 @@ from typing import TYPE_CHECKING, Any
 from simulator_client.timefmt import parse_time_s
 
 if TYPE_CHECKING:
+    from dispatcher.types import AssignmentConfig
     from simulator_client.kpis import RunResult
 
 REPOSITIONING = ("none", "react", "qt", "hor", "sampling")
 FORECASTS = ("perfect", "myopic", "historical", "learned")
+LOCK_ASSIGNED_HELP = (
+    "v2rb: keep a request assigned but not yet picked up with its vehicle (faster; default: any "
+    "vehicle may take it at the next batch, the paper's eq. 9)"
+)
 
 
 def add_simulate_parser(sub: Any) -> None:
@@ -49,6 +54,7 @@ def add_simulate_parser(sub: Any) -> None:
         default="v2rb",
         help="v2rb: bundles + ILP (paper, default); insertion: cheaper heuristic",
     )
+    a.add_argument("--lock-assigned", action="store_true", help=LOCK_ASSIGNED_HELP)
     r = p.add_argument_group("repositioning")
     r.add_argument(
         "--repositioning",
@@ -92,9 +98,17 @@ def workers_arg(text: str) -> int | str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def assignment_config_of(args: argparse.Namespace) -> AssignmentConfig:
+    """The `AssignmentConfig` of --assignment and --lock-assigned."""
+    from dispatcher.types import AssignmentConfig
+
+    return AssignmentConfig(
+        method=args.assignment, reassign_unpicked=not getattr(args, "lock_assigned", False)
+    )
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
-    from dispatcher.types import AssignmentConfig
     from services.scenario_build import build_scenario
     from simulator_client.choices import (
         make_forecast_for,
@@ -119,7 +133,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         fleet_size=args.fleet,
         repositioner=repositioner,
         forecast=forecast,
-        assignment_config=AssignmentConfig(method=args.assignment),
+        assignment_config=assignment_config_of(args),
         start_s=start_s,
         end_s=end_s,
         seed=args.seed,

@@ -15,6 +15,7 @@ DEFAULT_DISPATCHER_URL = "http://127.0.0.1:8000"
 def add_replay_parser(sub: Any) -> None:
     from repositioner.worker_cli import add_repositioning_options, add_slice_options
     from simulator_client.cli import add_scenario_options
+    from simulator_client.cli_simulate import LOCK_ASSIGNED_HELP
 
     p = sub.add_parser(
         "replay",
@@ -67,18 +68,18 @@ def add_replay_parser(sub: Any) -> None:
     )
     a = p.add_argument_group("labels")
     a.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")
+    a.add_argument("--lock-assigned", action="store_true", help=LOCK_ASSIGNED_HELP)
     add_repositioning_options(p)
     p.set_defaults(func=cmd_replay)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
-    from dispatcher.types import AssignmentConfig
     from repositioner.worker_cli import slice_s
     from services.scenario_build import build_scenario
     from simulator_client.choices import repositioning_params
     from simulator_client.cli import _stderr, scenario_config
-    from simulator_client.cli_simulate import write_and_show
+    from simulator_client.cli_simulate import assignment_config_of, write_and_show
     from simulator_client.replay import run_replay
     from simulator_client.replay_http import DispatcherClient, ReplayError
     from simulator_client.tokenfile import find_token
@@ -102,7 +103,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 end_s=end_s,
                 seed=args.seed,
                 progress=not args.no_progress,
-                assignment_config=AssignmentConfig(method=args.assignment),
+                assignment_config=assignment_config_of(args),
                 repositioning_name=args.repositioning,
                 repositioning_params=repositioning_params(args),
                 forecast_name=args.forecast if uses_forecast else None,
@@ -131,6 +132,7 @@ def check_run(api: Any, args: argparse.Namespace) -> None:
         )
     mine = {
         "assignment": args.assignment,
+        "reassign_unpicked": str(not args.lock_assigned).lower(),
         "repositioning": args.repositioning,
         "forecast": forecast_label(args.repositioning, args.forecast),
     }

@@ -60,6 +60,7 @@ def add_up_parser(sub: Any) -> None:
         add_store_options,
     )
     from simulator_client.cli import add_scenario_options
+    from simulator_client.cli_simulate import LOCK_ASSIGNED_HELP
 
     p = sub.add_parser(
         "up",
@@ -78,6 +79,7 @@ def add_up_parser(sub: Any) -> None:
     g.add_argument("--host", default="127.0.0.1", help="dispatcher bind address (127.0.0.1)")
     g.add_argument("--port", type=int, default=8000, help="dispatcher port (8000)")
     g.add_argument("--assignment", choices=("v2rb", "insertion"), default="v2rb")
+    g.add_argument("--lock-assigned", action="store_true", help=LOCK_ASSIGNED_HELP)
     g.add_argument(
         "--log-level",
         choices=("critical", "error", "warning", "info", "debug", "trace"),
@@ -181,6 +183,7 @@ def service_argv(args: argparse.Namespace, service: str) -> list[str]:
         return [
             "dispatcher", *scenario_argv(args), *store,
             "--host", args.host, "--port", str(args.port), "--assignment", args.assignment,
+            *(["--lock-assigned"] if getattr(args, "lock_assigned", False) else []),
             *([] if args.log_level == "info" else ["--log-level", args.log_level]),
             *(["--access-log"] if args.access_log else []),
             *([] if args.keep_s is None else ["--keep-s", str(args.keep_s)]),

@@ -20,7 +20,7 @@ from services.schedules import Timing, check, dropoff_stop, pickup_stop
 
 P = ServiceParams()
 PI = P.assignment_reward_s
-V2RB = AssignmentConfig()
+V2RB = AssignmentConfig(reassign_unpicked=False)  # --lock-assigned
 INSERTION = AssignmentConfig(method="insertion")
 REASSIGN = AssignmentConfig(reassign_unpicked=True)
 

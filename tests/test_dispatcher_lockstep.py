@@ -338,3 +338,9 @@ def test_a_dispatcher_killed_waiting_at_a_tick_answers_the_batch_after_a_restart
     assert [dict(b.assigned) for b in answer.batches] == [{0: 2}]
     assert list(answer.schedules) == [2]
     assert calls == [0, 1, 1]
+
+
+def test_the_compared_runs_move_an_assigned_request(sc) -> None:
+    """Eq. 9 is the default: the embedded run the services' runs are compared with moves a
+    request assigned earlier to another vehicle, so that path is compared too."""
+    assert sum(e.kind == "reassigned" for e in embedded(sc).events) >= 1

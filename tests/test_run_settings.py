@@ -14,6 +14,7 @@ from auth_helpers import operator_token
 from dispatch_harness import random_trips, tiny_scenario
 
 from dispatcher.api.app import create_app
+from dispatcher.api.cli import settings_from_args
 from dispatcher.api.settings import DispatcherSettings
 from dispatcher.types import AssignmentConfig
 from repositioner.worker_cli import worker_run_settings
@@ -37,6 +38,7 @@ DISPATCHER_RUN = {
     "scenario": "fleetpy-example",
     "seed": "7",
     "assignment": "v2rb",
+    "reassign_unpicked": "true",
 }
 NO_WORKER = {"repositioning": "none"}
 """What a dispatcher without repositioning claims besides (a worker is then refused)."""
@@ -138,7 +140,7 @@ def test_a_worker_of_another_slice_is_refused_whoever_starts_first(sc) -> None:
     mine = worker_run_settings(
         worker_args("--seed", "7", "--repositioning-interval-s", "300"), 0.0, END_S
     )
-    dispatchers = ("batch_interval_s", "assignment")
+    dispatchers = ("batch_interval_s", "assignment", "reassign_unpicked")
     assert mine == {
         **{k: v for k, v in DISPATCHER_RUN.items() if k not in dispatchers},
         **WORKER,
@@ -247,7 +249,13 @@ def test_a_replay_of_the_dispatchers_settings_runs_as_the_embedded_run(sc) -> No
 
 
 def labels(**kw: object) -> argparse.Namespace:
-    given = {"run": None, "assignment": "v2rb", "repositioning": "react", "forecast": "perfect"}
+    given = {
+        "run": None,
+        "assignment": "v2rb",
+        "lock_assigned": False,
+        "repositioning": "react",
+        "forecast": "perfect",
+    }
     return argparse.Namespace(**{**given, **kw})
 
 
@@ -275,7 +283,23 @@ def test_a_replay_of_other_labels_is_refused_naming_each(sc) -> None:
             "services' options (`ridepool runs show settings-test`), or start the services "
             "with the replay's"
         )
+        with pytest.raises(ReplayError, match="^reassign_unpicked: this replay has false, run "):
+            check_run(api, labels(lock_assigned=True, repositioning="sampling", forecast="myopic"))
         with pytest.raises(ReplayError, match="^--run other: the dispatcher at http://dispatcher"):
             check_run(api, labels(run="other", repositioning="sampling", forecast="myopic"))
         check_run(api, labels(repositioning="sampling", forecast="myopic"))  # the same: runs
         check_run(api, labels(run="settings-test", repositioning="sampling", forecast="myopic"))
+
+
+def test_a_dispatcher_of_locked_assignments_claims_it(sc) -> None:
+    """`--lock-assigned` (assigned, unpicked requests stay with their vehicle) is a run setting:
+    the default is the paper's eq. 9."""
+    args = build_parser().parse_args(["dispatcher", "--scenario", "fleetpy-example"])
+    assert settings_from_args(args).assignment_config().reassign_unpicked is True
+    locked = build_parser().parse_args(
+        ["dispatcher", "--scenario", "fleetpy-example", "--lock-assigned"]
+    )
+    assert settings_from_args(locked).assignment_config().reassign_unpicked is False
+    store = MemoryFleetStore()
+    create_app(settings(lock_assigned=True), store=store, scenario=sc)
+    assert store.claim_run({"start_s": "-1.0"})["reassign_unpicked"] == "false"

@@ -219,6 +219,7 @@ def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, 
         "scenario": settings.scenario,
         "seed": str(settings.seed),
         "assignment": settings.assignment,
+        "reassign_unpicked": str(not settings.lock_assigned).lower(),
         # without a worker the run has no repositioning: a worker claiming one is refused
         **({} if settings.repositioning else {"repositioning": "none"}),
     }

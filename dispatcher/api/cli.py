@@ -57,6 +57,14 @@ def add_dispatcher_parser(sub: Any) -> None:
     g.add_argument("--clock", choices=("replay", "live"), default=None, help="replay (default)")
     g.add_argument("--assignment", choices=("v2rb", "insertion"), default=None, help="v2rb")
     g.add_argument(
+        "--lock-assigned",
+        action="store_const",
+        const=True,
+        default=None,
+        help="v2rb: keep a request assigned but not yet picked up with its vehicle (default: any "
+        "vehicle may take it at the next batch, the paper's eq. 9)",
+    )
+    g.add_argument(
         "--no-repositioning",
         dest="repositioning",
         action="store_const",
@@ -156,6 +164,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "end_s": None if args.end is None else parse_time_s(args.end),
         "clock": args.clock,
         "assignment": args.assignment,
+        "lock_assigned": args.lock_assigned,
         "repositioning": args.repositioning,
         "repositioning_interval_s": args.repositioning_interval_s,
         "ack_timeout_s": args.ack_timeout_s,

@@ -39,6 +39,9 @@ class DispatcherSettings(BaseSettings):
     """The slice end (last request time, exclusive); default 24 h, fleetpy-example 2 h."""
     clock: Literal["replay", "live"] = "replay"
     assignment: Literal["v2rb", "insertion"] = "v2rb"
+    lock_assigned: bool = False
+    """Keep a request assigned but not yet picked up with its vehicle (default: any vehicle may
+    take it, the paper's eq. 9; `AssignmentConfig.reassign_unpicked`)."""
     repositioning: bool = True
     """Wait for the repositioner at every tick; False runs without repositioning."""
     repositioning_interval_s: float = Field(default=900.0, gt=0, allow_inf_nan=False)
@@ -111,4 +114,4 @@ class DispatcherSettings(BaseSettings):
         )
 
     def assignment_config(self) -> AssignmentConfig:
-        return AssignmentConfig(method=self.assignment)
+        return AssignmentConfig(method=self.assignment, reassign_unpicked=not self.lock_assigned)
