@@ -3,7 +3,8 @@
 Each spec is one `ridepool simulate` run (`RunSpec.simulate_argv`) in `DIR/runs/<name>/`.
 - `paper_grid`: repositioning {none, react, qt, hor, sampling} x forecast {perfect, myopic}
   (none and react once) x fleet {base * 5/6, base, base * 7/6} on 2022-05-16, plus the other taxi
-  day 2022-05-17 with perfect, myopic and historical (learned from 2022-05-16) at the base fleet;
+  day 2022-05-17 with perfect, myopic, historical (2022-05-16's demand) and learned (fitted on
+  2022-05-16, `repositioner.forecast_learned`) at the base fleet;
 - `quick_paper_grid`: a smoke test of the same, on 07:00-09:00 with small fleets;
 - `sensitivity_grid`: sampling with the perfect forecast at the base fleet, H x N_S.
 
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,7 @@ QUICK_BASE_FLEET = 30
 QUICK_WINDOW_S = (7 * 3600.0, 9 * 3600.0)
 ALGORITHMS = ("none", "react", "qt", "hor", "sampling")
 FORECASTS = ("perfect", "myopic")
-DAY2_FORECASTS = ("perfect", "myopic", "historical")
+DAY2_FORECASTS = ("perfect", "myopic", "historical", "learned")
 HORIZONS_S = (1800.0, 2700.0, 3600.0)
 SAMPLES = (1, 3, 5)
 DEFAULT_HORIZON_S, DEFAULT_SAMPLES, DEFAULT_GAMMA = 2700.0, 3, 0.5
@@ -54,10 +55,18 @@ class RunSpec:
     samples: int = DEFAULT_SAMPLES
     gamma: float = DEFAULT_GAMMA
     seed: int = 0
+    lock_assigned: bool = False
+    """`--lock-assigned`: assigned, unpicked requests stay with their vehicle (not eq. 9)."""
+    time_factor: float | None = None
+    """`--time-factor`: a seed k > 0 runs on seed 0's calibrated network (`with_seeds`)."""
+    scenario: str = "chicago"
+    """`--scenario` (the tests' small grids run on fleetpy-example)."""
 
     def simulate_argv(self, *, trips_dir: Path | None = None) -> list[str]:
         """The `ridepool simulate` options of this run (without --out)."""
         argv = ["--fleet", str(self.fleet), "--repositioning", self.repositioning]
+        if self.scenario != "chicago":
+            argv += ["--scenario", self.scenario]
         if self.forecast is not None:
             argv += ["--forecast", self.forecast]
         if self.day != DEFAULT_DAY:
@@ -74,6 +83,10 @@ class RunSpec:
                 argv += ["--gamma", f"{self.gamma:g}"]
         if self.seed != 0:
             argv += ["--seed", str(self.seed)]
+        if self.lock_assigned:
+            argv.append("--lock-assigned")
+        if self.time_factor is not None:
+            argv += ["--time-factor", repr(float(self.time_factor))]
         return argv
 
     def command(self, out_dir: str = "DIR") -> str:
@@ -158,7 +171,8 @@ def paper_grid(
 
     `base_variants` run at the base fleet, `side_variants` at base * 5/6 and base * 7/6 (both
     default: every algorithm with perfect and myopic), `other_day_variants` on 2022-05-17 at the
-    base fleet (default: every algorithm with perfect, myopic and historical; () for none)."""
+    base fleet (default: every algorithm with perfect, myopic, historical and learned; () for
+    none)."""
     base_variants = variants(FORECASTS) if base_variants is None else base_variants
     side_variants = variants(FORECASTS) if side_variants is None else side_variants
     if other_day_variants is None:
@@ -199,8 +213,46 @@ def sensitivity_grid(
     ]
 
 
+def seed_suffix(seed: int) -> str:
+    """'' for seed 0 (the unseeded grid's names), else '-s<seed>'."""
+    return f"-s{seed}" if seed else ""
+
+
+def cell_name(name: str, seed: int) -> str:
+    """The run's name without its seed suffix: the name of its cell."""
+    suffix = seed_suffix(seed)
+    return name[: -len(suffix)] if suffix and name.endswith(suffix) else name
+
+
+def with_seeds(
+    specs: Sequence[RunSpec], seeds: int, time_factors: Mapping[str, float] | None = None
+) -> list[RunSpec]:
+    """Every spec with seeds 0 .. seeds - 1 (seed 0 keeps its name, seed k gets '-s<k>'): the
+    seed draws the trips' times (within their 15 min) and nodes (within their tract), the
+    fleet's placement and every repositioning step's generator (sampling's samples), so the
+    runs of a cell are independent draws of the same day. The road network stays the same:
+    seed k > 0 runs with `time_factors[day]`, the factor seed 0 calibrated for its day
+    (`calibrated_factors`; else each seed would calibrate its own, and build its own zones)."""
+    if seeds < 1:
+        raise ValueError(f"--seeds {seeds} must be at least 1")
+    factors = time_factors or {}
+    return [
+        replace(
+            s, name=s.name + seed_suffix(k), seed=k, time_factor=factors.get(s.day) if k else None
+        )
+        for s in specs
+        for k in range(seeds)
+    ]
+
+
+def run_order(spec: RunSpec) -> tuple[int, float]:
+    """The order a grid's runs start in: seed by seed (a grid stopped early has every cell with
+    as many seeds as possible), within a seed the longest first (the workers finish together)."""
+    return (spec.seed, -cost_estimate(spec))
+
+
 def cost_estimate(spec: RunSpec) -> float:
-    """Relative run time, to start the longest runs first (2 workers then finish together)."""
+    """Relative run time (about 1 is 40 s of a whole-day run at 230 vehicles, unloaded)."""
     hours = (spec.end_s - spec.start_s) / 3600.0
     base = 1.0 + spec.fleet / 200.0
     if spec.repositioning == "sampling":

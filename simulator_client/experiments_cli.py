@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import functools
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +19,15 @@ from simulator_client.experiments import (
     paper_grid,
     quick_paper_grid,
     sensitivity_grid,
+    with_seeds,
 )
-from simulator_client.experiments_runner import GridReport, run_grid, simulate_run, warm_scenarios
+from simulator_client.experiments_runner import (
+    GridReport,
+    calibrated_factors,
+    run_grid,
+    simulate_run,
+    warm_scenarios,
+)
 
 DEFAULT_OUT = Path("runs/experiments")
 QUICK_OUT = Path("runs/experiments-quick")
@@ -41,9 +49,14 @@ def add_experiment_parsers(sub: Any) -> None:
     )
     _grid_options(paper)
     paper.add_argument(
+        "--base-fleet-only",
+        action="store_true",
+        help="only the base fleet (leave out base * 5/6 and base * 7/6)",
+    )
+    paper.add_argument(
         "--no-second-day",
         action="store_true",
-        help="leave out the 2022-05-17 runs (perfect, myopic, historical forecast)",
+        help="leave out the 2022-05-17 runs (perfect, myopic, historical, learned forecast)",
     )
     paper.set_defaults(func=cmd_experiment_paper)
     sens = grids.add_parser(
@@ -94,8 +107,38 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
         help=f"results folder (default {DEFAULT_OUT}; with --quick {QUICK_OUT})",
     )
     p.add_argument(
-        "--workers", type=int, default=2, help="simulations run at once, one process each (2)"
+        "--seeds",
+        type=int,
+        default=1,
+        help="run every cell with seeds 0 .. K-1 (trips' times and nodes, fleet placement, "
+        "repositioning draws); the report gives mean +- 95 %% CI over them (default 1)",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="worker processes of the local Dask cluster: simulations run at once (2)",
+    )
+    engine = p.add_mutually_exclusive_group()
+    engine.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS",
+        help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of a "
+        "local cluster; its workers must see --out and the scenario cache at the same paths",
+    )
+    engine.add_argument(
+        "--in-process",
+        action="store_true",
+        help="no Dask: run the simulations one after the other in this process",
+    )
+    p.add_argument(
+        "--lock-assigned",
+        action="store_true",
+        help="v2rb: keep a request assigned but not yet picked up with its vehicle (default: "
+        "any vehicle may take it, the paper's eq. 9)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--quick",
         action="store_true",
@@ -133,7 +176,9 @@ def cmd_experiment_paper(args: argparse.Namespace) -> int:
         specs = paper_grid(base_fleet=base, window=window)
     if args.no_second_day:
         specs = [s for s in specs if s.day != OTHER_DAY]
-    return _run(args, specs, out)
+    if args.base_fleet_only:
+        specs = [s for s in specs if s.fleet == base]
+    return _run(args, _seeded(specs, args.seeds), out)
 
 
 def cmd_experiment_sensitivity(args: argparse.Namespace) -> int:
@@ -144,19 +189,44 @@ def cmd_experiment_sensitivity(args: argparse.Namespace) -> int:
         )
     else:
         specs = sensitivity_grid(base_fleet=base, window=window)
-    return _run(args, specs, out)
+    return _run(args, _seeded(specs, args.seeds), out)
+
+
+def _seeded(specs: list[RunSpec], seeds: int) -> list[RunSpec]:
+    """`with_seeds`, on the network seed 0 calibrates for each day."""
+    if seeds < 1:
+        raise ValueError(f"--seeds {seeds} must be at least 1")
+    factors = calibrated_factors(specs) if seeds > 1 else None
+    return with_seeds(specs, seeds, factors)
 
 
 def _run(args: argparse.Namespace, specs: list[RunSpec], out: Path) -> int:
     from simulator_client.results_table import write_tables
 
+    if args.lock_assigned:
+        specs = [replace(s, lock_assigned=True) for s in specs]
     if args.dry_run:
         for spec in specs:
             print(f"{spec.name:<36} {spec.command(str(out / 'runs' / spec.name))}")  # noqa: T201
         return 0
     run_fn = functools.partial(simulate_run, keep_events=True) if args.keep_events else None
-    _stderr(f"{len(specs)} runs into {out}/runs/, {args.workers} at a time")
-    report = run_grid(specs, out, workers=args.workers, run_fn=run_fn, prepare=warm_scenarios)
+    where = (
+        "in this process" if args.in_process
+        else f"on the Dask scheduler {args.cluster}" if args.cluster
+        else f"on a local Dask cluster of {args.workers} workers"
+    )  # fmt: skip
+    _stderr(f"{len(specs)} runs into {out}/runs/, {where}")
+    report = run_grid(
+        specs,
+        out,
+        workers=args.workers,
+        cluster=args.cluster,
+        in_process=args.in_process,
+        run_fn=run_fn,
+        prepare=warm_scenarios,
+        say=_stderr if args.no_progress else _above_the_bar,
+        progress=not args.no_progress,
+    )
     csv_path, md_path = write_tables(out)
     _stderr(_summary(report, csv_path, md_path))
     return 1 if report.failed else 0
@@ -201,6 +271,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     for p in paths:
         print(p)  # noqa: T201
     return 0
+
+
+def _above_the_bar(msg: str) -> None:
+    from tqdm import tqdm
+
+    tqdm.write(msg, file=sys.stderr)
 
 
 def _stderr(msg: str) -> None:

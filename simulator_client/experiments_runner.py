@@ -1,4 +1,4 @@
-"""Running a grid: each `RunSpec` in its own process and folder, resumably.
+"""Running a grid: each `RunSpec` in its own folder, on Dask (`experiments_dask`), resumably.
 
 A run is written to `DIR/runs/.<name>.partial/` and renamed to `DIR/runs/<name>/` when complete
 (kpis.json, requests.parquet, vehicles.parquet, fleet_states.csv, zones.csv, zones.geojson,
@@ -14,16 +14,14 @@ import os
 import shutil
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures import wait as wait_futures
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from simulator_client.experiments import RunSpec, cost_estimate
+from simulator_client.experiments import RunSpec, run_order
 
 # -- running -----------------------------------------------------------------------------------
 
@@ -44,16 +42,22 @@ def run_grid(
     out_dir: Path,
     *,
     workers: int = 2,
+    cluster: str | None = None,
+    in_process: bool = False,
     run_fn: RunFn | None = None,
     prepare: Callable[[Sequence[RunSpec]], None] | None = None,
     say: Callable[[str], None] | None = None,
+    progress: bool = False,
 ) -> GridReport:
-    """Run every spec whose `out_dir/runs/<name>/kpis.json` is missing, `workers` at a time.
+    """Run every spec whose `out_dir/runs/<name>/kpis.json` is missing.
 
-    `run_fn` defaults to `simulate_run`; with workers > 1 it must be picklable (module level).
+    The runs go to Dask (`experiments_dask`): a local cluster of `workers` processes, or the
+    scheduler at `cluster`; `in_process` runs them one after the other in this process
+    instead. `run_fn` defaults to `simulate_run`; on Dask it must be picklable (module level).
     A failed run is reported and the others go on. A finished run recorded with other
     parameters under the same name is a ValueError (remove it or choose another folder).
-    `prepare(todo)` runs first, in this process, if anything is left to do (`warm_scenarios`)."""
+    `prepare(todo)` runs first, in this process, if anything is left to do (`warm_scenarios`).
+    `progress` shows a progress bar (tqdm) on Dask; `say` gets one line per finished run."""
     if workers < 1:
         raise ValueError(f"--workers {workers} must be at least 1")
     names = [s.name for s in specs]
@@ -74,19 +78,51 @@ def run_grid(
     n, k = len(specs), len(report.skipped)
     if k:
         say(f"[{k}/{n}] done already: {', '.join(report.skipped)}")
-    todo.sort(key=cost_estimate, reverse=True)
+    todo.sort(key=run_order)
     if todo and prepare is not None:
         prepare(todo)
-    for spec, outcome in _execute_all(todo, runs_dir, run_fn, workers):
-        k += 1
-        if isinstance(outcome, BaseException):
-            report.failed[spec.name] = f"{type(outcome).__name__}: {outcome}"
-            say(f"[{k}/{n}] {spec.name} FAILED: {report.failed[spec.name]}")
-        else:
-            report.done.append(spec.name)
-            say(f"[{k}/{n}] {progress_line(spec.name, *outcome)}")
+    with _engine(todo, runs_dir, run_fn, workers, cluster, in_process, progress) as outcomes:
+        for spec, outcome in outcomes:
+            k += 1
+            if isinstance(outcome, BaseException):
+                report.failed[spec.name] = f"{type(outcome).__name__}: {outcome}"
+                say(f"[{k}/{n}] {spec.name} FAILED: {report.failed[spec.name]}")
+            else:
+                report.done.append(spec.name)
+                say(f"[{k}/{n}] {progress_line(spec.name, *outcome)}")
     report.wall_s = time.perf_counter() - t0
     return report
+
+
+Outcome = tuple[RunSpec, tuple[Mapping[str, Any], float] | BaseException]
+
+
+@contextmanager
+def _engine(
+    todo: Sequence[RunSpec],
+    runs_dir: Path,
+    run_fn: RunFn,
+    workers: int,
+    cluster: str | None,
+    in_process: bool,
+    progress: bool,
+) -> Iterator[Iterable[Outcome]]:
+    if in_process or not todo:
+        yield _in_process(todo, runs_dir, run_fn)
+        return
+    from simulator_client.experiments_dask import dask_client, run_on_dask
+
+    local = min(workers, len(todo))
+    with dask_client(workers=local, address=cluster) as client:
+        yield run_on_dask(todo, runs_dir, run_fn, client, progress=progress)
+
+
+def _in_process(todo: Sequence[RunSpec], runs_dir: Path, run_fn: RunFn) -> Iterator[Outcome]:
+    for spec in todo:
+        try:
+            yield spec, execute_run(run_fn, spec, runs_dir)
+        except Exception as exc:  # reported, and the grid goes on
+            yield spec, exc
 
 
 def finished(folder: Path, spec: RunSpec) -> bool:
@@ -102,30 +138,6 @@ def finished(folder: Path, spec: RunSpec) -> bool:
                 "remove it or choose another --out"
             )
     return True
-
-
-def _execute_all(
-    todo: Sequence[RunSpec], runs_dir: Path, run_fn: RunFn, workers: int
-) -> Iterable[tuple[RunSpec, tuple[Mapping[str, Any], float] | BaseException]]:
-    if workers == 1 or len(todo) <= 1:
-        for spec in todo:
-            try:
-                yield spec, execute_run(run_fn, spec, runs_dir)
-            except Exception as exc:  # reported, and the grid goes on
-                yield spec, exc
-        return
-    # spawn, not fork: the solver's threads do not survive a fork well
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-        pending: dict[Future[Any], RunSpec] = {
-            pool.submit(execute_run, run_fn, spec, runs_dir): spec for spec in todo
-        }
-        while pending:
-            done, _ = wait_futures(pending, return_when="FIRST_COMPLETED")
-            for fut in sorted(done, key=lambda f: pending[f].name):
-                spec = pending.pop(fut)
-                error = fut.exception()
-                yield spec, error if error is not None else fut.result()
 
 
 def execute_run(run_fn: RunFn, spec: RunSpec, runs_dir: Path) -> tuple[Mapping[str, Any], float]:
@@ -184,13 +196,13 @@ def _scenario(config: Any) -> Any:
 
 def simulate_run(spec: RunSpec, out_dir: Path, *, keep_events: bool = False) -> dict[str, Any]:
     """`ridepool simulate` for `spec` into `out_dir`, without events.parquet unless asked."""
-    from dispatcher.types import AssignmentConfig
     from simulator_client.choices import (
         make_forecast_for,
         make_repositioner_for,
         repositioning_params,
     )
     from simulator_client.cli import scenario_config
+    from simulator_client.cli_simulate import assignment_config_of
     from simulator_client.embedded import run_embedded
     from simulator_client.kpis import write_outputs
 
@@ -202,7 +214,7 @@ def simulate_run(spec: RunSpec, out_dir: Path, *, keep_events: bool = False) -> 
         fleet_size=args.fleet,
         repositioner=make_repositioner_for(args),
         forecast=forecast,
-        assignment_config=AssignmentConfig(method=args.assignment),
+        assignment_config=assignment_config_of(args),
         start_s=spec.start_s,
         end_s=spec.end_s,
         seed=args.seed,
@@ -219,14 +231,35 @@ def simulate_run(spec: RunSpec, out_dir: Path, *, keep_events: bool = False) -> 
 
 
 def warm_scenarios(specs: Sequence[RunSpec]) -> None:
-    """Build each scenario the specs need once, here, so its tables are cached on disk before
-    the workers start (each would otherwise build a cold one itself)."""
+    """Build the scenario of each day the specs need once, here, so its tables (network,
+    zones) are cached on disk before the workers start (each would otherwise build a cold one
+    itself). Seed 0's: the other seeds run on its network (`with_seeds`), so share its tables."""
+    from dataclasses import replace
+
     from services.scenario_build import build_scenario
     from simulator_client.cli import scenario_config
 
-    configs = {scenario_config(simulate_namespace(s, Path("."))) for s in specs}
+    seed0 = {replace(s, seed=0, time_factor=None) for s in specs}
+    configs = {scenario_config(simulate_namespace(s, Path("."))) for s in seed0}
     for config in sorted(configs, key=str):
         build_scenario(config, progress=_stderr)
+
+
+def calibrated_factors(specs: Sequence[RunSpec]) -> dict[str, float]:
+    """The time factor seed 0 calibrates for each day of `specs` (its scenario is built here,
+    and so cached on disk for the workers)."""
+    from dataclasses import replace
+
+    from services.scenario_build import build_scenario
+    from simulator_client.cli import scenario_config
+
+    factors: dict[str, float] = {}
+    for spec in specs:
+        if spec.day not in factors:
+            seed0 = replace(spec, seed=0, time_factor=None)
+            config = scenario_config(simulate_namespace(seed0, Path(".")))
+            factors[spec.day] = float(build_scenario(config, progress=_stderr).network.time_factor)
+    return factors
 
 
 def write_zone_geo(scenario: Any, path: Path) -> None:

@@ -5,8 +5,12 @@ Each figure is drawn only if its runs are in the folder:
 - fleet_states.png: vehicle states over the day (none and sampling at the base fleet);
 - unserved_map.png: unserved requests per zone and vehicle idle time (`figures_map`);
 - algorithms.png: served, VRH, empty km, saved distance, mean wait per algorithm and forecast;
-- forecasts_<day>.png: the second day with perfect, myopic and historical forecasts;
+- forecasts_<day>.png: the second day with perfect, myopic, historical and learned forecasts;
 - sensitivity.png: served, empty km and time per repositioning step against H, per N_S.
+
+Every KPI is a cell's mean over its seeds with its 95 % CI as error bar (`results_stats`; no
+bar for a cell of one seed). The fleet-state and map figures show one run: the cell's lowest
+seed.
 
 Matplotlib's object API with the Agg canvas: no pyplot, no global backend state.
 """
@@ -22,7 +26,14 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from simulator_client.experiments import ALGORITHMS, DEFAULT_DAY, DEFAULT_HORIZON_S, DEFAULT_SAMPLES
+from simulator_client.experiments import (
+    ALGORITHMS,
+    DAY2_FORECASTS,
+    DEFAULT_DAY,
+    DEFAULT_HORIZON_S,
+    DEFAULT_SAMPLES,
+)
+from simulator_client.results_stats import cells
 from simulator_client.results_table import collect
 
 COLOURS = {
@@ -33,7 +44,8 @@ COLOURS = {
     "sampling": "#1f77b4",
 }
 LABELS = {"none": "none", "react": "React", "qt": "QT", "hor": "Hor", "sampling": "sampling"}
-HATCH = {"": "", "perfect": "", "myopic": "//", "historical": ".."}
+HATCH = {"": "", "perfect": "", "myopic": "//", "historical": "..", "learned": "xx"}
+ERROR_BARS = {"ecolor": "black", "elinewidth": 0.8, "capsize": 2}
 STATE_COLOURS = {
     "idle": "#bdbdbd",
     "repositioning": "#e6550d",
@@ -87,7 +99,7 @@ def make_report(
 
     out_dir = Path(out_dir)
     fig_dir = Path(fig_dir) if fig_dir is not None else out_dir / "figures"
-    frame = collect(out_dir)
+    frame = cells(collect(out_dir))
     if frame.empty:
         return []
     base = base_fleet if base_fleet is not None else base_fleet_of(frame)
@@ -106,11 +118,17 @@ def make_report(
 
 
 def run_of(frame: pd.DataFrame, rep: str, forecast: str, fleet: int | None) -> str | None:
-    """Name of the default-day run with the paper's H and N_S, or None."""
+    """Folder name of the default-day run with the paper's H and N_S (a cell's lowest seed),
+    or None."""
     rows = paper_runs(frame)
     rows = rows[(rows["repositioning"] == rep) & (rows["forecast"] == forecast)]
-    rows = rows[rows["fleet"] == fleet]
-    return None if rows.empty else str(rows["name"].iloc[0])
+    rows = rows[(rows["fleet"] == fleet) & ~rows["lock_assigned"].astype(bool)]
+    return None if rows.empty else str(rows["first_run"].iloc[0])
+
+
+def ci_of(rows: pd.DataFrame, key: str) -> pd.Series:
+    """The CI half widths of `key` (0 where a cell has none), indexed like `rows`."""
+    return rows[f"{key}_ci"].astype(float).fillna(0.0)
 
 
 # -- served and VRH against fleet size ---------------------------------------------------------
@@ -140,9 +158,13 @@ def plot_fleet_sizes(frame: pd.DataFrame, path: Path) -> Path | None:
     for ax, (key, label, fmt) in zip(axes, panels, strict=True):
         for i, (name, s, colour) in enumerate(series):
             by_fleet = s.set_index("fleet")[key]
+            ci = ci_of(s, key).set_axis(s["fleet"])
             x = np.arange(len(fleets)) + (i - (len(series) - 1) / 2) * width
             values = [by_fleet.get(f, np.nan) for f in fleets]
-            bars = ax.bar(x, values, width, label=name, color=colour)
+            errors = [ci.get(f, 0.0) for f in fleets]
+            bars = ax.bar(
+                x, values, width, yerr=errors, label=name, color=colour, error_kw=ERROR_BARS
+            )
             if key == "served":
                 shares = s.set_index("fleet")["served_share"]
                 texts = [f"{100 * shares.get(f, np.nan):.0f} %" for f in fleets]
@@ -246,15 +268,17 @@ def plot_algorithms(frame: pd.DataFrame, path: Path) -> Path | None:
     width = 0.85 / len(variants)
     for ax, (key, label, scale) in zip(axes, KPI_PANELS, strict=False):
         for i, (rep, fc) in enumerate(variants):
-            by_fleet = rows[(rows.repositioning == rep) & (rows.forecast == fc)].set_index("fleet")[
-                key
-            ]
+            mine = rows[(rows.repositioning == rep) & (rows.forecast == fc)]
+            by_fleet = mine.set_index("fleet")[key]
+            ci = ci_of(mine, key).set_axis(mine["fleet"])
             x = np.arange(len(fleets)) + (i - (len(variants) - 1) / 2) * width
             values = [scale * float(by_fleet.get(f, np.nan) or np.nan) for f in fleets]
             ax.bar(
                 x,
                 values,
                 width,
+                yerr=[scale * float(ci.get(f, 0.0)) for f in fleets],
+                error_kw=ERROR_BARS,
                 color=COLOURS[rep],
                 hatch=HATCH[fc],
                 edgecolor="white",
@@ -264,7 +288,7 @@ def plot_algorithms(frame: pd.DataFrame, path: Path) -> Path | None:
         ax.set_xticks(np.arange(len(fleets)), [str(f) for f in fleets])
         ax.set_xlabel("fleet size [vehicles]")
         ax.set_ylabel(label)
-        _zoom(ax, rows[key].to_numpy(dtype=float) * scale)
+        _zoom(ax, rows[key].to_numpy(dtype=float) * scale, ci_of(rows, key).to_numpy() * scale)
     handles, labels = axes[0].get_legend_handles_labels()
     axes[-1].axis("off")
     axes[-1].legend(handles, labels, loc="center", fontsize=9, title="repositioning (forecast)")
@@ -272,12 +296,14 @@ def plot_algorithms(frame: pd.DataFrame, path: Path) -> Path | None:
     return save(fig, path)
 
 
-def _zoom(ax: Axes, values: np.ndarray) -> None:
-    """Y range around the data (bars of close values would all look alike from zero)."""
-    v = values[np.isfinite(values)]
-    if v.size == 0:
+def _zoom(ax: Axes, values: np.ndarray, errors: np.ndarray | None = None) -> None:
+    """Y range around the data and its error bars (bars of close values would all look alike
+    from zero)."""
+    err = np.zeros_like(values) if errors is None else np.nan_to_num(errors)
+    keep = np.isfinite(values)
+    if not keep.any():
         return
-    lo, hi = float(v.min()), float(v.max())
+    lo, hi = float((values - err)[keep].min()), float((values + err)[keep].max())
     pad = max(hi - lo, abs(hi) * 0.02, 1e-9) * 0.15
     bottom = 0.0 if lo >= 0 and lo < 0.35 * hi else lo - pad
     ax.set_ylim(bottom, hi + pad)
@@ -287,7 +313,7 @@ def _zoom(ax: Axes, values: np.ndarray) -> None:
 
 def plot_forecasts(frame: pd.DataFrame, day: str, path: Path) -> Path | None:
     rows = paper_runs(frame, day)
-    forecasts = ("perfect", "myopic", "historical")
+    forecasts = tuple(f for f in DAY2_FORECASTS if f in set(rows["forecast"])) or ("perfect",)
     reps = [r for r in ALGORITHMS if not rows[rows.repositioning == r].empty]
     if not reps:
         return None
@@ -303,11 +329,13 @@ def plot_forecasts(frame: pd.DataFrame, day: str, path: Path) -> Path | None:
                 r = rows[(rows.repositioning == rep) & (rows.forecast == fc)]
                 if r.empty:
                     continue
-                offset = (forecasts.index(fc) - 1) * width if fc else 0.0
+                offset = (forecasts.index(fc) - (len(forecasts) - 1) / 2) * width if fc else 0.0
                 ax.bar(
                     j + offset,
                     scale * float(r[key].iloc[0]),
                     width,
+                    yerr=scale * float(ci_of(r, key).iloc[0]),
+                    error_kw=ERROR_BARS,
                     color=COLOURS[rep],
                     hatch=HATCH[fc],
                     edgecolor="white",
@@ -315,17 +343,16 @@ def plot_forecasts(frame: pd.DataFrame, day: str, path: Path) -> Path | None:
                 )
         ax.set_xticks(np.arange(len(reps)), [LABELS[r] for r in reps], fontsize=8)
         ax.set_ylabel(label)
-        _zoom(ax, rows[key].to_numpy(dtype=float) * scale)
+        _zoom(ax, rows[key].to_numpy(dtype=float) * scale, ci_of(rows, key).to_numpy() * scale)
     from matplotlib.patches import Patch
 
     legend = [
         Patch(facecolor="#cccccc", hatch=HATCH[fc], edgecolor="white", label=fc) for fc in forecasts
     ]
-    fig.legend(handles=legend, loc="outside lower center", ncols=3, fontsize=8)
+    fig.legend(handles=legend, loc="outside lower center", ncols=len(forecasts), fontsize=8)
     fleet = ", ".join(str(f) for f in sorted(set(rows["fleet"])))
     fig.suptitle(
-        f"{day}: forecast perfect, myopic and historical (learned from {DEFAULT_DAY}), "
-        f"fleet {fleet}"
+        f"{day}: forecast {', '.join(forecasts)} ({DEFAULT_DAY} as history), fleet {fleet}"
     )
     return save(fig, path)
 
@@ -355,10 +382,12 @@ def plot_sensitivity(frame: pd.DataFrame, path: Path) -> Path | None:
     for ax, (key, label, scale) in zip(axes, panels, strict=True):
         for i, (n, group) in enumerate(sorted(rows.groupby("samples"), key=lambda g: g[0])):
             group = group.sort_values("horizon_s")
-            ax.plot(
+            ax.errorbar(
                 group["horizon_s"] / 60.0,
                 scale * group[key],
+                yerr=scale * ci_of(group, key),
                 marker=markers[i % 5],
+                capsize=3,
                 label=f"N_S = {int(n)}",
             )
         ax.set_xlabel("forecast horizon H [min]")

@@ -1,7 +1,9 @@
-"""The results table of a grid folder: one row per finished run in `DIR/runs/*/kpis.json`.
+"""The results tables of a grid folder: one row per finished run in `DIR/runs/*/kpis.json`,
+and one per cell (its runs over the seeds, `results_stats`).
 
-`write_tables(DIR)` writes `DIR/results.csv` (every column) and `DIR/results.md` (the paper's
-KPIs, in sections: fleet grid, the second day's forecasts, the H x N_S sensitivity).
+`write_tables(DIR)` writes `DIR/results.csv` (every run, every column), `DIR/cells.csv` (every
+cell: mean and 95 % CI half width of each KPI) and `DIR/results.md` (the paper's KPIs per cell
+as mean ± CI, in sections: fleet grid, the second day's forecasts, the H x N_S sensitivity).
 """
 
 from __future__ import annotations
@@ -19,12 +21,17 @@ from simulator_client.experiments import (
     DEFAULT_DAY,
     DEFAULT_HORIZON_S,
     DEFAULT_SAMPLES,
+    cell_name,
 )
+from simulator_client.results_stats import cells
 from simulator_client.timefmt import format_hhmm
 
-FORECAST_ORDER = ("", "perfect", "myopic", "historical")
+FORECAST_ORDER = ("", "perfect", "myopic", "historical", "learned")
 COLUMNS = (
     "name",
+    "cell",
+    "seed",
+    "lock_assigned",
     "day",
     "repositioning",
     "forecast",
@@ -59,8 +66,13 @@ def row_of(name: str, kpis: Mapping[str, Any], run: Mapping[str, Any] | None) ->
     sampling = rep == "sampling"
     step = kpis.get("repositioning_step_s") or {}
     assign = kpis.get("assignment_step_s") or {}
+    seed = int(kpis.get("seed", spec.get("seed", 0)))
+    config = (kpis.get("meta") or {}).get("assignment_config") or kpis.get("assignment_config")
     return {
         "name": name,
+        "cell": cell_name(name, seed),
+        "seed": seed,
+        "lock_assigned": not bool((config or {}).get("reassign_unpicked", True)),
         "day": spec.get("day", DEFAULT_DAY),
         "repositioning": rep,
         "forecast": "" if forecast in (None, "none") else str(forecast),
@@ -107,7 +119,8 @@ def collect(out_dir: Path) -> pd.DataFrame:
         "_f": frame["forecast"].map(_rank(FORECAST_ORDER)),
     }
     frame = frame.assign(**order).sort_values(
-        ["day", "_a", "_f", "fleet", "horizon_s", "samples", "start_s", "name"], na_position="first"
+        ["day", "_a", "_f", "fleet", "horizon_s", "samples", "start_s", "lock_assigned", "seed"],
+        na_position="first",
     )
     return frame.drop(columns=list(order)).reset_index(drop=True)
 
@@ -117,21 +130,24 @@ def _rank(names: tuple[str, ...]) -> dict[str, int]:
 
 
 def write_tables(out_dir: Path, *, dest: Path | None = None) -> tuple[Path, Path]:
-    """`results.csv` and `results.md` of every finished run in `out_dir`, into `dest`
-    (default `out_dir`)."""
+    """`results.csv` (the runs), `cells.csv` and `results.md` (the cells) of every finished run
+    in `out_dir`, into `dest` (default `out_dir`); the paths of results.csv and results.md."""
     frame = collect(out_dir)
     dest = Path(out_dir) if dest is None else Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     csv_path, md_path = dest / "results.csv", dest / "results.md"
     frame.to_csv(csv_path, index=False)
-    md_path.write_text(markdown(frame))
+    by_cell = cells(frame)
+    by_cell.to_csv(dest / "cells.csv", index=False)
+    md_path.write_text(markdown(by_cell))
     return csv_path, md_path
 
 
 # -- markdown ----------------------------------------------------------------------------------
 
 _MAIN = (
-    ("run", "name", "{}"),
+    ("cell", "name", "{}"),
+    ("seeds", "seeds", "{}"),
     ("fleet", "fleet", "{}"),
     ("repositioning", "repositioning", "{}"),
     ("forecast", "forecast", "{}"),
@@ -141,53 +157,58 @@ _MAIN = (
     ("repositioning km", "repositioning_vkm_share", "pct"),
     ("saved distance", "saved_distance", "pct"),
     ("mean wait", "mean_wait_s", "{:.0f} s"),
-    ("repositioning step mean / p95", "step", "{}"),
+    ("repositioning step mean", "repositioning_step_mean_s", "{:.2f} s"),
+    ("p95", "repositioning_step_p95_s", "{:.2f} s"),
 )
 _SENS = (
     ("H", "horizon_s", "{:.0f} s"),
     ("N_S", "samples", "{}"),
+    ("seeds", "seeds", "{}"),
     ("served", "served_share", "pct"),
     ("empty km", "empty_vkm_share", "pct"),
     ("repositioning step mean", "repositioning_step_mean_s", "{:.2f} s"),
     ("p95", "repositioning_step_p95_s", "{:.2f} s"),
-    ("run", "name", "{}"),
+    ("cell", "name", "{}"),
 )
 
 
 def markdown(frame: pd.DataFrame) -> str:
-    """The results as markdown sections (empty sections are left out)."""
+    """The cells (`results_stats.cells`) as markdown sections, each KPI as mean ± 95 % CI
+    (empty sections are left out)."""
     if frame.empty:
         return "# Results\n\nNo finished runs.\n"
-    frame = frame.assign(step=[_step(r) for r in frame.itertuples()])
     default_hn = frame["horizon_s"].isna() | (
         (frame["horizon_s"] == DEFAULT_HORIZON_S) & (frame["samples"] == DEFAULT_SAMPLES)
     )
     varied = frame[~default_hn]
     out = ["# Results", ""]
     out.append(
-        "Served: share of the day's requests delivered. VRH: hours per vehicle with a customer "
-        "on board. Empty km: share of fleet km with nobody on board (repositioning included). "
-        "Saved distance: 1 - fleet km / direct km of the served requests. Repositioning step: "
-        "wall time of one repositioning call (every 900 s)."
+        "Each cell: the mean over its seeds ± the half width of the 95 % confidence interval "
+        "(Student's t over the seeds; a value alone: one seed). Served: share of the day's "
+        "requests delivered. VRH: hours per vehicle with a customer on board. Empty km: share "
+        "of fleet km with nobody on board (repositioning included). Saved distance: 1 - fleet "
+        "km / direct km of the served requests. Repositioning step: wall time of one "
+        "repositioning call (every 900 s)."
     )
+    if frame["lock_assigned"].astype(bool).any():
+        out.append("")
+        out.append("Cells marked (locked) ran with `--lock-assigned` (not the paper's eq. 9).")
     first = frame[(frame["day"] == DEFAULT_DAY) & default_hn]
     if not first.empty:
         out += _section(f"Fleet size x algorithm x forecast, {DEFAULT_DAY}", first, _MAIN)
     for day in sorted(set(frame["day"]) - {DEFAULT_DAY}):
         rows = frame[(frame["day"] == day) & default_hn]
-        title = f"{day}: perfect, myopic and historical forecast (learned from {DEFAULT_DAY})"
+        title = f"{day}: perfect, myopic, historical ({DEFAULT_DAY}'s demand) and learned forecast"
         out += _section(title, rows, _MAIN)
-    if not varied.empty:
-        fleets = sorted(set(varied["fleet"]))
-        for fleet in fleets:
-            rows = frame[
-                (frame["repositioning"] == "sampling")
-                & (frame["forecast"] == "perfect")
-                & (frame["day"] == DEFAULT_DAY)
-                & (frame["fleet"] == fleet)
-            ].sort_values(["horizon_s", "samples"])
-            title = f"Sensitivity: sampling, perfect forecast, fleet {fleet}, H x N_S"
-            out += _section(title, rows, _SENS)
+    for fleet in sorted(set(varied["fleet"])):
+        rows = frame[
+            (frame["repositioning"] == "sampling")
+            & (frame["forecast"] == "perfect")
+            & (frame["day"] == DEFAULT_DAY)
+            & (frame["fleet"] == fleet)
+        ].sort_values(["horizon_s", "samples"])
+        title = f"Sensitivity: sampling, perfect forecast, fleet {fleet}, H x N_S"
+        out += _section(title, rows, _SENS)
     return "\n".join(out) + "\n"
 
 
@@ -200,25 +221,26 @@ def _section(
     lines = ["", f"## {title}", ""]
     lines.append("| " + " | ".join(c[0] for c in columns) + " |")
     lines.append("|" + "|".join("---" if c[2] == "{}" else "---:" for c in columns) + "|")
-    for r in rows.itertuples():
-        lines.append(
-            "| " + " | ".join(_cell(getattr(r, key), fmt) for _, key, fmt in columns) + " |"
-        )
+    for _, r in rows.iterrows():
+        cells_ = [_cell(r, key, fmt) for _, key, fmt in columns]
+        lines.append("| " + " | ".join(cells_) + " |")
     return lines
 
 
-def _step(r: Any) -> str:
-    mean, p95 = r.repositioning_step_mean_s, r.repositioning_step_p95_s
-    if mean is None or pd.isna(mean):
-        return "-"
-    return f"{mean:.2f} / {p95:.2f} s"
-
-
-def _cell(value: Any, fmt: str) -> str:
+def _cell(row: pd.Series, key: str, fmt: str) -> str:
+    value = row[key]
     if value is None or (isinstance(value, float) and pd.isna(value)) or value == "":
         return "-"
+    if key == "name" and bool(row.get("lock_assigned", False)):
+        return f"{value} (locked)"
+    ci = row.get(f"{key}_ci")
+    has_ci = ci is not None and not pd.isna(ci)
     if fmt == "pct":
-        return f"{100.0 * value:.1f} %"
-    if fmt == "{}" and isinstance(value, float) and value.is_integer():
-        return str(int(value))
-    return fmt.format(value)
+        return f"{100.0 * value:.1f} ± {100.0 * ci:.1f} %" if has_ci else f"{100.0 * value:.1f} %"
+    if fmt == "{}":
+        return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
+    shown = fmt.format(value)
+    if not has_ci:
+        return shown
+    number, _, unit = shown.partition(" ")
+    return f"{number} ± {fmt.format(ci).partition(' ')[0]}" + (f" {unit}" if unit else "")

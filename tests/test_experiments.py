@@ -44,7 +44,7 @@ def test_fleet_sizes_are_five_and_seven_sixths_rounded_half_up() -> None:
 def test_paper_grid_names_and_counts() -> None:
     specs = paper_grid(base_fleet=300)
     names = [s.name for s in specs]
-    assert len(names) == len(set(names)) == 24 + 11
+    assert len(names) == len(set(names)) == 24 + 14
     first_day = [s for s in specs if s.day == DEFAULT_DAY]
     assert len(first_day) == 3 * (2 + 3 * 2)  # none, react once; qt, hor, sampling twice
     assert sorted({s.fleet for s in first_day}) == [250, 300, 350]
@@ -64,6 +64,7 @@ def test_paper_grid_names_and_counts() -> None:
         "0517-sampling-perfect-f300",
         "0517-sampling-myopic-f300",
         "0517-sampling-historical-f300",
+        "0517-sampling-learned-f300",
     ]
     assert {s.forecast for s in specs if s.repositioning in ("none", "react")} == {None}
     assert all((s.start_s, s.end_s) == (0.0, 86400.0) for s in specs)
@@ -176,15 +177,15 @@ def calls(out: Path) -> list[str]:
 def test_a_finished_run_is_not_redone(tmp_path: Path) -> None:
     specs = sensitivity_grid(base_fleet=10, horizons_s=(1800.0,), samples=(1, 3))
     lines: list[str] = []
-    first = run_grid(specs[:1], tmp_path, workers=1, run_fn=stub_run, say=lines.append)
+    first = run_grid(specs[:1], tmp_path, in_process=True, run_fn=stub_run, say=lines.append)
     assert first.done == [specs[0].name] and calls(tmp_path) == [specs[0].name]
     assert (tmp_path / "runs" / specs[0].name / "run.json").exists()
-    second = run_grid(specs, tmp_path, workers=1, run_fn=stub_run, say=lines.append)
+    second = run_grid(specs, tmp_path, in_process=True, run_fn=stub_run, say=lines.append)
     assert second.skipped == [specs[0].name] and second.done == [specs[1].name]
     assert calls(tmp_path) == sorted(s.name for s in specs)
     assert lines[-2] == f"[1/2] done already: {specs[0].name}"
     assert lines[-1].startswith(f"[2/2] {specs[1].name}") and "served" in lines[-1]
-    third = run_grid(specs, tmp_path, workers=1, run_fn=stub_run, say=lines.append)
+    third = run_grid(specs, tmp_path, in_process=True, run_fn=stub_run, say=lines.append)
     assert third.done == [] and len(third.skipped) == 2 and len(calls(tmp_path)) == 2
 
 
@@ -207,7 +208,7 @@ def test_an_interrupted_run_is_redone_and_a_failure_does_not_stop_the_grid(
         return stub_run(spec, folder)
 
     lines: list[str] = []
-    report = run_grid(specs, tmp_path, workers=1, run_fn=flaky, say=lines.append)
+    report = run_grid(specs, tmp_path, in_process=True, run_fn=flaky, say=lines.append)
     assert report.done == ["none-f6"]
     assert report.failed == {"react-f6": "RuntimeError: solver crashed"}
     assert not (leftover / "zones.csv").exists() and (leftover / "kpis.json").exists()
@@ -219,10 +220,10 @@ def test_a_finished_run_with_other_parameters_is_an_error(tmp_path: Path) -> Non
     spec = paper_grid(
         base_fleet=6, base_variants=[("none", None)], side_variants=[], other_day_variants=[]
     )[0]
-    run_grid([spec], tmp_path, workers=1, run_fn=stub_run, say=lambda _m: None)
+    run_grid([spec], tmp_path, in_process=True, run_fn=stub_run, say=lambda _m: None)
     other = RunSpec(**{**spec.to_json(), "end_s": 3600.0})
     with pytest.raises(ValueError, match="other parameters"):
-        run_grid([other], tmp_path, workers=1, run_fn=stub_run, say=lambda _m: None)
+        run_grid([other], tmp_path, in_process=True, run_fn=stub_run, say=lambda _m: None)
 
 
 def test_two_workers_run_everything_once(tmp_path: Path) -> None:
@@ -288,14 +289,15 @@ def test_tables_from_hand_made_runs(tmp_path: Path) -> None:
     text = md_path.read_text()
     assert "## Fleet size x algorithm x forecast, 2022-05-16" in text
     assert (
-        "## 2022-05-17: perfect, myopic and historical forecast (learned from 2022-05-16)" in text
+        "## 2022-05-17: perfect, myopic, historical (2022-05-16's demand) and learned forecast"
+        in text
     )
     assert "## Sensitivity: sampling, perfect forecast, fleet 12, H x N_S" in text
     assert (
-        "| none-f12 | 12 | none | - | 19.0 % | 1.90 h | 23.0 % | 0.0 % | 10.0 % | 170 s | - |"
-        in text
+        "| none-f12 | 1 | 12 | none | - | 19.0 % | 1.90 h | 23.0 % | 0.0 % | 10.0 % | 170 s "
+        "| - | - |" in text
     )
-    assert "| 1800 s | 5 | 90.0 % |" in text
+    assert "| 1800 s | 5 | 1 | 90.0 % |" in text
 
 
 def test_markdown_of_no_runs() -> None:
