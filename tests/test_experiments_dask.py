@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from simulator_client.experiments import (
+from simulator_client.experiments.grid import (
     DAY_S,
     OTHER_DAY,
     RunSpec,
@@ -18,8 +18,8 @@ from simulator_client.experiments import (
     run_order,
     with_seeds,
 )
-from simulator_client.experiments_runner import run_grid, simulate_namespace
-from simulator_client.kpis import deterministic_kpis
+from simulator_client.experiments.runner import run_grid, simulate_namespace
+from simulator_client.run.kpis import deterministic_kpis
 
 END_S = 900.0
 

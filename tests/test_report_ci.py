@@ -12,10 +12,10 @@ import pandas as pd
 import pytest
 from test_experiments import PNG_MAGIC, fake_kpis
 
-from simulator_client.experiments import RunSpec, paper_grid, with_seeds
-from simulator_client.figures import make_report
-from simulator_client.results_stats import cells, separated, t_half_width
-from simulator_client.results_table import collect, write_tables
+from simulator_client.experiments.grid import RunSpec, paper_grid, with_seeds
+from simulator_client.report.cells import cells, separated, t_half_width
+from simulator_client.report.figures import make_report
+from simulator_client.report.tables import collect, write_tables
 
 SERVED = {"none-f12": (0.60, 0.62, 0.64), "sampling-perfect-f12": (0.80, 0.86, 0.83)}
 

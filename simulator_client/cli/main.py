@@ -1,0 +1,164 @@
+"""The `ridepool` command line."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib.metadata
+import json
+import sys
+from collections.abc import Sequence
+
+from services.cli_options import add_scenario_options, scenario_config, stderr_line
+from services.runtime import tune_gc
+from services.scenario_build import build_scenario
+
+EPILOG = """examples:
+  ridepool scenario show                       summary of the default Chicago day
+  ridepool scenario show --json                the same as one JSON object
+  ridepool simulate --fleet 200 --out runs/a   a whole day embedded, no repositioning
+  ridepool simulate --fleet 200 --repositioning sampling --forecast perfect --out runs/b
+
+`ridepool COMMAND --help` shows a command's options, each with its default and unit.
+`ridepool` alone prints this help (exit status 0). Exit status: 0 done, 1 a run or service
+failed, 2 a usage or input error (one `ridepool: error:` line naming the option and value).
+Environment variables (RIDEPOOL_*, an option given always wins): `ridepool env` lists them.
+"""
+
+
+def cmd_scenario_show(args: argparse.Namespace) -> int:
+    scenario = build_scenario(scenario_config(args), progress=None if args.json else stderr_line)
+    s = scenario.summary
+    if args.json:
+        print(json.dumps(s, sort_keys=True))  # noqa: T201
+        return 0
+    lines = [
+        f"scenario            {s['scenario']} ({s['source']})",
+        f"nodes               {s['nodes']:,} ({s['access_nodes']:,} access)",
+        f"edges               {s['edges']:,}",
+        f"zones               {s['zones']}"
+        + ("" if s["zones_optimal"] else " (not proven optimal)"),
+        f"requests            {s['requests']:,} of {s['rows_read']:,} rows",
+        f"calibration factor  {s['calibration_factor']:.3f}"
+        + ("" if s["calibrated"] else " (given, not calibrated)"),
+        "dropped rows        "
+        + (", ".join(f"{k} {v:,}" for k, v in s["dropped"].items()) or "none"),
+        "requests per hour   "
+        + " ".join(f"{h:02d}:{n}" for h, n in enumerate(s["requests_per_hour"]) if n),
+    ]
+    for e in s["malformed_examples"][:5]:
+        lines.append(f"  malformed line {e['line']}: {e['message']}")
+    print("\n".join(lines))  # noqa: T201
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ridepool",
+        description="Ride-pooling dispatch with predictive vehicle repositioning "
+        "(Engelhardt, Mahmassani, Bogenberger).",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"ridepool {package_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    scen = sub.add_parser("scenario", help="build or inspect a scenario")
+    scen_sub = scen.add_subparsers(dest="action", required=True, metavar="ACTION")
+    show = scen_sub.add_parser(
+        "show", help="build (or load from cache) a scenario and summarise it"
+    )
+    add_scenario_options(show)
+    show.add_argument("--json", action="store_true", help="print one JSON object")
+    show.set_defaults(func=cmd_scenario_show)
+
+    from simulator_client.run.simulate import add_simulate_parser
+
+    add_simulate_parser(sub)
+    from dispatcher.api.cli import add_dispatcher_parser
+
+    add_dispatcher_parser(sub)
+    from repositioner.worker_cli import add_repositioner_parser
+
+    add_repositioner_parser(sub)
+    from simulator_client.replay.command import add_replay_parser
+
+    add_replay_parser(sub)
+    from simulator_client.up.command import add_down_parser, add_up_parser
+
+    add_up_parser(sub)
+    add_down_parser(sub)
+    from simulator_client.cli.admin import add_admin_parsers
+
+    add_admin_parsers(sub)
+    from simulator_client.cli.experiment import add_experiment_parsers
+
+    add_experiment_parsers(sub)
+    from simulator_client.view.server import add_view_parser
+
+    add_view_parser(sub)
+    envp = sub.add_parser("env", help="list the environment variables ridepool reads (RIDEPOOL_*)")
+    envp.set_defaults(func=cmd_env)
+    help_when_bare(parser)
+    return parser
+
+
+def help_when_bare(parser: argparse.ArgumentParser) -> None:
+    """`ridepool` or a command group (`ridepool scenario`, `tokens`, ...) without its
+    sub-command prints that parser's help (exit status 0) instead of a usage error."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            action.required = False
+            parser.set_defaults(func=functools.partial(_print_help, parser))
+            for child in dict.fromkeys(action.choices.values()):
+                help_when_bare(child)
+
+
+def _print_help(parser: argparse.ArgumentParser, _args: argparse.Namespace) -> int:
+    parser.print_help()
+    return 0
+
+
+def package_version() -> str:
+    """The installed distribution's version (pyproject.toml), or "unknown" from a bare
+    checkout that was never installed."""
+    try:
+        return importlib.metadata.version("ridepool")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def cmd_env(_args: argparse.Namespace) -> int:
+    from services.env_vars import listing
+
+    print(listing())  # noqa: T201
+    return 0
+
+
+def one_line(exc: BaseException) -> str:
+    """An error as one line: a settings model's validation errors as `--option=value: why`."""
+    from pydantic import ValidationError
+
+    if not isinstance(exc, ValidationError):
+        return str(exc)
+    parts = []
+    for err in exc.errors():
+        name = "--" + "-".join(str(p) for p in err["loc"]).replace("_", "-")
+        parts.append(f"{name}={err.get('input')!r}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    tune_gc()  # every command: long runs of many short-lived objects (services/runtime.py)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ValueError, KeyError, FileNotFoundError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else one_line(exc)
+        stderr_line(f"ridepool: error: {message}")
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

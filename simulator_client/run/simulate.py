@@ -1,0 +1,126 @@
+"""`ridepool simulate`: a scenario run embedded (one process, in-memory state)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from simulator_client.run.kpis import RunResult
+
+
+def add_simulate_parser(sub: Any) -> None:
+    from dispatcher.options import LOCK_ASSIGNED_HELP
+    from repositioner.options import add_repositioning_options
+    from services.cli_options import add_out_options, add_scenario_options, add_window_options
+
+    p = sub.add_parser(
+        "simulate",
+        help="run a scenario embedded: dispatcher, repositioner and world in one process",
+        description="Run a scenario embedded (one process, in-memory state). Writes kpis.json, "
+        "events.parquet, requests.parquet, vehicles.parquet, fleet_states.csv, zones.csv, "
+        "zones.geojson and run.json to --out (docs/OUTPUTS.md) and prints the KPI table.",
+    )
+    add_scenario_options(p)
+    g = p.add_argument_group("run")
+    g.add_argument("--fleet", type=int, required=True, help="number of vehicles")
+    add_window_options(g)
+    add_out_options(g)
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("--json", action="store_true", help="print kpis.json instead of the table")
+    a = p.add_argument_group("assignment")
+    a.add_argument(
+        "--assignment",
+        choices=("v2rb", "insertion"),
+        default="v2rb",
+        help="v2rb: bundles + ILP (paper, default); insertion: cheaper heuristic",
+    )
+    a.add_argument("--lock-assigned", action="store_true", help=LOCK_ASSIGNED_HELP)
+    add_repositioning_options(p)
+    p.set_defaults(func=cmd_simulate)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    started_s = time.perf_counter()
+    from dispatcher.options import assignment_config_of
+    from repositioner.choices import (
+        make_forecast_for,
+        make_repositioner_for,
+        repositioning_params,
+    )
+    from services.cli_options import (
+        out_folder,
+        scenario_config,
+        stderr_line,
+        time_window_s,
+        warn_if_no_trips,
+    )
+    from services.scenario_build import build_scenario
+    from simulator_client.run.embedded import run_embedded
+
+    if args.fleet <= 0:
+        raise ValueError(f"--fleet {args.fleet} must be a positive number of vehicles")
+    start_s, end_s = time_window_s(args.start, args.end, scenario=args.scenario)
+    with out_folder(args.out, overwrite=args.overwrite):
+        scenario = build_scenario(scenario_config(args), progress=stderr_line)
+        warn_if_no_trips(scenario.requests, start_s, end_s)
+        repositioner = make_repositioner_for(args)
+        forecast = make_forecast_for(args, scenario)
+        result = run_embedded(
+            scenario,
+            fleet_size=args.fleet,
+            repositioner=repositioner,
+            forecast=forecast,
+            assignment_config=assignment_config_of(args),
+            start_s=start_s,
+            end_s=end_s,
+            seed=args.seed,
+            progress=not args.no_progress,
+            repositioning_name=args.repositioning,
+            repositioning_params=repositioning_params(args),
+            forecast_name=args.forecast if forecast is not None else None,
+        )
+        return write_and_show(result, args.out, as_json=args.json, args=args, started_s=started_s)
+
+
+def write_and_show(
+    result: RunResult,
+    out: Path,
+    *,
+    as_json: bool,
+    args: argparse.Namespace | None = None,
+    started_s: float | None = None,
+) -> int:
+    """A run's outputs to `out` (with run.json when `args` are given: the command's arguments
+    and its wall time since `started_s`), its KPIs to stdout (JSON, or a table and where the
+    files went); the command's exit status."""
+    from services.solver_counts import warning_line
+    from simulator_client.run.kpis import format_kpi_table, write_outputs
+    from simulator_client.run.outputs import run_record
+
+    write_outputs(result, out)
+    if args is not None:
+        wall_s = time.perf_counter() - (started_s if started_s is not None else time.perf_counter())
+        record = run_record(
+            command=str(getattr(args, "command", "") or ""),
+            argv=sys.argv,
+            arguments=vars(args),
+            wall_s=wall_s,
+        )
+        (Path(out) / "run.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    if as_json:
+        print(json.dumps(result.kpis, sort_keys=True, indent=2))  # noqa: T201
+    else:
+        print(format_kpi_table(result.kpis))  # noqa: T201
+        sys.stderr.write(f"outputs in {out}\n")
+    warning = warning_line(result.kpis.get("solver"))
+    if warning is not None:  # with the summary; on stderr when stdout is JSON for a script
+        if as_json:
+            sys.stderr.write(warning + "\n")
+        else:
+            print(warning)  # noqa: T201
+    return 0
