@@ -24,37 +24,13 @@ from simulator_client.experiments.grid import (
     DEFAULT_SAMPLES,
     cell_name,
 )
-from simulator_client.report.cells import cells
+from simulator_client.report.cells import CELL_KEYS, KPI_COLUMNS, cells
 
 FORECAST_ORDER = ("", "perfect", "myopic", "historical", "learned")
-COLUMNS = (
-    "name",
-    "cell",
-    "seed",
-    "lock_assigned",
-    "day",
-    "repositioning",
-    "forecast",
-    "fleet",
-    "horizon_s",
-    "samples",
-    "start_s",
-    "end_s",
-    "requests",
-    "served",
-    "served_share",
-    "vrh_per_vehicle_h",
-    "empty_vkm_share",
-    "repositioning_vkm_share",
-    "saved_distance",
-    "mean_wait_s",
-    "mean_rel_detour",
-    "mean_occupancy",
-    "repositioning_step_mean_s",
-    "repositioning_step_p95_s",
-    "assignment_step_mean_s",
-    "wall_s",
-)
+COLUMNS = ("name", "cell", "seed", "lock_assigned", *CELL_KEYS[:-1], *KPI_COLUMNS)
+"""The runs' table: name, cell, seed, what makes the cell (`CELL_KEYS`, `lock_assigned` first),
+then the KPIs."""
+assert CELL_KEYS[-1] == "lock_assigned"
 
 
 def row_of(name: str, kpis: Mapping[str, Any], run: Mapping[str, Any] | None) -> dict[str, Any]:
