@@ -127,13 +127,14 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
         type=int,
         default=1,
         help="run every cell with seeds 0 .. K-1 (trips' times and nodes, fleet placement, "
-        "repositioning draws); the report gives mean +- 95 %% CI over them (default 1)",
+        "repositioning draws); the report gives mean +- 95 %% CI over them (default 1 seed)",
     )
     p.add_argument(
         "--workers",
         type=int,
         default=2,
-        help="worker processes of the local Dask cluster: simulations run at once (2)",
+        help="worker processes of the local Dask cluster: simulations run at once (default "
+        "%(default)s)",
     )
     engine = p.add_mutually_exclusive_group()
     engine.add_argument(
@@ -141,7 +142,8 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="ADDRESS",
         help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of a "
-        "local cluster; its workers must see --out and the scenario cache at the same paths",
+        "local cluster; its workers must see --out and the scenario cache at the same paths "
+        "(default: none, a local cluster of --workers processes)",
     )
     engine.add_argument(
         "--in-process",
