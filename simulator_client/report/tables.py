@@ -57,21 +57,7 @@ def row_of(name: str, kpis: Mapping[str, Any], run: Mapping[str, Any] | None) ->
         "samples": int(params.get("samples", DEFAULT_SAMPLES)) if sampling else None,
         "start_s": float(kpis.get("start_s", 0.0)),
         "end_s": float(kpis.get("end_s", DAY_S)),
-        **{
-            k: kpis.get(k)
-            for k in (
-                "requests",
-                "served",
-                "served_share",
-                "vrh_per_vehicle_h",
-                "empty_vkm_share",
-                "repositioning_vkm_share",
-                "saved_distance",
-                "mean_wait_s",
-                "mean_rel_detour",
-                "mean_occupancy",
-            )
-        },
+        **{k: kpis.get(k) for k in KPI_COLUMNS[: KPI_COLUMNS.index("mean_occupancy") + 1]},
         "repositioning_step_mean_s": step.get("mean"),
         "repositioning_step_p95_s": step.get("p95"),
         "assignment_step_mean_s": assign.get("mean"),
