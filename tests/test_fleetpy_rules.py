@@ -85,7 +85,7 @@ def test_profile_and_each_rule_alone():
         "objective": "distance-and-user-times",
         "reassign_unpicked": True,
     }
-    mixed = rules_of(parse([*base, "--rules", "fleetpy", "--no-reassign-unpicked", "--objective",
+    mixed = rules_of(parse([*base, "--rules", "fleetpy", "--lock-assigned", "--objective",
                             "system-time"]))  # fmt: skip
     assert mixed["reassign_unpicked"] is False and mixed["objective"] == "system-time"
     assert mixed["release"] == "floored"

@@ -71,13 +71,18 @@ def add_replay_parser(sub: Any) -> None:
         default="v2rb",
         help="the dispatcher's --assignment, for kpis.json's labels (default %(default)s)",
     )
+    a.add_argument(
+        "--lock-assigned",
+        action="store_true",
+        help="the dispatcher's --lock-assigned, for kpis.json's labels",
+    )
     add_repositioning_options(p)
     p.set_defaults(func=cmd_replay)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
-    from dispatcher.types import AssignmentConfig
+    from dispatcher.options import assignment_config_of
     from repositioner.choices import repositioning_params
     from services.cli_options import (
         out_folder,
@@ -115,7 +120,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     end_s=end_s,
                     seed=args.seed,
                     progress=not args.no_progress,
-                    assignment_config=AssignmentConfig(method=args.assignment),
+                    assignment_config=assignment_config_of(args),
                     repositioning_name=args.repositioning,
                     repositioning_params=repositioning_params(args),
                     forecast_name=args.forecast if uses_forecast else None,
@@ -146,6 +151,7 @@ def check_run(api: Any, args: argparse.Namespace) -> None:
         )
     mine = {
         "assignment": args.assignment,
+        "reassign_unpicked": str(not args.lock_assigned).lower(),
         "repositioning": args.repositioning,
         "forecast": forecast_label(args.repositioning, args.forecast),
     }

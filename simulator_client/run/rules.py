@@ -60,12 +60,6 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
         "boarding) from the start of boarding",
     )
     g.add_argument(
-        "--reassign-unpicked",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="may assigned, not yet picked-up requests move to another vehicle (v2rb)",
-    )
-    g.add_argument(
         "--objective",
         choices=OBJECTIVES,
         default=None,
@@ -98,10 +92,12 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
 def rules_of(args: argparse.Namespace) -> dict[str, Any]:
     """The rules in force: the profile's, with the explicit options over them."""
     rules = dict(PROFILES[args.rules])
-    for name in ("release", "detour_limit", "objective", "reassign_unpicked"):
+    for name in ("release", "detour_limit", "objective"):
         value = getattr(args, name, None)
         if value is not None:
             rules[name] = value
+    if getattr(args, "lock_assigned", False):  # the re-assignment rule's own option
+        rules["reassign_unpicked"] = False
     return rules
 
 

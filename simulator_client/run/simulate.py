@@ -16,6 +16,7 @@ if TYPE_CHECKING:
 
 
 def add_simulate_parser(sub: Any) -> None:
+    from dispatcher.options import LOCK_ASSIGNED_HELP
     from repositioner.options import add_repositioning_options
     from services.cli_options import add_out_options, add_scenario_options, add_window_options
     from simulator_client.run.rules import add_rules_options
@@ -48,6 +49,7 @@ def add_simulate_parser(sub: Any) -> None:
         default="v2rb",
         help="v2rb: bundles + ILP (paper, default); insertion: cheaper heuristic",
     )
+    a.add_argument("--lock-assigned", action="store_true", help=LOCK_ASSIGNED_HELP)
     add_repositioning_options(p)
     add_rules_options(p)
     p.set_defaults(func=cmd_simulate)
@@ -57,7 +59,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     started_s = time.perf_counter()
     from dataclasses import replace
 
-    from dispatcher.types import AssignmentConfig
+    from dispatcher.options import assignment_config_of
     from services.cli_options import (
         out_folder,
         scenario_config,
@@ -76,7 +78,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     with out_folder(args.out, overwrite=args.overwrite):
         config = scenario_config(args)
         params, assignment = apply_rules(
-            args, config.params, AssignmentConfig(method=args.assignment)
+            args, config.params, assignment_config_of(args)
         )
         config = replace(config, params=params)
         scenario = build_scenario(config, progress=stderr_line)

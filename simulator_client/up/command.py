@@ -54,6 +54,7 @@ __all__ = [
 
 
 def add_up_parser(sub: Any) -> None:
+    from dispatcher.options import LOCK_ASSIGNED_HELP
     from repositioner.options import add_repositioning_options
     from repositioner.worker_cli import add_store_options
     from services.cli_options import add_scenario_options, add_window_options
@@ -84,6 +85,7 @@ def add_up_parser(sub: Any) -> None:
         default="v2rb",
         help="v2rb: bundles + ILP (paper); insertion: cheaper heuristic (default %(default)s)",
     )
+    g.add_argument("--lock-assigned", action="store_true", help=LOCK_ASSIGNED_HELP)
     g.add_argument(
         "--log-level",
         choices=("critical", "error", "warning", "info", "debug", "trace"),
@@ -196,6 +198,7 @@ def service_argv(args: argparse.Namespace, service: str) -> list[str]:
         return [
             "dispatcher", *scenario_argv(args), *store,
             "--host", args.host, "--port", str(args.port), "--assignment", args.assignment,
+            *(["--lock-assigned"] if getattr(args, "lock_assigned", False) else []),
             *([] if args.log_level == "info" else ["--log-level", args.log_level]),
             *(["--access-log"] if args.access_log else []),
             *([] if args.keep_s is None else ["--keep-s", str(args.keep_s)]),
