@@ -77,9 +77,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     start_s, end_s = time_window_s(args.start, args.end, scenario=args.scenario)
     with out_folder(args.out, overwrite=args.overwrite):
         config = scenario_config(args)
-        params, assignment = apply_rules(
-            args, config.params, assignment_config_of(args)
-        )
+        params, assignment = apply_rules(args, config.params, assignment_config_of(args))
         config = replace(config, params=params)
         scenario = build_scenario(config, progress=stderr_line)
         warn_if_no_trips(scenario.requests, start_s, end_s)
