@@ -50,34 +50,36 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
         choices=RELEASES,
         default=None,
         help="request: waits from the request time; floored: request time floored to the "
-        "batch step, waits from there (FleetPy)",
+        "batch step, waits from there (FleetPy); default: the --rules profile's (paper: request)",
     )
     g.add_argument(
         "--detour-limit",
         choices=DETOUR_LIMITS,
         default=None,
         help="paper: 1.4 x direct from the pick-up's departure; fleetpy: 1.4 x (direct + "
-        "boarding) from the start of boarding",
+        "boarding) from the start of boarding; default: the --rules profile's (paper: paper)",
     )
     g.add_argument(
         "--objective",
         choices=OBJECTIVES,
         default=None,
         help="system-time: eq. 5; distance-and-user-times: FleetPy's distance cost + value of "
-        "the customers' waiting and riding time",
+        "the customers' waiting and riding time; default: the --rules profile's "
+        "(paper: system-time)",
     )
     g.add_argument(
         "--value-of-time-ct-per-s",
         type=float,
         default=FLEETPY_VALUE_OF_TIME_CT_PER_S,
         help="distance-and-user-times: cents per customer-second "
-        f"({FLEETPY_VALUE_OF_TIME_CT_PER_S})",
+        f"(default {FLEETPY_VALUE_OF_TIME_CT_PER_S}, FleetPy's)",
     )
     g.add_argument(
         "--distance-cost-ct-per-m",
         type=float,
         default=FLEETPY_DISTANCE_COST_CT_PER_M,
-        help=f"distance-and-user-times: cents per vehicle metre ({FLEETPY_DISTANCE_COST_CT_PER_M})",
+        help="distance-and-user-times: cents per vehicle metre "
+        f"(default {FLEETPY_DISTANCE_COST_CT_PER_M}, FleetPy's)",
     )
     g.add_argument(
         "--initial-positions",
