@@ -94,7 +94,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from services.scenario_build import build_scenario
     from simulator_client.replay.client import run_replay
     from simulator_client.replay.http_client import DispatcherClient, ReplayError
-    from simulator_client.run.rules import rules_record
     from simulator_client.run.simulate import write_and_show
     from simulator_client.up.tokenfile import find_token
 
@@ -128,10 +127,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     overlap=not args.sequential,
                     resume=args.resume,
                 )
-            # the services run the paper's rules (no --rules there): recorded as simulate does
-            result.kpis["rules"] = rules_record(
-                "paper", scenario.params, assignment_config_of(args), None
-            )
             return write_and_show(
                 result, args.out, as_json=args.json, args=args, started_s=started_s
             )

@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, is_dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
@@ -34,6 +35,7 @@ from simulator_client.run.kpis import (
     peak_memory_mb,
     zone_table,
 )
+from simulator_client.run.rules import rules_record
 from simulator_client.world.events import Assigned, Event, Reassigned, Rejected, RequestReceived
 from simulator_client.world.world import World
 
@@ -67,6 +69,8 @@ def run_embedded(
     forecast_name: str | None = None,
     max_drain_s: float = DEFAULT_MAX_DRAIN_S,
     start_nodes: Sequence[NodeId] | None = None,
+    rules_profile: str = "paper",
+    initial_positions: Path | None = None,
 ) -> RunResult:
     """Simulate [start_s, end_s) of `scenario` with `fleet_size` vehicles; events, KPIs, tables.
 
@@ -124,6 +128,8 @@ def run_embedded(
         forecast=forecast,
         forecast_name=forecast_name,
         repositioning_interval_s=repositioning_interval_s,
+        rules_profile=rules_profile,
+        initial_positions=initial_positions,
     )
     return finish_run(
         run.events,
@@ -329,9 +335,12 @@ def run_meta(
     forecast: Forecast | None,
     forecast_name: str | None,
     repositioning_interval_s: float,
+    rules_profile: str = "paper",
+    initial_positions: Path | None = None,
 ) -> dict[str, Any]:
-    """The labels of a run in kpis.json (scenario, fleet, seed, parameters); shared by the
-    embedded runner and the replay client so their kpis.json compare key by key."""
+    """The labels of a run in kpis.json (scenario, fleet, seed, parameters, the rules in
+    force); shared by the embedded runner and the replay client so their kpis.json compare key
+    by key."""
     if repositioning_name is None:
         repositioning_name = "none" if repositioner is None else _name_of(repositioner)
     if forecast_name is None:
@@ -352,6 +361,7 @@ def run_meta(
         "repositioning_params": dict(repositioning_params or {}),
         "repositioning_interval_s": repositioning_interval_s,
         "forecast": forecast_name,
+        "rules": rules_record(rules_profile, params, config, initial_positions),
     }
 
 

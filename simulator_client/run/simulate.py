@@ -103,7 +103,7 @@ def _run_one(
         repositioning_params,
     )
     from simulator_client.run.embedded import run_embedded
-    from simulator_client.run.rules import read_positions, rules_record
+    from simulator_client.run.rules import read_positions
 
     seeded = argparse.Namespace(**{**vars(args), "seed": seed})
     repositioner = make_repositioner_for(seeded)
@@ -111,7 +111,7 @@ def _run_one(
     start_nodes = None
     if args.initial_positions is not None:
         start_nodes = read_positions(args.initial_positions, scenario.network, args.fleet, seed)
-    result = run_embedded(
+    return run_embedded(
         scenario,
         fleet_size=args.fleet,
         repositioner=repositioner,
@@ -125,11 +125,9 @@ def _run_one(
         repositioning_params=repositioning_params(seeded),
         forecast_name=args.forecast if forecast is not None else None,
         start_nodes=start_nodes,
+        rules_profile=args.rules,
+        initial_positions=args.initial_positions,
     )
-    result.kpis["rules"] = rules_record(
-        args.rules, scenario.params, assignment, args.initial_positions
-    )
-    return result
 
 
 def _run_seeds(
