@@ -7,9 +7,13 @@
                z_vm ∈ {0, 1}
 CP-SAT needs integer coefficients: ρ (seconds) is scaled by `OBJECTIVE_SCALE` and rounded, i.e.
 bundle values are compared to 0.1 s. The solver runs with one worker and a fixed seed
-(deterministic) and the full LP relaxation (linearization level 2); the time limit is a safety
-net only, and hitting it is reported. A problem the solver cannot solve (infeasible, invalid, no
-solution within the limit) is an ordinary result: every vehicle keeps its current bundle.
+(deterministic) and the full LP relaxation (linearization level 2). The limit is a budget of
+CP-SAT's deterministic time (its work count, in about-seconds), so where it binds does not depend
+on the machine's speed or load; a wall-clock limit `WALL_LIMIT_FACTOR` times larger stays behind
+it as the last safety net. Hitting either is reported. A solve that ends with no solution
+(UNKNOWN) is tried once more without the hint; a problem the solver still cannot solve
+(infeasible, invalid, no solution within the limit) is an ordinary result: every vehicle keeps its
+current bundle.
 
 This is the only module of the dispatcher that imports OR-Tools.
 """
@@ -26,6 +30,9 @@ from services.ids import RequestId, VehicleId
 
 OBJECTIVE_SCALE = 10
 """Objective units per second: bundle values are rounded to 0.1 s."""
+
+WALL_LIMIT_FACTOR = 10.0
+"""The wall-clock safety net, as a multiple of the deterministic-time budget."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,14 +92,11 @@ def solve_assignment(
         model.add_exactly_one(by_request.get(rid, []))
     model.minimize(sum(cost * z for _, _, z, cost in variables))
 
-    solver = cp_model.CpSolver()
-    solver.parameters.num_workers = 1
-    solver.parameters.random_seed = seed
-    # With one worker CP-SAT's default LP (level 1) is too weak for this set-packing model: with
-    # reassignment a 1,000-variable batch did not prove optimality in 20 s; level 2 takes 0.1 s.
-    solver.parameters.linearization_level = 2
-    solver.parameters.max_time_in_seconds = max(0.0, time_limit_s)
-    status = solver.solve(model)
+    status, solver = _solve(model, time_limit_s, seed)
+    if status == cp_model.UNKNOWN:
+        # No solution within the budget (the hint included): once more, without the hint.
+        model.clear_hints()
+        status, solver = _solve(model, time_limit_s, seed)
     name = solver.status_name(status)
     hit_limit = status in (cp_model.FEASIBLE, cp_model.UNKNOWN)
     if status in (cp_model.OPTIMAL, cp_model.FEASIBLE):
@@ -106,4 +110,20 @@ def solve_assignment(
     return IlpSolution(chosen, name, hit_limit, objective, len(variables))
 
 
-__all__ = ["OBJECTIVE_SCALE", "IlpSolution", "current_choice", "solve_assignment"]
+def _solve(
+    model: cp_model.CpModel, time_limit_s: float, seed: int
+) -> tuple[int, cp_model.CpSolver]:
+    solver = cp_model.CpSolver()
+    solver.parameters.num_workers = 1
+    solver.parameters.random_seed = seed
+    # With one worker CP-SAT's default LP (level 1) is too weak for this set-packing model: with
+    # reassignment a 1,000-variable batch did not prove optimality in 20 s; level 2 takes 0.1 s.
+    solver.parameters.linearization_level = 2
+    solver.parameters.max_deterministic_time = max(0.0, time_limit_s)
+    solver.parameters.max_time_in_seconds = max(0.0, time_limit_s) * WALL_LIMIT_FACTOR
+    # A stray SIGINT must not cut a batch short (the caller's process handles its signals).
+    solver.parameters.catch_sigint_signal = False
+    return solver.solve(model), solver
+
+
+__all__ = ["OBJECTIVE_SCALE", "WALL_LIMIT_FACTOR", "IlpSolution", "current_choice", "solve_assignment"]

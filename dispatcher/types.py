@@ -26,7 +26,9 @@ class AssignmentConfig:
     paper's eq. 9 (every assigned request exactly once, by any vehicle); False locks it to its
     vehicle (`--lock-assigned`, cheaper: docs/PERFORMANCE.md)."""
     ilp_time_limit_s: float = 30.0
-    """Safety net only; a batch that hits it is flagged in BatchStats.ilp_hit_time_limit."""
+    """Safety net only, in CP-SAT's deterministic seconds (load-independent; the wall-clock net
+    is `dispatcher.ilp.WALL_LIMIT_FACTOR` times larger); a batch that hits it is flagged in
+    BatchStats.ilp_hit_time_limit."""
     ilp_seed: int = 0
     """CP-SAT's random seed (it runs with one worker: the same seed gives the same solution)."""
 

@@ -9,8 +9,11 @@ hinted with the rounded LP solution. Method "cp-sat" skips the LP. Measured on t
 not (a few dozen variables at 0.5), CP-SAT took 4-5 s. CP-SAT with default settings did not
 reach the optimum in 60 s.
 
-Time limits are a safety net only (`IlpResult.hit_time_limit` says when one was reached); an
-empty problem, or one that no solver solved, gives no moves, not an exception.
+Time limits are a safety net only (`IlpResult.hit_time_limit` says when one was reached). CP-SAT's
+is a budget of its deterministic time, so where it binds does not depend on the machine's load;
+a wall-clock limit `WALL_LIMIT_FACTOR` times larger stays behind it, as behind GLOP (which has no
+deterministic budget, and takes well under a second here). An empty problem, or one that no
+solver solved, gives no moves, not an exception.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from ortools.sat.python import cp_model
 from repositioner.sampling_model import IlpInput, LinearModel, build_model, read_solution
 
 INTEGRAL_TOL = 1e-6
+WALL_LIMIT_FACTOR = 10.0
+"""The wall-clock safety nets, as a multiple of the time limit."""
 
 __all__ = ["IlpInput", "IlpResult", "solve_sampling_ilp"]
 
@@ -89,7 +94,7 @@ def solve_sampling_ilp(
 def _solve_lp(lm: LinearModel, time_limit_s: float) -> tuple[list[float] | None, bool]:
     """Optimal LP-relaxation values (None if GLOP did not prove optimality), time limit hit."""
     solver = pywraplp.Solver.CreateSolver("GLOP")
-    solver.SetTimeLimit(int(time_limit_s * 1000))
+    solver.SetTimeLimit(int(time_limit_s * WALL_LIMIT_FACTOR * 1000))
     xs = [solver.NumVar(float(lo), float(hi), "") for lo, hi in zip(lm.lb, lm.ub, strict=True)]
     inf = solver.infinity()
     for vs, cs, lo, hi in lm.rows:
@@ -129,7 +134,9 @@ def _solve_cp(
             m.add_hint(var, min(max(value, lo), hi))
     solver = cp_model.CpSolver()
     solver.parameters.num_workers = 1
-    solver.parameters.max_time_in_seconds = float(time_limit_s)
+    solver.parameters.max_deterministic_time = float(time_limit_s)
+    solver.parameters.max_time_in_seconds = float(time_limit_s) * WALL_LIMIT_FACTOR
+    solver.parameters.catch_sigint_signal = False
     # The bound comes from the LP (flow-like model): full linearisation; probing and symmetry
     # detection cost seconds of presolve here and buy nothing.
     solver.parameters.linearization_level = 2

@@ -8,7 +8,8 @@ summary warns when any of them is non-zero (`warning_line`).
 
 Keys:
   assignment_ilps            batches whose assignment ILP was solved (vehicles with a choice)
-  assignment_time_limit      ... that hit the ILP's time limit (a safety net: 30 s)
+  assignment_time_limit      ... that hit the ILP's limit (a safety net: 30 s of CP-SAT's
+                             deterministic time)
   assignment_feasible        ... answered FEASIBLE (time limit with a solution: not proven)
   assignment_unknown         ... answered UNKNOWN or worse: every vehicle kept its bundle, so
                              the batch's new requests were all rejected

@@ -309,6 +309,19 @@ def test_ilp_time_limit_falls_back_to_current_bundles_and_is_flagged():
     assert res.rejected == tuple(r.id for r in new)
 
 
+def test_ilp_budget_is_deterministic_time_with_a_wider_wall_net():
+    # The budget must be CP-SAT's work count, not the wall clock: on a loaded machine a wall
+    # limit binds earlier, and the same batch would get another answer (non-deterministic KPIs).
+    from ortools.sat.python import cp_model
+
+    from dispatcher.ilp import WALL_LIMIT_FACTOR, _solve
+
+    _, solver = _solve(cp_model.CpModel(), 7.0, seed=0)
+    assert solver.parameters.max_deterministic_time == 7.0
+    assert solver.parameters.max_time_in_seconds == 7.0 * WALL_LIMIT_FACTOR > 7.0
+    assert not solver.parameters.catch_sigint_signal
+
+
 def test_bad_input_names_the_field():
     tm = line(5)
     r = req(1, 0.0, 1, 2, tm)
