@@ -126,4 +126,10 @@ def _solve(
     return solver.solve(model), solver
 
 
-__all__ = ["OBJECTIVE_SCALE", "WALL_LIMIT_FACTOR", "IlpSolution", "current_choice", "solve_assignment"]
+__all__ = [
+    "OBJECTIVE_SCALE",
+    "WALL_LIMIT_FACTOR",
+    "IlpSolution",
+    "current_choice",
+    "solve_assignment",
+]
