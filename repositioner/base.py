@@ -20,6 +20,16 @@ class RepositionOrder:
     target_node: NodeId
 
 
+RECENT_WINDOW_S = 3600.0
+"""How far back a snapshot's `recent_requests` reach: the last hour (at least one repositioning
+interval). The myopic forecast reads the last interval of it, the learned one the whole hour."""
+
+
+def recent_since_s(now_s: float, interval_s: float) -> float:
+    """Start of the snapshot's recent window at `now_s`: [now - max(interval, 1 h), now)."""
+    return now_s - max(interval_s, RECENT_WINDOW_S)
+
+
 @dataclass(frozen=True, slots=True)
 class FleetSnapshot:
     """What a repositioning algorithm sees at time `now_s`."""
@@ -36,7 +46,8 @@ class FleetSnapshot:
     rejected_since_last: Sequence[Request]
     """Requests rejected since the previous repositioning call, sorted by id (React)."""
     recent_requests: Sequence[Request]
-    """Requests that arrived in [now_s - repositioning interval, now_s), sorted by id (myopic)."""
+    """Requests that arrived in [`recent_since_s`(now_s, interval), now_s), sorted by id: the last
+    hour, whatever their status (the myopic and learned forecasts)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,7 +70,8 @@ class Forecast(Protocol):
     ) -> np.ndarray:
         """Expected requests per (bin, origin zone, destination zone): shape (T, Z, Z), T =
         ceil(horizon_s / bin_s); bin k covers [now_s + k*bin_s, now_s + (k+1)*bin_s).
-        `recent_requests` are the requests seen in the last repositioning interval (myopic)."""
+        `recent_requests` are the snapshot's: the requests of the last hour (or of the last
+        repositioning interval if that is longer); a forecast reads the part it needs."""
         ...
 
 

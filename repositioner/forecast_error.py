@@ -1,8 +1,9 @@
 """How far a forecast is from the day it forecasts: mean absolute error per bin and zone pair.
 
 At every repositioning tick t of [start_s, end_s) the forecast is asked, as the repositioner asks
-it, for the next `horizon_s` in bins of `bin_s` (with the requests of [t - interval, t) as the
-recent ones); each forecast bin is compared with the day's requests counted in that bin.
+it, for the next `horizon_s` in bins of `bin_s` (with the requests of the snapshot's recent window,
+[t - max(interval, 1 h), t), as the recent ones); each forecast bin is compared with the day's
+requests counted in that bin.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from repositioner.base import recent_since_s
 from repositioner.forecasts import zone_pair_totals
 from services.domain import Request
 
@@ -36,7 +38,7 @@ def forecast_mae(
     times = np.array([r.time_s for r in requests])
     pair, origin, total = [], [], []
     for t in np.arange(start_s, end_s, interval_s):
-        lo, hi = np.searchsorted(times, [t - interval_s, t])
+        lo, hi = np.searchsorted(times, [recent_since_s(float(t), interval_s), t])
         got = np.asarray(
             forecast.rates(
                 float(t), horizon_s=horizon_s, bin_s=bin_s, recent_requests=requests[lo:hi]

@@ -12,20 +12,26 @@ Model (per aligned bin b of `bin_s`, origin zone o, destination zone d):
   bins within `window_bins` of b (a triangular kernel): one history day has ~0.01 requests per
   zone pair and bin, too few to read a pair's profile bin by bin (the historical forecast does,
   and its error per pair is mostly noise); pooling neighbouring bins keeps the shape of the day;
-- L: today's level against the history's, from the requests of the last repositioning interval
-  (the snapshot's `recent_requests`): (observed + k) / (expected + k), shrunk towards 1 by the
-  pseudo-count k = `pseudo_count` and clipped to [1/4, 4];
-- C_o: today's level of origin zone o against today's overall level, from the same interval:
+- L: today's level against the history's, from the requests of the last hour (`observe_s`; the
+  snapshot's `recent_requests` reach back that far): (observed + k) / (expected + k), shrunk
+  towards 1 by the pseudo-count k = `pseudo_count` and clipped to [1/4, 4];
+- C_o: today's level of origin zone o against today's overall level, from the same hour:
   (observed_o + k_o · L) / (expected_o + k_o) / L, an empirical-Bayes ratio shrunk towards 1
   (the overall level) by the pseudo-count k_o = `origin_pseudo_count`. A zone busier than the
   history says keeps being busier for a while (an event, a closed road, weather), and the origin
-  zones are where the repositioning sends the idle vehicles;
-- only the last interval: the snapshot carries only that window, and a forecast must not keep
-  state between calls (a restarted worker would forecast differently). Requests outside
-  [now - interval, now) are ignored, so nothing from the future can enter; the requests of a
-  part of the interval where the history is blind count in neither observed nor expected;
+  zones are where the repositioning sends the idle vehicles. One interval (900 s) holds ~200
+  requests over 104 zones, too few per zone to tell a zone's level from its noise; an hour holds
+  four times as many;
+- no state between calls (a restarted worker must forecast the same): everything today shows
+  comes from the snapshot. Requests outside [now - observe_s, now) are ignored, so nothing from
+  the future can enter; the requests of a part of the hour where the history is blind count in
+  neither observed nor expected;
 - where the history is blind (no request in the aligned bin on any history day: e.g. before 05:00
-  with the 2022-05-16 export) the forecast falls back to the myopic one for that bin.
+  with the 2022-05-16 export) the history cannot say anything, and today alone speaks: the
+  volume is the last interval's count (as the myopic forecast has it; night demand falls fast,
+  274 -> 46 requests an hour on 2022-05-17, so an hour's mean lags it), spread over zone pairs
+  as the last hour's requests are (~20 requests an interval over 104 x 104 pairs: one
+  interval's pairs are mostly noise, an hour's four times fewer so).
 
 Parameters, none fitted on the day the case study scores (2022-05-17):
 - `volume_bins` = 4 (± 1 h) and `window_bins` = 8 (± 2 h): fitted on 2022-05-16 alone, by a
@@ -33,7 +39,9 @@ Parameters, none fitted on the day the case study scores (2022-05-17):
   on A, scored on B and back; MAE per bin and origin zone, 05:00-24:00, see docs/FORECAST.md);
 - k = 10 and k_o = 10: fixed a priori (ten requests' worth of history before today's count
   outweighs it); one history day cannot show how much days differ, so a split of that day
-  cannot fit them.
+  cannot fit them;
+- `observe_s` = 3600 s: the issue's "level observed in the last hour", fixed a priori for the
+  same reason.
 """
 
 from __future__ import annotations
@@ -43,10 +51,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from repositioner.base import RECENT_WINDOW_S
 from repositioner.forecasts import (
     DAY_S,
     _PiecewiseRate,
     bin_count,
+    last_interval,
     zone_pair_counts,
     zone_pair_totals,
 )
@@ -68,6 +78,7 @@ class LearnedForecast:
         *,
         bin_s: float = 900.0,
         interval_s: float = 900.0,
+        observe_s: float = RECENT_WINDOW_S,
         window_bins: int = 8,
         volume_bins: int = 4,
         pseudo_count: float = 10.0,
@@ -83,9 +94,12 @@ class LearnedForecast:
             ("pseudo_count", pseudo_count),
             ("origin_pseudo_count", origin_pseudo_count),
             ("interval_s", interval_s),
+            ("observe_s", observe_s),
         ):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
+        if observe_s < interval_s:
+            raise ValueError(f"observe_s must be >= interval_s={interval_s}, got {observe_s!r}")
         counts = np.mean(
             [zone_pair_counts(day, zoning, bin_s=bin_s, period_s=day_s) for day in history_days],
             axis=0,
@@ -95,6 +109,7 @@ class LearnedForecast:
         self.bin_s = float(bin_s)
         self.day_s = float(day_s)
         self.interval_s = float(interval_s)
+        self.observe_s = float(observe_s)
         self.pseudo_count = float(pseudo_count)
         self.origin_pseudo_count = float(origin_pseudo_count)
         self.day_count = len(history_days)
@@ -107,12 +122,11 @@ class LearnedForecast:
         )
 
     def _recent(self, now_s: float, recent_requests: Sequence[Request]) -> list[Request]:
-        """The requests of [now - interval, now) in bins the history sees."""
-        start = now_s - self.interval_s
+        """The requests of [now - observe_s, now) in bins the history sees."""
         return [
             r
-            for r in recent_requests
-            if start <= r.time_s < now_s and not self.blind[self._aligned(r.time_s)]
+            for r in last_interval(recent_requests, now_s, self.observe_s)
+            if not self.blind[self._aligned(r.time_s)]
         ]
 
     def _aligned(self, t_s: float) -> int:
@@ -121,13 +135,13 @@ class LearnedForecast:
     def _observed_expected(
         self, now_s: float, recent_requests: Sequence[Request]
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Per origin zone: requests seen in the last interval, and the history's there."""
+        """Per origin zone: requests seen in the last `observe_s`, and the history's there."""
         observed = zone_pair_totals(self._recent(now_s, recent_requests), self.zoning)
-        expected = self.profile.over_bins(now_s - self.interval_s, self.interval_s, self.interval_s)
+        expected = self.profile.over_bins(now_s - self.observe_s, self.observe_s, self.observe_s)
         return observed.sum(axis=1), expected[0].sum(axis=1)
 
     def level(self, now_s: float, recent_requests: Sequence[Request]) -> float:
-        """L(now): observed / expected requests over [now - interval, now), shrunk and clipped."""
+        """L(now): observed / expected requests over [now - observe_s, now), shrunk and clipped."""
         observed, expected = self._observed_expected(now_s, recent_requests)
         k = self.pseudo_count
         return float(np.clip((observed.sum() + k) / (expected.sum() + k), *LEVEL_CLIP))
@@ -155,11 +169,21 @@ class LearnedForecast:
         after = corrected.sum(axis=(1, 2))
         scale = np.divide(before, after, out=np.zeros_like(before), where=after > 0)
         learned = corrected * (scale * self.level(now_s, recent_requests))[:, None, None]
-        start = now_s - self.interval_s
-        window = [r for r in recent_requests if start <= r.time_s < now_s]
-        myopic = zone_pair_totals(window, self.zoning) * (bin_s / self.interval_s)
-        learned[self._blind_bins(now_s, n, bin_s)] = myopic
+        learned[self._blind_bins(now_s, n, bin_s)] = self.today_alone(
+            now_s, bin_s=bin_s, recent_requests=recent_requests
+        )
         return learned
+
+    def today_alone(
+        self, now_s: float, *, bin_s: float, recent_requests: Sequence[Request]
+    ) -> np.ndarray:
+        """(Z, Z) for a bin the history is blind in: the last interval's count per `bin_s`,
+        spread over zone pairs as the requests of the last `observe_s` are."""
+        last = last_interval(recent_requests, now_s, self.interval_s)
+        volume = zone_pair_totals(last, self.zoning).sum() * (bin_s / self.interval_s)
+        pairs = zone_pair_totals(last_interval(recent_requests, now_s, self.observe_s), self.zoning)
+        total = pairs.sum()
+        return pairs * (volume / total) if total > 0 else pairs
 
     def _blind_bins(self, now_s: float, n: int, bin_s: float) -> np.ndarray:
         """Query bins whose middle falls in an aligned bin the history has no request in."""

@@ -2,7 +2,8 @@
 
 Three forecasts of the paper's §5 and one beyond it:
 - `PerfectForecast`: the scenario's own requests, counted per zone pair and aligned bin;
-- `MyopicForecast`: the requests of the last interval, repeated for every future bin;
+- `MyopicForecast`: the requests of the last interval, repeated for every future bin (it reads
+  the last interval of the snapshot's recent requests, which reach back an hour);
 - `HistoricalForecast`: the perfect forecast of another day (or the mean of several days),
   applied to this day by time of day.
 
@@ -62,6 +63,12 @@ def zone_pair_totals(requests: Sequence[Request], zoning: Zoning) -> np.ndarray:
     out = np.zeros((z, z))
     np.add.at(out, (zo, zd), 1.0)
     return out
+
+
+def last_interval(requests: Sequence[Request], now_s: float, interval_s: float) -> list[Request]:
+    """The requests with time in [now_s - interval_s, now_s)."""
+    start = now_s - interval_s
+    return [r for r in requests if start <= r.time_s < now_s]
 
 
 def zone_pair_counts(
@@ -190,11 +197,11 @@ class MyopicForecast:
         bin_s: float,
         recent_requests: Sequence[Request] = (),
     ) -> np.ndarray:
-        """(T, Z, Z): counts of `recent_requests` scaled by bin_s / interval_s, for every bin.
-
-        `recent_requests` are taken as given (the snapshot's last repositioning interval)."""
+        """(T, Z, Z): counts of `recent_requests` in [now - interval_s, now) scaled by
+        bin_s / interval_s, for every bin (the snapshot carries a longer window: the last hour)."""
         n = bin_count(horizon_s, bin_s)
-        per_bin = zone_pair_totals(recent_requests, self.zoning) * (bin_s / self.interval_s)
+        window = last_interval(recent_requests, now_s, self.interval_s)
+        per_bin = zone_pair_totals(window, self.zoning) * (bin_s / self.interval_s)
         return np.repeat(per_bin[None], n, axis=0)
 
 

@@ -12,7 +12,8 @@ other:
 - repositioning legs: the stored (target, arrival), for vehicles with no stops;
 - requests: every request on board or in a schedule (`World.active_requests`);
 - rejected since the last tick: requests that entered `rejected` in (previous tick, this tick];
-- recent requests: request time in [now - interval, now), whatever their status.
+- recent requests: request time in [now - max(interval, 1 h), now), whatever their status
+  (`repositioner.base.recent_since_s`).
 
 The reads are several calls, not one transaction: in lockstep nothing writes while the
 dispatcher waits for the tick's acknowledgement, so they all see the same state.
@@ -23,7 +24,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import replace
 
-from repositioner.base import FleetSnapshot
+from repositioner.base import FleetSnapshot, recent_since_s
 from services.domain import Request, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import Timing, stop_times
@@ -103,7 +104,7 @@ def snapshot_from_store(
         for r in by_status[RequestStatus.REJECTED]
         if _rejected_between(r, previous_tick_s, now_s)
     ]
-    since_s = now_s - interval_s  # the embedded loop's own arithmetic
+    since_s = recent_since_s(now_s, interval_s)  # the embedded loop's own arithmetic
     recent = [
         r.request
         for records_in in by_status.values()

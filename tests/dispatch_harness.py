@@ -27,7 +27,7 @@ from dispatcher.service import (
     RepositioningEndReport,
     VehicleEvent,
 )
-from repositioner.base import Context, FleetSnapshot, RepositionOrder
+from repositioner.base import Context, FleetSnapshot, RepositionOrder, recent_since_s
 from services.domain import Schedule, ServiceParams, Stop, StopKind
 from services.ids import NodeId, RequestId, VehicleId
 from services.rng import derive_rng
@@ -335,7 +335,8 @@ class StandInWorker:
             r.request for r in everything
             if (at := r.entered_s(RequestStatus.REJECTED)) is not None and since < at <= now_s
         ]  # fmt: skip
-        recent = [r.request for r in everything if since <= r.request.time_s < now_s]
+        recent_since = recent_since_s(now_s, self.interval_s)
+        recent = [r.request for r in everything if recent_since <= r.request.time_s < now_s]
         return FleetSnapshot(
             now_s=now_s,
             vehicles=[r.plan for r in records],

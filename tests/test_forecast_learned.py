@@ -1,6 +1,7 @@
 """The learned forecast: the history's smoothed time-of-day volume, its zone-pair shares pooled
 over neighbouring bins, today's level and each origin zone's from the last interval, and the
-myopic forecast where the history is blind. Nothing after `now` may enter."""
+myopic forecast's volume spread as the last hour's requests where the history is blind. Nothing
+after `now` may enter, nothing before the last hour either."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 from test_repositioning_simple import FZ, req
 
+from repositioner.base import RECENT_WINDOW_S
 from repositioner.forecast_error import forecast_mae
 from repositioner.forecast_learned import LearnedForecast
 from repositioner.forecasts import MyopicForecast, PerfectForecast, make_forecast
@@ -38,7 +40,7 @@ def recent(z0: int, z1: int, *, now: float = NOW) -> list:
 
 
 def test_the_forecast_scales_with_the_level_seen_today():
-    f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9)
+    f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, observe_s=BIN)
     # the history's mix (2/3 from zone 0) at 1, 2 and 1/2 times its volume
     for (z0, z1), level in [((4, 2), 1.0), ((8, 4), 2.0), ((2, 1), 0.5)]:
         seen = recent(z0, z1)
@@ -55,12 +57,12 @@ def test_the_forecast_scales_with_the_level_seen_today():
 
 
 def test_the_level_is_shrunk_towards_the_history():
-    f = LearnedForecast([HISTORY], FZ, pseudo_count=6.0)
+    f = LearnedForecast([HISTORY], FZ, pseudo_count=6.0, observe_s=BIN)
     assert f.level(NOW, recent(18, 0)) == pytest.approx((18 + 6) / (6 + 6))
 
 
 def test_a_busier_origin_zone_gets_more_of_the_forecast_and_the_total_stays_at_the_level():
-    f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, origin_pseudo_count=2.0)
+    f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, origin_pseudo_count=2.0, observe_s=BIN)
     seen = recent(4, 8)  # zone 1 sends four times its history share, zone 0 as usual
     level = f.level(NOW, seen)
     assert level == pytest.approx(2.0)
@@ -73,7 +75,7 @@ def test_a_busier_origin_zone_gets_more_of_the_forecast_and_the_total_stays_at_t
     assert share_z1 == pytest.approx(2 * c[1] / (4 * c[0] + 2 * c[1]))
     assert share_z1 > 2 / 6
     # a large pseudo-count keeps the history's shares
-    flat = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, origin_pseudo_count=1e9)
+    flat = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, origin_pseudo_count=1e9, observe_s=BIN)
     got = flat.rates(NOW, horizon_s=900.0, bin_s=BIN, recent_requests=seen)
     np.testing.assert_allclose(got[0], [[0, 8.0], [4.0, 0]], rtol=1e-6)
 
@@ -113,14 +115,39 @@ def test_zone_pair_shares_are_pooled_over_neighbouring_bins_and_keep_each_bins_v
     np.testing.assert_allclose(got[1], [[0, 2.0], [4.0, 0]])
 
 
-def test_where_the_history_is_blind_the_forecast_is_myopic():
+def test_the_level_and_the_origin_factors_read_the_whole_last_hour_and_nothing_before():
+    f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, origin_pseudo_count=1e-9)
+    assert f.observe_s == 3600.0
+    # the history expects 24 requests in the hour (16 from zone 0, 8 from zone 1)
+    spread = [req(1000 + i, NOW - 3599.0 + 150.0 * i, 0, 2) for i in range(24)]  # all zone 0
+    assert f.level(NOW, spread) == pytest.approx(1.0)
+    np.testing.assert_allclose(f.origin_factors(NOW, spread), [24 / 16, 0.0], atol=1e-6)
+    # 12 of them an hour and more before now: they count nowhere
+    older = [req(2000 + i, NOW - 3600.0 - 1.0 - i, 0, 2) for i in range(12)]
+    assert f.level(NOW, spread[12:] + older) == pytest.approx(0.5)
+    # the snapshot's window is the forecast's
+    assert LearnedForecast([HISTORY], FZ).observe_s == RECENT_WINDOW_S
+
+
+def test_where_the_history_is_blind_the_last_intervals_volume_is_spread_as_the_last_hour():
     f = LearnedForecast([HISTORY], FZ)
     myopic = MyopicForecast(FZ)
     for now in (0.0, 3600.0, 4 * 3600.0, 4.5 * 3600.0, 23.5 * 3600.0):  # history: 05:00-10:00
+        # only the last interval holds requests: the myopic forecast
         seen = [req(1000, now - 300.0, 0, 2), req(1001, now - 200.0, 2, 3)]
         got = f.rates(now, horizon_s=1800.0, bin_s=BIN, recent_requests=seen)
         want = myopic.rates(now, horizon_s=1800.0, bin_s=BIN, recent_requests=seen)
         np.testing.assert_allclose(got, want)
+        # six more earlier in the hour, zone 1 -> 1: they move the shares, not the volume
+        earlier = [req(1100 + i, now - 3000.0 + i, 2, 3) for i in range(6)]
+        got = f.rates(now, horizon_s=1800.0, bin_s=BIN, recent_requests=seen + earlier)
+        np.testing.assert_allclose(got.sum(axis=(1, 2)), [2.0, 2.0])
+        np.testing.assert_allclose(got[0], [[0, 2 / 8], [0, 2 * 7 / 8]])
+        # requests before the hour count nowhere
+        gone = [req(1200 + i, now - 3601.0 - i, 2, 3) for i in range(6)]
+        np.testing.assert_allclose(
+            f.rates(now, horizon_s=1800.0, bin_s=BIN, recent_requests=seen + gone), want
+        )
     # 04:30: the first two bins are blind, the third (05:00) is not
     now = 4.5 * 3600.0
     seen = [req(1000, now - 300.0, 0, 2), req(1001, now - 200.0, 2, 3)]
@@ -131,7 +158,7 @@ def test_where_the_history_is_blind_the_forecast_is_myopic():
 
 def test_requests_in_a_blind_part_of_the_last_interval_do_not_move_the_level():
     f = LearnedForecast([HISTORY], FZ)
-    now = 20 * BIN  # 05:00: the last interval (04:45-05:00) is blind
+    now = 20 * BIN  # 05:00: the last hour (04:00-05:00) is blind
     busy = [req(1000 + i, now - 100.0 - i, 0, 2) for i in range(40)]
     assert f.level(now, busy) == 1.0
     np.testing.assert_allclose(f.origin_factors(now, busy), [1.0, 1.0])
@@ -156,7 +183,7 @@ def test_nothing_after_now_enters_the_forecast():
         other = [r for r in today if r.time_s < now] + [
             r for r in a_day(int(now)) if r.time_s >= now
         ]
-        # the whole day as the recent requests: only [now - 900, now) may count
+        # the whole day as the recent requests: only [now - 1 h, now) may count
         a = f.rates(float(now), horizon_s=2700.0, bin_s=BIN, recent_requests=today)
         b = f.rates(float(now), horizon_s=2700.0, bin_s=BIN, recent_requests=other)
         np.testing.assert_array_equal(a, b)
@@ -183,6 +210,8 @@ def test_bad_parameters_name_the_field():
         ({"volume_bins": -2}, "volume_bins"),
         ({"pseudo_count": 0.0}, "pseudo_count"),
         ({"origin_pseudo_count": -1.0}, "origin_pseudo_count"),
+        ({"observe_s": 0.0}, "observe_s"),
+        ({"observe_s": 600.0}, "observe_s"),
     ]:
         with pytest.raises(ValueError, match=field):
             LearnedForecast([HISTORY], FZ, **kwargs)

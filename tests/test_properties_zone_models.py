@@ -204,21 +204,23 @@ def test_the_embedded_myopic_forecast_sees_the_last_interval_only():
     )  # fmt: skip
     assert [now for now, _, _ in rec.seen] == [0.0, 300.0, 600.0, 900.0, 1200.0]
     for now, ids, rates in rec.seen:
-        want = tuple(i for i, t in enumerate(times) if now - interval <= t < now)
-        assert ids == want, f"at {now}"
-        # the forecast: that many requests per interval, 900 / 300 = 3 intervals per bin
-        assert rates.sum() == pytest.approx(3.0 * len(want))
+        # the snapshot carries the last hour (the learned forecast reads it all) ...
+        assert ids == tuple(i for i, t in enumerate(times) if now - 3600.0 <= t < now), f"at {now}"
+        # ... and the myopic forecast its last interval: that many requests per interval,
+        # 900 / 300 = 3 intervals per bin
+        want = [i for i, t in enumerate(times) if now - interval <= t < now]
+        assert rates.sum() == pytest.approx(3.0 * len(want)), f"at {now}"
 
 
-def test_the_store_snapshot_sees_the_last_interval_only():
+def test_the_store_snapshot_sees_the_last_hour_only():
     net = line_network(6)
     timing = Timing(tt_flat=net.tt_flat, node_count=net.node_count, boarding_s=PARAMS.boarding_s)
     store = MemoryFleetStore()
-    times = [100.0, 299.0, 300.0, 450.0, 599.0, 600.0, 601.0]
+    times = [100.0, 299.0, 300.0, 450.0, 599.0, 600.0, 601.0, 3999.0, 4000.0, 4100.0]
     for i, t in enumerate(times):
         request = make_request(i, t, 0, 5, net, PARAMS)
         store.add_request(RequestRecord.new(request, client_request_id=f"c{i}", at_s=t))
     snap = snapshot_from_store(
-        store, now_s=600.0, previous_tick_s=300.0, interval_s=300.0, timing=timing
+        store, now_s=4000.0, previous_tick_s=3700.0, interval_s=300.0, timing=timing
     )
-    assert [r.id for r in snap.recent_requests] == [2, 3, 4]
+    assert [r.id for r in snap.recent_requests] == [3, 4, 5, 6, 7]  # [4000 - 3600, 4000)

@@ -124,10 +124,11 @@ def test_snapshot_idle_legs_requests_rejected_and_recent_windows():
     reqs = {
         rid: make_request(rid, t, o, d, NET, PARAMS)
         for rid, t, o, d in [
-            (0, START_S - 1.0, 0, 2),  # before the slice's first tick window
+            (0, START_S - 2701.0, 0, 2),  # before tick 1's window, [t - 1 h, t)
+            (4, START_S - 2699.0, 0, 2),  # an hour before tick 1: in its window
             (1, START_S + 10.0, 1, 4),  # rejected in batch 1: in tick 1's window
             (2, START_S + 899.0, 2, 5),  # assigned to vehicle 1
-            (3, START_S + 900.0, 0, 3),  # at the tick: not "recent" (window is [t-900, t))
+            (3, START_S + 900.0, 0, 3),  # at the tick: not "recent" (window is [t - 1 h, t))
         ]
     }
     for r in reqs.values():
@@ -154,7 +155,7 @@ def test_snapshot_idle_legs_requests_rejected_and_recent_windows():
     assert snap.repositioning_until == {0: (5, START_S + 1200.0)}
     assert sorted(snap.requests) == [2]
     assert [r.id for r in snap.rejected_since_last] == [1, 3]  # (tick 0, tick 1]
-    assert [r.id for r in snap.recent_requests] == [1, 2]  # [tick 1 - 900 s, tick 1)
+    assert [r.id for r in snap.recent_requests] == [1, 2, 4]  # [tick 1 - 1 h, tick 1)
 
 
 def test_settled_plan_begins_the_stops_the_world_begins_at_the_tick():

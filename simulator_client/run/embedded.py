@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
-from repositioner.base import Context, call_counted
+from repositioner.base import Context, call_counted, recent_since_s
 from services.domain import Request
 from services.ids import NodeId, RequestId, VehicleId
 from services.rng import derive_rng
@@ -270,7 +270,8 @@ class _Loop:
     def reposition(self, tick: int, interval_s: float) -> None:
         assert self.repositioner is not None
         now_s = self.world.now_s
-        recent = [r for r in self.requests[: self.next] if now_s - interval_s <= r.time_s < now_s]
+        since_s = recent_since_s(now_s, interval_s)
+        recent = [r for r in self.requests[: self.next] if since_s <= r.time_s < now_s]
         snapshot = self.world.snapshot(
             rejected_since_last=self.rejected_since_last, recent_requests=recent
         )
