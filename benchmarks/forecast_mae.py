@@ -4,8 +4,9 @@
         [--history data/chicago/taxi_trips_2022-05-16.csv] [--split]
 
 Every 900 s tick of the day asks each forecast for the next 2,700 s in 900 s bins (as the
-sampling repositioner does) and compares each bin with the day's requests per zone pair (`pair`),
-per origin zone (`origin`) and in total (`total`).
+sampling repositioner does, with the snapshot's recent requests: the last hour) and compares
+each bin with the day's requests per zone pair (`pair`), per origin zone (`origin`) and in
+total (`total`).
 
 `--split` fits the learned forecast's smoothing widths on the history day alone (the day the
 case study scores is not read): its requests go at random (seed 20220516) to half A or half B,
