@@ -2,8 +2,8 @@
 
 Each `RedisFleetStore` holds one of each, keeps in it the last record of each vehicle or request
 it read or wrote, and reads through it: first the stored revisions (one round trip), then only
-the records whose revision differs from the cached one. This module, `redis_store` and
-`redis_tx` are the only modules that import redis.
+the records whose revision differs from the cached one. This module, `redis_store`,
+`redis_control` and `redis_tx` are the only modules that import redis.
 
 Revisions: every write of a record also writes its revision to a hash of the revisions
 (`{p}:vehicle_revisions`, `{p}:request_revisions`) in the same MULTI, and a record's revision

@@ -10,8 +10,10 @@ public methods; it holds parts kept in modules of their own:
     redis_cache  the fleet cache behind `vehicles()`, the request cache behind `get_requests`
     redis_codec  the decode memos (a record read again unchanged is not decoded again), and
                  bytes-or-str responses to values
+    redis_control  the base class: clock, lockstep acks, orders stream, run settings, health
 
-This module, `redis_tx` and `redis_cache` are the only modules that import redis.
+This module, `redis_control`, `redis_tx` and `redis_cache` are the only modules that import
+redis.
 
 Every write is one optimistic transaction (`redis_tx`); the checks are the functions of
 `services.state.rules` that the memory store runs too. Records a write stored or a read returned
@@ -22,35 +24,27 @@ errors are re-raised as `BackendError`.
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from typing import Any, Concatenate, ParamSpec, TypeVar
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 import redis
 from redis.client import Pipeline
-from redis.exceptions import RedisError
 
 from services.ids import RequestId, VehicleId
 from services.state import rules
 from services.state.keys import DEFAULT_PREFIX, Keys
-from services.state.protocol import BackendError, StoreError, UnknownRequest, UnknownVehicle
+from services.state.protocol import StoreError, UnknownRequest, UnknownVehicle
 from services.state.records import (
-    OrderBatch,
-    OrderLike,
     RequestRecord,
     RequestStatus,
     StatusUpdate,
     VehicleRecord,
-    orders_from_json,
-    orders_to_json,
-    solver_from_json,
-    solver_to_json,
 )
 from services.state.redis_cache import DEFAULT_REQUEST_CACHE_ENTRIES, FleetCache, RequestCache
 from services.state.redis_codec import DEFAULT_MEMO_ENTRIES, DecodeMemo, int_or_none, text, to_int
+from services.state.redis_control import RedisControl, backend
 from services.state.redis_tx import (
     REQUEST_FIELDS,
-    Body,
     RequestWrite,
     Step,
     Transactions,
@@ -60,24 +54,8 @@ from services.state.redis_tx import (
 )
 from services.state.tokens import RedisTokenStore
 
-T = TypeVar("T")
-P = ParamSpec("P")
 
-
-def _backend(
-    method: Callable[Concatenate[RedisFleetStore, P], T],
-) -> Callable[Concatenate[RedisFleetStore, P], T]:
-    @functools.wraps(method)
-    def wrapper(self: RedisFleetStore, *args: P.args, **kwargs: P.kwargs) -> T:
-        try:
-            return method(self, *args, **kwargs)
-        except RedisError as exc:
-            raise BackendError(f"{method.__name__}: Redis failed: {exc}") from exc
-
-    return wrapper
-
-
-class RedisFleetStore:
+class RedisFleetStore(RedisControl):
     """A `FleetStore` in Redis, under `prefix` (see `services.state.keys` for the layout).
 
     `max_attempts` bounds the retries of a transaction (`WriteConflict` after), `memo_entries`
@@ -115,19 +93,15 @@ class RedisFleetStore:
             client, self.keys, (self._vehicle_memo, self._request_memo), max_attempts
         )
 
-    def _atomic(self, what: str, watch: Sequence[str], body: Body[T]) -> T:
-        """One transaction of `body` (see `Transactions.run`)."""
-        return self._tx.run(what, watch, body)
-
     # -- requests --------------------------------------------------------------------------------
 
-    @_backend
+    @backend
     def next_request_id(self) -> RequestId:
         if self._tx.incarnation is not None:
             return self._reserve_ids(1)[0]
         return RequestId(int(self._r.incr(self.keys.request_counter)) - 1)
 
-    @_backend
+    @backend
     def next_request_ids(self, count: int) -> list[RequestId]:
         rules.check_count("count", count)
         if count == 0:
@@ -153,11 +127,11 @@ class RedisFleetStore:
 
         return self._tx.run("next_request_ids", [key], body, guard_read=False)
 
-    @_backend
+    @backend
     def add_request(self, record: RequestRecord) -> tuple[RequestRecord, bool]:
         return self._add_requests([record], "add_request")[0]
 
-    @_backend
+    @backend
     def add_requests(self, records: Sequence[RequestRecord]) -> list[tuple[RequestRecord, bool]]:
         return self._add_requests(records, "add_requests")
 
@@ -177,19 +151,19 @@ class RedisFleetStore:
         rules.check_new_request(record)
         return request_write(self._request_memo, record, None, None)
 
-    @_backend
+    @backend
     def get_request(self, request_id: RequestId) -> RequestRecord:
         found = self._r.hget(self.keys.request(request_id), "json")
         if found is None:
             raise UnknownRequest(request_id)
         return self._request_memo(found)
 
-    @_backend
+    @backend
     def get_requests(self, request_ids: Sequence[RequestId]) -> list[RequestRecord]:
         """Through the request cache: one HMGET of the revisions if no request changed."""
         return self._request_cache.read(request_ids)
 
-    @_backend
+    @backend
     def set_request_status(self, update: StatusUpdate) -> RequestRecord:
         keys = self.keys
         request_key = keys.request(update.request_id)
@@ -214,7 +188,7 @@ class RedisFleetStore:
         self._request_cache.put(record.id, revision, record)
         return record
 
-    @_backend
+    @backend
     def requests(self, status: RequestStatus) -> list[RequestRecord]:
         status = RequestStatus(status)
         ids = self._r.zrange(self.keys.requests_in(status.value), 0, -1)
@@ -225,7 +199,7 @@ class RedisFleetStore:
         # a record that changed status between ZRANGE and the read is no longer in `status`
         return [r for r in records if r.status is status]
 
-    @_backend
+    @backend
     def find_request(self, client_request_id: str) -> RequestRecord | None:
         rid = self._r.get(self.keys.client(client_request_id))
         if rid is None:
@@ -242,7 +216,7 @@ class RedisFleetStore:
 
     # -- vehicles --------------------------------------------------------------------------------
 
-    @_backend
+    @backend
     def upsert_vehicle(self, record: VehicleRecord) -> VehicleRecord:
         keys = self.keys
         vehicle_key = keys.vehicle(record.id)
@@ -263,7 +237,7 @@ class RedisFleetStore:
         self._fleet.remember([written])
         return written
 
-    @_backend
+    @backend
     def get_vehicle(self, vehicle_id: VehicleId) -> VehicleRecord:
         """One GET, as before the fleet cache (checking the cache would take a round trip of
         its own); the record read goes into the cache for the next `vehicles()`."""
@@ -273,14 +247,14 @@ class RedisFleetStore:
         self._fleet.remember([stored])
         return stored
 
-    @_backend
+    @backend
     def vehicles(self) -> list[VehicleRecord]:
         """Through the fleet cache: one MULTI (ZRANGE + HGETALL) if no vehicle changed."""
         return self._fleet.read()
 
     # -- one batch's results ---------------------------------------------------------------------
 
-    @_backend
+    @backend
     def commit_batch(
         self,
         batch_no: int,
@@ -298,7 +272,7 @@ class RedisFleetStore:
         key = self.keys.batch(batch_no)
         return self._commit(key, vehicles, requests, "commit_batch", step, answer or "1")
 
-    @_backend
+    @backend
     def commit_tick(
         self,
         tick: int,
@@ -316,7 +290,7 @@ class RedisFleetStore:
         step = Step(None, None, cursor)
         return self._commit(self.keys.tick(tick), vehicles, (), "commit_tick", step, answer)
 
-    @_backend
+    @backend
     def answers(
         self, batch_nos: Sequence[int], ticks: Sequence[int]
     ) -> tuple[list[str | None], list[str | None]]:
@@ -327,7 +301,7 @@ class RedisFleetStore:
         n = len(batch_nos)
         return values[:n], values[n:]
 
-    @_backend
+    @backend
     def finish_step(self, now_s: float, from_s: float) -> None:
         keys = self.keys
         step_text = rules.encode_step(from_s, now_s)
@@ -345,12 +319,12 @@ class RedisFleetStore:
 
         self._atomic("finish_step", [keys.clock, keys.step], body)
 
-    @_backend
+    @backend
     def last_step(self) -> tuple[float, float] | None:
         value = self._r.get(self.keys.step)
         return None if value is None else rules.decode_step(text(value))
 
-    @_backend
+    @backend
     def commit_updates(
         self,
         *,
@@ -376,167 +350,3 @@ class RedisFleetStore:
         self._fleet.remember(written)
         self._remember_requests(written_requests)
         return committed
-
-    # -- clock and lockstep ----------------------------------------------------------------------
-
-    @_backend
-    def get_clock(self) -> float | None:
-        value = self._r.get(self.keys.clock)
-        return None if value is None else float(value)
-
-    @_backend
-    def set_clock(self, now_s: float) -> None:
-        key = self.keys.clock
-
-        def body(pipe: Pipeline) -> tuple[None, Writer | None]:
-            value = pipe.get(key)
-            new = rules.next_clock(None if value is None else float(value), now_s)
-            if new is None:
-                return None, None
-            return None, lambda p: p.set(key, repr(new))
-
-        self._atomic("set_clock", [key], body)
-
-    @_backend
-    def ack_tick(self, process: str, tick: int) -> None:
-        key = self.keys.ack(rules.check_process(process))
-
-        def body(pipe: Pipeline) -> tuple[None, Writer | None]:
-            value = pipe.get(key)
-            new = rules.next_ack(process, None if value is None else int(value), tick)
-            if new is None:
-                return None, None
-            return None, lambda p: p.set(key, new)
-
-        self._atomic("ack_tick", [key], body)
-
-    @_backend
-    def acked_tick(self, process: str) -> int | None:
-        value = self._r.get(self.keys.ack(rules.check_process(process)))
-        return None if value is None else int(value)
-
-    # -- repositioning orders --------------------------------------------------------------------
-
-    @_backend
-    def push_orders(
-        self,
-        tick: int,
-        orders: Iterable[OrderLike],
-        *,
-        solver: Mapping[str, float] | None = None,
-        ack: str | None = None,
-    ) -> bool:
-        stream_id = rules.orders_stream_id(tick)
-        orders_text = orders_to_json(orders)
-        solver_text = solver_to_json(solver or {})
-        stream = self.keys.orders
-        ack_key = None if ack is None else self.keys.ack(rules.check_process(ack))
-
-        def body(pipe: Pipeline) -> tuple[bool, Writer | None]:
-            new_ack = None
-            if ack is not None and ack_key is not None:
-                new_ack = rules.next_ack(ack, int_or_none(pipe.get(ack_key)), tick)
-            pushed = not pipe.xrange(stream, stream_id, stream_id)
-            if pushed:
-                last = pipe.xrevrange(stream, count=1)
-                last_tick = rules.parse_stream_id(text(last[0][0]))[0] if last else None
-                rules.check_push_tick(tick, last_tick)
-            if not pushed and new_ack is None:
-                return False, None
-            fields: dict[Any, Any] = {"tick": tick, "orders": orders_text}
-            if solver:  # no field for a tick without counts (the key layout stays as it was)
-                fields["solver"] = solver_text
-
-            def write(p: Pipeline) -> None:
-                if pushed:
-                    p.xadd(stream, fields, id=stream_id)
-                if new_ack is not None and ack_key is not None:
-                    p.set(ack_key, new_ack)
-
-            return pushed, write
-
-        watch = [stream] if ack_key is None else [stream, ack_key]
-        return self._atomic("push_orders", watch, body)
-
-    @_backend
-    def read_orders(self, after_id: str | None = None) -> list[OrderBatch]:
-        after = self.orders_cursor() if after_id is None else after_id
-        rules.parse_stream_id(after)
-        entries: Any = self._r.xrange(self.keys.orders, min=f"({after}", max="+")
-        batches = []
-        for entry_id, raw in entries:
-            fields = {text(k): v for k, v in raw.items()}
-            batches.append(
-                OrderBatch(
-                    text(entry_id),
-                    int(fields["tick"]),
-                    orders_from_json(fields["orders"]),
-                    solver_from_json(fields.get("solver", b"{}")),  # absent: no counts
-                )
-            )
-        return batches
-
-    @_backend
-    def ack_orders(self, stream_id: str) -> None:
-        position = rules.parse_stream_id(stream_id)
-        keys = self.keys
-
-        def body(pipe: Pipeline) -> tuple[None, Writer | None]:
-            if not pipe.xrange(keys.orders, stream_id, stream_id):
-                raise ValueError(f"ack_orders: stream_id={stream_id!r} is not in the orders stream")
-            current = pipe.get(keys.orders_cursor)
-            if current is not None and position <= rules.parse_stream_id(text(current)):
-                return None, None
-            return None, lambda p: p.set(keys.orders_cursor, stream_id)
-
-        self._atomic("ack_orders", [keys.orders_cursor], body)
-
-    @_backend
-    def orders_cursor(self) -> str:
-        value = self._r.get(self.keys.orders_cursor)
-        return rules.START_CURSOR if value is None else text(value)
-
-    # -- the run's settings ----------------------------------------------------------------------
-
-    @_backend
-    def claim_run(self, settings: Mapping[str, str]) -> dict[str, str]:
-        """WATCH the run's hash, read it, and write the names of `settings` it lacks in the
-        MULTI/EXEC: of two claims at once one EXEC aborts, and that claim reads again (so a
-        stored value is never overwritten, and a claim's names are added together or not)."""
-        mine = rules.check_run_settings(settings)
-        key = self.keys.run
-
-        def body(pipe: Pipeline) -> tuple[dict[str, str], Writer | None]:
-            stored = {text(k): text(v) for k, v in pipe.hgetall(key).items()}
-            new = {k: v for k, v in mine.items() if k not in stored}
-            if not new:
-                return stored, None
-            if not stored:
-                new = {**mine, rules.INCARNATION: rules.new_incarnation()}
-            return {**new, **stored}, lambda p: p.hset(key, mapping=new)
-
-        self._tx.incarnation = None  # (re)joining: the claim itself checks nothing
-        stored = self._tx.run("claim_run", [key], body)
-        self._tx.incarnation = stored.get(rules.INCARNATION)
-        return stored
-
-    @_backend
-    def check_run(self) -> None:
-        if self._tx.incarnation is not None:
-            self._tx.check_run(self._r.hget(self.keys.run, rules.INCARNATION))
-
-    # -- health ----------------------------------------------------------------------------------
-
-    @_backend
-    def heartbeat(self, process: str, *, ttl_s: float) -> None:
-        ttl_ms = max(1, round(rules.check_ttl(ttl_s) * 1000.0))
-        key = self.keys.health(rules.check_process(process))
-        if self._tx.incarnation is None:
-            self._r.set(key, "1", px=ttl_ms)
-            return
-        # checked: a heartbeat does not write into a store that lost the run
-        self._atomic("heartbeat", [], lambda pipe: (None, lambda p: p.set(key, "1", px=ttl_ms)))
-
-    @_backend
-    def alive(self, process: str) -> bool:
-        return bool(self._r.exists(self.keys.health(rules.check_process(process))))

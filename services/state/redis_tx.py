@@ -33,7 +33,8 @@ round trip (`add_requests`: two if some client ids are stored) through a second,
 after `WATCH`: any change after the `WATCH` still aborts the `EXEC`, so reads and writes stay one
 consistent step. (The client's connection pool must allow two connections; the default does.)
 
-This module, `redis_store` and `redis_cache` are the only modules that import redis.
+This module, `redis_store`, `redis_control` and `redis_cache` are the only modules that import
+redis.
 """
 
 from __future__ import annotations
