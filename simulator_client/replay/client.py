@@ -22,8 +22,8 @@ step again (the dispatcher answers a repeat as the first time) and goes on. The 
 and the reports are then those of a run that never stopped.
 
 Ids: the world and the event log keep the scenario's request ids and dense node ids, so the log is
-the embedded one; the wire carries the dispatcher's request ids (allocated in posting order, so
-the mapping preserves order) and the network's external node ids.
+the embedded one; the wire carries the dispatcher's request ids and the network's external node
+ids (`simulator_client.replay.wire_ids`).
 
 Step timings: `assignment_step_s` is the dispatcher's own batch time when its answer gives one
 (`duration_s` of a batch), else the client's round trip of `POST /clock`; at a tick the round trip
@@ -40,13 +40,14 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 from dispatcher.types import AssignmentConfig
-from services.domain import Request, Schedule, Stop, StopKind
+from services.domain import Request, Schedule
 from services.faults import fault_point
-from services.ids import NodeId, RequestId, VehicleId
-from services.solver_counts import empty_block, merge
+from services.ids import RequestId, VehicleId
+from services.solver_counts import empty_block
 from services.state.rules import settings_mismatch
 from services.timefmt import format_hhmm
-from simulator_client.replay.http_client import DispatcherClient, DispatcherFailed, ReplayError
+from simulator_client.replay.http_client import DispatcherClient, ReplayError
+from simulator_client.replay.wire_ids import WireIds
 from simulator_client.run.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
 from simulator_client.run.kpis import RunResult
 from simulator_client.world.events import (
@@ -174,7 +175,8 @@ class _Replay:
     ) -> None:
         self.scenario, self.world, self.api, self.combined = scenario, world, api, combined
         self.network = scenario.network
-        self.external = [int(x) for x in self.network.external_ids]
+        self.ids = WireIds(self.network)
+        self.external = self.ids.external
         self.requests = sorted(
             scenario.requests_between(world.start_s, math.inf), key=lambda r: (r.time_s, r.id)
         )
@@ -182,9 +184,6 @@ class _Replay:
         self.events: list[Event] = world.initial_events()
         self.unreported: list[Event] = []
         """World events of the last `apply_schedules` / `start_repositioning` (reported next)."""
-        self.service_id: dict[int, int] = {}
-        self.scenario_id: dict[int, RequestId] = {}
-        self.last_sid = -1
         self.vehicle_of: dict[RequestId, VehicleId] = {}
         self.assign_s: list[float] = []
         self.reposition_s: list[float] = []
@@ -314,19 +313,20 @@ class _Replay:
                 new.append(r)
         self.events.extend(sorted(world_events + [RequestReceived.of(r) for r in new], key=_t))
         reports = self._reports(self.unreported + world_events)
-        items = self._request_items(new)
+        items = self.ids.request_items(new)
+        rids = [r.id for r in new]
         if stored is not None:
-            self._map_ids(new, self.api.add_requests(items) if items else [])
+            self.ids.remember(rids, self.api.add_requests(items) if items else [])
             self._apply(now_s, new, dict(stored), 0.0, tick=tick)
             return
         if not self.combined:
             self.api.post_events(reports)  # step 1
-            self._map_ids(new, self.api.add_requests(items) if items else [])  # step 2
+            self.ids.remember(rids, self.api.add_requests(items) if items else [])  # step 2
         t0 = time.perf_counter()
         # step 3, carrying steps 1 and 2 when combined
         if self.combined:
             answer = self.api.advance_clock(now_s, vehicles=reports, requests=items or None)
-            self._map_ids(new, answer.get("requests") or [])
+            self.ids.remember(rids, answer.get("requests") or [])
         else:
             answer = self.api.advance_clock(now_s)
         round_trip_s = time.perf_counter() - t0
@@ -346,8 +346,8 @@ class _Replay:
         new.sort(key=lambda r: r.id)
         table = self.world.active_requests()
         table.update((r.id, r) for r in new)
-        assigned, batch_s, repo_s = self._decode_batches(answer, now_s)
-        schedules = self._schedules(answer["schedules"])
+        assigned, batch_s, repo_s = self.ids.batches(answer, now_s, self.solver)
+        schedules = self.ids.schedules(answer["schedules"])
         self.assign_s.append(round_trip_s if batch_s is None else batch_s)
         self.events.extend(self._decisions(now_s, new, assigned, schedules))
         self.unreported = self.world.apply_schedules(schedules, table)  # step 4
@@ -356,37 +356,12 @@ class _Replay:
             if repo_s is None:
                 repo_s = max(0.0, round_trip_s - (batch_s or 0.0))
             self.reposition_s.append(repo_s)
-            started = self.world.start_repositioning(self._orders(answer["orders"]))
+            started = self.world.start_repositioning(self.ids.orders(answer["orders"]))
             self.events.extend(started)
             self.unreported = self.unreported + started
 
     def _batch_no(self, now_s: float) -> int:
         return round((now_s - self.world.start_s) / self.scenario.params.batch_interval_s)
-
-    def _request_items(self, new: Sequence[Request]) -> list[dict[str, Any]]:
-        """Step 2: the new requests as the wire takes them, in scenario order."""
-        return [
-            {
-                "client_request_id": str(int(r.id)),
-                "origin": self.external[r.origin],
-                "destination": self.external[r.destination],
-                "time_s": r.time_s,
-            }
-            for r in new
-        ]
-
-    def _map_ids(self, new: Sequence[Request], answers: Sequence[Mapping[str, Any]]) -> None:
-        """Remember the dispatcher's id of each new request (they must grow in posting order)."""
-        for r, answer in zip(new, answers, strict=True):
-            sid = int(answer["id"])
-            if sid <= self.last_sid:
-                raise DispatcherFailed(
-                    f"the dispatcher gave request {r.id} the id {sid}, not above the ids before "
-                    f"it ({self.last_sid}): its ids must grow in posting order"
-                )
-            self.last_sid = sid
-            self.service_id[r.id] = sid
-            self.scenario_id[sid] = r.id
 
     def _reports(self, events: Sequence[Event]) -> list[dict[str, Any]]:
         """Per vehicle: its pick-ups, drop-offs and repositioning ends, then its position.
@@ -397,7 +372,7 @@ class _Replay:
         per_vehicle: dict[int, list[dict[str, Any]]] = {}
         for e in events:
             if isinstance(e, PickedUp | DroppedOff | RepositioningEnded):
-                item = self._report(e)
+                item = self.ids.event_item(e)
                 if item is not None:
                     per_vehicle.setdefault(int(e.vehicle_id), []).append(item)
         now_s = self.world.now_s
@@ -412,76 +387,6 @@ class _Replay:
             if items:
                 out.append({"vehicle_id": vid, "events": items})
         return out
-
-    def _report(self, e: PickedUp | DroppedOff | RepositioningEnded) -> dict[str, Any] | None:
-        if isinstance(e, PickedUp):
-            return {
-                "kind": "picked_up",
-                "request_id": self.service_id[e.request_id],
-                "time_s": e.time_s,
-                "departure_s": e.depart_s,
-            }
-        if isinstance(e, DroppedOff):
-            return {
-                "kind": "dropped_off",
-                "request_id": self.service_id[e.request_id],
-                "time_s": e.time_s,
-            }
-        if not e.completed:  # a leg a schedule interrupted: the dispatcher knows, it sent it
-            return None
-        return {"kind": "repositioning_ended", "node": self.external[e.node], "time_s": e.time_s}
-
-    # -- the dispatcher's answer -----------------------------------------------------------------
-
-    def _decode_batches(
-        self, answer: Mapping[str, Any], now_s: float
-    ) -> tuple[dict[RequestId, VehicleId], float | None, float | None]:
-        batches = answer["batches"]
-        if not batches or float(batches[-1]["now_s"]) != now_s:
-            raise DispatcherFailed(
-                f"POST /clock {{now_s: {now_s}}} ran no batch at {now_s} s (batches: "
-                f"{[b.get('now_s') for b in batches]}): is the dispatcher on the same slice "
-                "(--start) as the replay?"
-            )
-        assigned: dict[RequestId, VehicleId] = {}
-        batch_s = repo_s = None
-        for b in batches:
-            for rid, vid in b["assigned"].items():
-                assigned[self._rid(rid)] = VehicleId(int(vid))
-            if b.get("duration_s") is not None:
-                batch_s = (batch_s or 0.0) + float(b["duration_s"])
-            if b.get("repositioning_s") is not None:
-                repo_s = (repo_s or 0.0) + float(b["repositioning_s"])
-            merge(self.solver, b.get("solver") or {})
-        return assigned, batch_s, repo_s
-
-    def _schedules(self, raw: Mapping[str, Any]) -> dict[VehicleId, Schedule]:
-        node_of = self.network.node_of_external
-        out: dict[VehicleId, Schedule] = {}
-        for vid, stops in raw.items():
-            out[VehicleId(int(vid))] = tuple(
-                Stop(node_of(int(s["node"])), self._rid(s["request_id"]), StopKind(s["kind"]))
-                for s in stops
-            )
-        return out
-
-    def _orders(self, raw: Sequence[Mapping[str, Any]]) -> list[Any]:
-        from repositioner.base import RepositionOrder
-
-        node_of = self.network.node_of_external
-        return [
-            RepositionOrder(VehicleId(int(o["vehicle_id"])), NodeId(node_of(int(o["target_node"]))))
-            for o in raw
-        ]
-
-    def _rid(self, service_id: Any) -> RequestId:
-        try:
-            return self.scenario_id[int(service_id)]
-        except KeyError:
-            raise DispatcherFailed(
-                f"the dispatcher's answer names request {service_id}, which this replay "
-                "never posted"
-            ) from None
 
     def _decisions(
         self,
