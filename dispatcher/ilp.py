@@ -112,7 +112,7 @@ def solve_assignment(
 
 def _solve(
     model: cp_model.CpModel, time_limit_s: float, seed: int
-) -> tuple[int, cp_model.CpSolver]:
+) -> tuple[cp_model.CpSolverStatus, cp_model.CpSolver]:
     solver = cp_model.CpSolver()
     solver.parameters.num_workers = 1
     solver.parameters.random_seed = seed
