@@ -58,3 +58,16 @@ def with_schedule(v: VehicleRecord, rid: int) -> VehicleRecord:
         Stop(NodeId(4), RequestId(rid), StopKind.DROPOFF),
     )
     return replace(v, plan=replace(v.plan, schedule=stops))
+
+
+def two_vehicles_three_requests(store: FleetStore) -> tuple[VehicleRecord, VehicleRecord]:
+    """Vehicles 0 (node 0) and 1 (node 3), and pending requests c0, c1, c2."""
+    v0, v1 = store.upsert_vehicle(vehicle(0)), store.upsert_vehicle(vehicle(1, node=3))
+    for cid in ("c0", "c1", "c2"):
+        add(store, cid)
+    return v0, v1
+
+
+def store_state(store: FleetStore) -> tuple[object, ...]:
+    """Everything a store holds of the fleet and the requests, to compare before and after."""
+    return (store.vehicles(), *(store.requests(s) for s in S))
