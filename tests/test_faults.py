@@ -52,8 +52,9 @@ LAST_BATCH = 45  # ceil(45 min / 60 s)
 TICKS = (0, 1, 2)  # at batches 0, 15, 30
 PER_TICK = 15
 SCHEDULE_SEED = 11
-RUN_S = 400.0
-"""Bound on the whole faulted run (kills and restarts included)."""
+RUN_S = 1200.0
+"""Bound on the whole faulted run (kills and restarts included): a guard against a hang, not a
+speed check, so far above the ~1-3 min it takes (a loaded machine must not fail it)."""
 START_S = 300.0
 
 # each kill point and where it lies in the run: (batch, stage) orders the points of a process
