@@ -61,14 +61,14 @@ class WireIds:
         if isinstance(e, PickedUp):
             return {
                 "kind": "picked_up",
-                "request_id": self.service_id[e.request_id],
+                "request_id": self.service_id[RequestId(e.request_id)],
                 "time_s": e.time_s,
                 "departure_s": e.depart_s,
             }
         if isinstance(e, DroppedOff):
             return {
                 "kind": "dropped_off",
-                "request_id": self.service_id[e.request_id],
+                "request_id": self.service_id[RequestId(e.request_id)],
                 "time_s": e.time_s,
             }
         if not e.completed:  # the dispatcher knows: it sent the schedule that interrupted it
