@@ -1,0 +1,31 @@
+"""The code passes the project's linter and formatter (ruff, configured in pyproject.toml): the
+rules STYLE.md asks for (line length, import order, no print in library code, complexity) are
+checked on every run, not left to whoever remembers."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _ruff(*args: str) -> subprocess.CompletedProcess[str]:
+    exe = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
+    if not Path(exe).exists():
+        pytest.fail("ruff is not installed: pip install -e '.[test]'")
+    return subprocess.run([exe, *args], cwd=ROOT, capture_output=True, text=True)
+
+
+def test_ruff_check_passes() -> None:
+    res = _ruff("check", "--no-cache", ".")
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_ruff_format_is_applied() -> None:
+    res = _ruff("format", "--check", "--no-cache", ".")
+    assert res.returncode == 0, res.stdout + res.stderr
