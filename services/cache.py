@@ -59,9 +59,10 @@ def load_arrays(kind: str, key: str) -> dict[str, np.ndarray] | None:
         for file in sorted(path.glob("*.npy")):
             big = file.stat().st_size >= MMAP_MIN_BYTES
             array = np.load(file, mmap_mode="r" if big else None, allow_pickle=False)
-            if big and isinstance(array, np.memmap) and hasattr(array._mmap, "madvise"):
+            raw_map = getattr(array, "_mmap", None) if big else None
+            if isinstance(raw_map, mmap.mmap):
                 # lookups are scattered: no readahead, no mapping of neighbouring pages
-                array._mmap.madvise(mmap.MADV_RANDOM)
+                raw_map.madvise(mmap.MADV_RANDOM)
             out[file.stem] = array
     except (OSError, ValueError):
         return None

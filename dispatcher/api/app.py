@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
 import logging
 from collections.abc import AsyncIterator, Callable
 from typing import TYPE_CHECKING, Any
@@ -206,7 +205,10 @@ def finished_hook(client: Any, settings: DispatcherSettings) -> Callable[[], Non
     """What runs when the run's last batch committed: its keys expire after `keep_s`."""
     from services.state.runs import expire_run
 
-    return functools.partial(expire_run, client, settings.run, settings.keep_s)
+    def finished() -> None:
+        expire_run(client, settings.run, settings.keep_s)
+
+    return finished
 
 
 def run_settings(settings: DispatcherSettings, scenario: Scenario) -> dict[str, str]:

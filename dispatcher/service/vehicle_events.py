@@ -164,8 +164,8 @@ def apply_events(
                     f"{field}.request_id={e.request_id}: request {e.request_id} is not on board "
                     f"vehicle {vid} (it is {stored.status.value})"
                 )
-            picked = picked_s.get(e.request_id, stored.entered_s(RequestStatus.PICKED_UP))
-            _not_before(e.time_s, picked, field, vid, e.request_id, "drop off")
+            picked_at = picked_s.get(e.request_id, stored.entered_s(RequestStatus.PICKED_UP))
+            _not_before(e.time_s, picked_at, field, vid, e.request_id, "drop off")
             last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
             schedule = _without(schedule, e.request_id, StopKind.DROPOFF, field, vid)
             del deadlines[e.request_id]

@@ -84,8 +84,8 @@ class RoadNetwork:
     """Cache key of the dense tables ("" when not cached); names the network's times."""
     time_cache: TimeCache | None = field(default=None, repr=False)
     time_s: np.ndarray = field(init=False, repr=False)
-    tt_flat: memoryview = field(init=False, repr=False)
-    dist_flat: memoryview = field(init=False, repr=False)
+    tt_flat: memoryview[float] = field(init=False, repr=False)
+    dist_flat: memoryview[float] = field(init=False, repr=False)
     rows: RowCache | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:

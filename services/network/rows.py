@@ -162,7 +162,7 @@ def _lazy_table(n: int, dtype: type) -> tuple[mmap.mmap, np.ndarray]:
     size = max(1, n * n * np.dtype(dtype).itemsize)
     flags = mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | _MAP_NORESERVE
     buf = mmap.mmap(-1, size, flags=flags, prot=mmap.PROT_READ | mmap.PROT_WRITE)
-    table = np.frombuffer(buf, dtype=dtype, count=n * n).reshape(n, n)
+    table: np.ndarray = np.frombuffer(buf, dtype=dtype, count=n * n).reshape(n, n)
     return buf, table
 
 

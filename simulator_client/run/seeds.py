@@ -47,8 +47,9 @@ def seed_summary(seeds: Sequence[int], runs: Sequence[Mapping[str, Any]]) -> dic
     kpis: dict[str, Any] = {}
     for key, _, _ in SEED_KPIS:
         values = [r.get(key) for r in runs]
-        if values and all(isinstance(v, int | float) for v in values):
-            kpis[key] = summarise(values)
+        numbers = [float(v) for v in values if isinstance(v, int | float)]
+        if values and len(numbers) == len(values):
+            kpis[key] = summarise(numbers)
     return {"seeds": list(seeds), "kpis": kpis}
 
 

@@ -34,7 +34,7 @@ class Motion:
     """What a vehicle needs of the network: the planner's timing, distances and fastest paths."""
 
     timing: Timing
-    dist_flat: memoryview | list[float]
+    dist_flat: memoryview[float] | list[float]
     path: PathFn
 
     def distance_m(self, a: int, b: int) -> float:
