@@ -77,6 +77,7 @@ def test_profile_and_each_rule_alone():
         "release": "request",
         "detour_limit": "paper",
         "objective": "system-time",
+        "fleet_placement": "uniform",
     }
     fp = rules_of(parse([*base, "--rules", "fleetpy"]))
     assert fp == {
@@ -84,6 +85,7 @@ def test_profile_and_each_rule_alone():
         "detour_limit": "fleetpy",
         "objective": "distance-and-user-times",
         "reassign_unpicked": True,
+        "fleet_placement": "fleetpy",
     }
     mixed = rules_of(parse([*base, "--rules", "fleetpy", "--lock-assigned", "--objective",
                             "system-time"]))  # fmt: skip
@@ -109,7 +111,8 @@ def test_kpis_record_the_rules_and_waits_count_from_the_release(tmp_path, capsys
         "objective": "distance-and-user-times",
         "value_of_time_ct_per_s": 0.45833,
         "distance_cost_ct_per_m": 0.0694,
-        "initial_positions": "seeded uniform",
+        "fleet_placement": "fleetpy",
+        "initial_positions": "FleetPy's draw",
     }
     assert kpis["params"]["release"] == "floored"
     import pandas as pd
@@ -149,6 +152,7 @@ def test_initial_positions_from_a_csv(tmp_path, capsys):
     net = build_scenario(ScenarioConfig(name="fleetpy-example", demand="example_100")).network
     kpis = json.loads((out / "kpis.json").read_text())
     assert kpis["rules"]["initial_positions"] == str(path)
+    assert kpis["rules"]["fleet_placement"] == "file"
     from simulator_client.run.rules import read_positions
 
     assert read_positions(path, net, 4, 0) == [net.node_of_external(n) for n in nodes]

@@ -126,6 +126,12 @@ def _read_nodes(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return node_ids, np.array(stop_only, dtype=bool), np.array(xs), np.array(ys)
 
 
+def stop_only_ids(folder: str | Path) -> np.ndarray:
+    """The node_index of every stop-only node of a FleetPy network folder, ascending."""
+    node_ids, stop_only, _xs, _ys = _read_nodes(Path(folder) / "nodes.csv")
+    return np.sort(node_ids[stop_only])
+
+
 def _read_edges(path: Path, index_of: dict[int, int]) -> np.ndarray:
     """(m, 4) float array: dense from, dense to, distance m, travel time s."""
     rows = []

@@ -71,6 +71,7 @@ def run_embedded(
     start_nodes: Sequence[NodeId] | None = None,
     rules_profile: str = "paper",
     initial_positions: Path | None = None,
+    fleet_placement: str = "uniform",
 ) -> RunResult:
     """Simulate [start_s, end_s) of `scenario` with `fleet_size` vehicles; events, KPIs, tables.
 
@@ -130,6 +131,7 @@ def run_embedded(
         repositioning_interval_s=repositioning_interval_s,
         rules_profile=rules_profile,
         initial_positions=initial_positions,
+        fleet_placement=fleet_placement,
     )
     return finish_run(
         run.events,
@@ -337,6 +339,7 @@ def run_meta(
     repositioning_interval_s: float,
     rules_profile: str = "paper",
     initial_positions: Path | None = None,
+    fleet_placement: str = "uniform",
 ) -> dict[str, Any]:
     """The labels of a run in kpis.json (scenario, fleet, seed, parameters, the rules in
     force); shared by the embedded runner and the replay client so their kpis.json compare key
@@ -361,7 +364,7 @@ def run_meta(
         "repositioning_params": dict(repositioning_params or {}),
         "repositioning_interval_s": repositioning_interval_s,
         "forecast": forecast_name,
-        "rules": rules_record(rules_profile, params, config, initial_positions),
+        "rules": rules_record(rules_profile, params, config, initial_positions, fleet_placement),
     }
 
 

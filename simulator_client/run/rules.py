@@ -13,6 +13,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from services.fleet_placement import PLACEMENTS
 from services.objective import (
     FLEETPY_DISTANCE_COST_CT_PER_M,
     FLEETPY_VALUE_OF_TIME_CT_PER_S,
@@ -24,14 +27,21 @@ if TYPE_CHECKING:
     from dispatcher.types import AssignmentConfig
     from services.domain import ServiceParams
     from services.network.core import RoadNetwork
+    from services.scenario import Scenario
 
 PROFILES: dict[str, dict[str, Any]] = {
-    "paper": {"release": "request", "detour_limit": "paper", "objective": "system-time"},
+    "paper": {
+        "release": "request",
+        "detour_limit": "paper",
+        "objective": "system-time",
+        "fleet_placement": "uniform",
+    },
     "fleetpy": {
         "release": "floored",
         "detour_limit": "fleetpy",
         "objective": "distance-and-user-times",
         "reassign_unpicked": True,
+        "fleet_placement": "fleetpy",
     },
 }
 
@@ -42,8 +52,9 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
         "--rules",
         choices=tuple(PROFILES),
         default="paper",
-        help="paper: release at the request time, detour from the pick-up's departure, eq. 5 "
-        "(default); fleetpy: FleetPy's release, detour limit, objective and re-assignment",
+        help="paper: release at the request time, detour from the pick-up's departure, eq. 5, "
+        "uniform fleet placement (default); fleetpy: FleetPy's release, detour limit, "
+        "objective, re-assignment and fleet placement",
     )
     g.add_argument(
         "--release",
@@ -82,6 +93,15 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
         f"(default {FLEETPY_DISTANCE_COST_CT_PER_M}, FleetPy's)",
     )
     g.add_argument(
+        "--fleet-placement",
+        choices=PLACEMENTS,
+        default=None,
+        help="uniform: each vehicle on a seeded uniform access node; fleetpy: FleetPy's draw "
+        "(its stop-only nodes, numpy's MT19937 seeded with --seed; seed 0 is FleetPy's "
+        "example fleet); default: the --rules profile's (paper: uniform); "
+        "--initial-positions overrides it",
+    )
+    g.add_argument(
         "--initial-positions",
         type=Path,
         default=None,
@@ -94,7 +114,7 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
 def rules_of(args: argparse.Namespace) -> dict[str, Any]:
     """The rules in force: the profile's, with the explicit options over them."""
     rules = dict(PROFILES[args.rules])
-    for name in ("release", "detour_limit", "objective"):
+    for name in ("release", "detour_limit", "objective", "fleet_placement"):
         value = getattr(args, name, None)
         if value is not None:
             rules[name] = value
@@ -121,16 +141,22 @@ def apply_rules(
 
 
 def rules_record(
-    profile: str, params: ServiceParams, config: AssignmentConfig, positions: Path | None
+    profile: str,
+    params: ServiceParams,
+    config: AssignmentConfig,
+    positions: Path | None,
+    fleet_placement: str = "uniform",
 ) -> dict[str, Any]:
     """kpis.json's "rules" block."""
+    drawn = "seeded uniform" if fleet_placement == "uniform" else "FleetPy's draw"
     record: dict[str, Any] = {
         "profile": profile,
         "release": params.release,
         "detour_limit": params.detour_limit,
         "reassign_unpicked": config.reassign_unpicked,
         "objective": params.objective,
-        "initial_positions": str(positions) if positions is not None else "seeded uniform",
+        "fleet_placement": fleet_placement if positions is None else "file",
+        "initial_positions": str(positions) if positions is not None else drawn,
     }
     if params.objective != "system-time":
         record["value_of_time_ct_per_s"] = params.value_of_time_ct_per_s
@@ -169,3 +195,30 @@ def read_positions(path: Path, network: RoadNetwork, fleet_size: int, seed: int)
             f"--initial-positions {path}: {len(nodes)} rows for --fleet {fleet_size} vehicles"
         )
     return [int(x) for x in nodes]
+
+
+def placed_start_nodes(
+    placement: str, scenario: Scenario, fleet_size: int, seed: int
+) -> list[int] | None:
+    """The fleet's start nodes under `--fleet-placement` (None: the world's seeded uniform draw).
+
+    fleetpy: FleetPy draws among its network's stop-only nodes, or all its nodes if it has none
+    (`services.fleet_placement`); on fleetpy-example those are read from its nodes.csv (node
+    numbers as FleetPy's), elsewhere every node of the network in its own order."""
+    if placement == "uniform":
+        return None
+    from services.fleet_placement import fleetpy_start_nodes
+
+    network = scenario.network
+    if scenario.name == "fleetpy-example":
+        from services.network.fleetpy import stop_only_ids
+        from services.scenario_build import data_dir
+
+        candidates = stop_only_ids(data_dir() / "fleetpy_example" / "network")
+        if candidates.size == 0:
+            candidates = np.sort(network.external_ids)
+        return [
+            int(network.node_of_external(int(x)))
+            for x in fleetpy_start_nodes(candidates, fleet_size, seed)
+        ]
+    return fleetpy_start_nodes(np.arange(network.node_count), fleet_size, seed)

@@ -103,14 +103,16 @@ def _run_one(
         repositioning_params,
     )
     from simulator_client.run.embedded import run_embedded
-    from simulator_client.run.rules import read_positions
+    from simulator_client.run.rules import placed_start_nodes, read_positions, rules_of
 
     seeded = argparse.Namespace(**{**vars(args), "seed": seed})
     repositioner = make_repositioner_for(seeded)
     forecast = make_forecast_for(seeded, scenario)
-    start_nodes = None
+    placement = rules_of(args)["fleet_placement"]
     if args.initial_positions is not None:
         start_nodes = read_positions(args.initial_positions, scenario.network, args.fleet, seed)
+    else:
+        start_nodes = placed_start_nodes(placement, scenario, args.fleet, seed)
     return run_embedded(
         scenario,
         fleet_size=args.fleet,
@@ -127,6 +129,7 @@ def _run_one(
         start_nodes=start_nodes,
         rules_profile=args.rules,
         initial_positions=args.initial_positions,
+        fleet_placement=placement,
     )
 
 

@@ -1,0 +1,58 @@
+"""Where the fleet starts: ridepool's seeded uniform draw, or FleetPy's.
+
+- "uniform" (the default): each vehicle on an access node drawn uniformly from the generator
+  `derive_rng(seed, "fleet")` (`simulator_client.world.world.initial_nodes`).
+- "fleetpy": FleetPy's draw when no initial state or vehicle distribution file is given
+  (TUM-VT/FleetPy, src/FleetSimulationBase.py, `load_initial_state`): the candidates are the
+  network's stop-only nodes ("boarding nodes", `get_must_stop_nodes`; in FleetPy's example
+  network the 28 nodes every request starts and ends at), or every node if it has none, each
+  with probability 1 / count. FleetPy reseeds numpy's global legacy generator (MT19937) with the
+  scenario's `random_seed` just before, then, vehicle by vehicle in the iteration order of the
+  Python set of (operator, vehicle id) pairs, draws r and takes the first candidate whose running
+  sum of probabilities reaches r, then draws the vehicle's state of charge. Here the same
+  sequence comes from a local `np.random.RandomState(seed)` (not the global one), so seed 0 gives
+  the fleet of FleetPy's example configuration (`random_seed` 0).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+PLACEMENTS = ("uniform", "fleetpy")
+
+
+def fleetpy_vehicle_order(fleet_size: int) -> list[int]:
+    """Vehicle ids in the order FleetPy places them: CPython's iteration order of the set of
+    (operator 0, vehicle id) pairs built in id order (tuple hashes of ints do not vary between
+    runs)."""
+    pairs = set()
+    for vid in range(fleet_size):
+        pairs.add((0, vid))
+    return [vid for _op, vid in pairs]
+
+
+def fleetpy_start_nodes(
+    candidates: Sequence[int] | np.ndarray, fleet_size: int, seed: int
+) -> list[int]:
+    """Each vehicle's start node, picked from `candidates` (in FleetPy's node order) as FleetPy
+    does; returns the picks by vehicle id."""
+    if fleet_size < 0:
+        raise ValueError(f"fleet_size must be >= 0, not {fleet_size}")
+    if len(candidates) == 0:
+        raise ValueError("no candidate nodes to place the fleet on")
+    rng = np.random.RandomState(seed)
+    probability = 1.0 / len(candidates)
+    picks = [int(candidates[-1])] * fleet_size
+    for vid in fleetpy_vehicle_order(fleet_size):
+        r = rng.random_sample()
+        running = 0.0
+        for node in candidates:  # FleetPy's running sum, float for float
+            running += probability
+            if running >= r:
+                picks[vid] = int(node)
+                break
+        # (a sum that rounds below r keeps the last candidate: FleetPy would place no node)
+        rng.random_sample()  # FleetPy's state-of-charge draw, 0.5 * (1 + r)
+    return picks
