@@ -12,6 +12,11 @@
   sum of probabilities reaches r, then draws the vehicle's state of charge. Here the same
   sequence comes from a local `np.random.RandomState(seed)` (not the global one), so seed 0 gives
   the fleet of FleetPy's example configuration (`random_seed` 0).
+
+With a vehicle distribution file (FleetPy's `op_init_veh_distribution`, `init_veh_dist.csv`:
+node_index, probability) FleetPy draws the same way over the file's rows in file order with the
+file's probabilities (`--initial-positions` with a probability column); they are used as given
+when they sum to 1 (within 1e-9), else scaled to sum to 1.
 """
 
 from __future__ import annotations
@@ -34,21 +39,33 @@ def fleetpy_vehicle_order(fleet_size: int) -> list[int]:
 
 
 def fleetpy_start_nodes(
-    candidates: Sequence[int] | np.ndarray, fleet_size: int, seed: int
+    candidates: Sequence[int] | np.ndarray,
+    fleet_size: int,
+    seed: int,
+    probabilities: Sequence[float] | np.ndarray | None = None,
 ) -> list[int]:
-    """Each vehicle's start node, picked from `candidates` (in FleetPy's node order) as FleetPy
-    does; returns the picks by vehicle id."""
+    """Each vehicle's start node, picked from `candidates` (in FleetPy's node order, or a
+    distribution file's row order with its `probabilities`) as FleetPy does; returns the picks by
+    vehicle id."""
     if fleet_size < 0:
         raise ValueError(f"fleet_size must be >= 0, not {fleet_size}")
     if len(candidates) == 0:
         raise ValueError("no candidate nodes to place the fleet on")
+    if probabilities is None:
+        weights = [1.0 / len(candidates)] * len(candidates)
+    else:
+        weights = [float(p) for p in probabilities]
+        total = sum(weights)
+        if len(weights) != len(candidates) or not all(w >= 0 for w in weights) or total <= 0:
+            raise ValueError("probabilities must be >= 0, one per candidate, with a sum > 0")
+        if abs(total - 1.0) > 1e-9:
+            weights = [w / total for w in weights]
     rng = np.random.RandomState(seed)
-    probability = 1.0 / len(candidates)
     picks = [int(candidates[-1])] * fleet_size
     for vid in fleetpy_vehicle_order(fleet_size):
         r = rng.random_sample()
         running = 0.0
-        for node in candidates:  # FleetPy's running sum, float for float
+        for node, probability in zip(candidates, weights, strict=True):  # FleetPy's running sum
             running += probability
             if running >= r:
                 picks[vid] = int(node)

@@ -73,3 +73,38 @@ def test_simulate_places_the_fleet_by_the_rule(tmp_path, capsys):
     drawn = fleetpy_start_nodes(stop_only_ids(DATA / "network"), 4, 0)
     assert starts["fleetpy"] == drawn
     assert not set(starts["uniform"]) <= set(range(2966, 2994))
+
+
+def test_a_distribution_file_is_drawn_from_by_its_running_sum_in_file_order():
+    """FleetPy's init_veh_dist.csv: draw 2k goes to vehicle k of FleetPy's order and lands on the
+    first row whose running sum of probabilities reaches it."""
+    candidates, probabilities = [50, 10, 30], [0.5, 0.25, 0.25]
+    got = fleetpy_start_nodes(candidates, 8, 4, probabilities)
+    draws = np.random.RandomState(4).random_sample(16)[::2]
+    bounds = np.cumsum(probabilities)
+    expected = [0] * 8
+    for k, vid in enumerate(fleetpy_vehicle_order(8)):
+        expected[vid] = candidates[int(np.searchsorted(bounds, draws[k]))]
+    assert got == expected
+    assert fleetpy_start_nodes(candidates, 8, 4, [2.0, 1.0, 1.0]) == got  # scaled to sum 1
+    assert fleetpy_start_nodes([1, 2], 6, 0, [0.0, 1.0]) == [2] * 6
+    with pytest.raises(ValueError, match="probabilities must be >= 0"):
+        fleetpy_start_nodes([1, 2], 3, 0, [0.5, -0.5])
+
+
+def test_initial_positions_with_probabilities_and_a_bad_one(tmp_path, capsys):
+    from services.scenario_build import ScenarioConfig, build_scenario
+    from simulator_client.run.rules import read_positions
+
+    net = build_scenario(ScenarioConfig(name="fleetpy-example", demand="example_100")).network
+    path = tmp_path / "init_veh_dist.csv"
+    path.write_text("node_index,probability\n2992,0.75\n2967,0.25\n")
+    expected = fleetpy_start_nodes([2992, 2967], 5, 1, [0.75, 0.25])
+    assert read_positions(path, net, 5, 1) == [net.node_of_external(n) for n in expected]
+    path.write_text("node_index,probability\n2992,0.75\n2967,lots\n")
+    argv = ["simulate", *RUN, "--initial-positions", str(path), "--out", str(tmp_path / "x")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    errors = [line for line in err.splitlines() if line.startswith("ridepool: error:")]
+    assert len(errors) == 1 and "line 3: probability 'lots' is not a number" in errors[0]

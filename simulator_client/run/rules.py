@@ -106,8 +106,9 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="CSV of the fleet's start nodes (column node_index, FleetPy node numbers): one row "
-        "per vehicle, or with a probability column a distribution to draw from (FleetPy's "
-        "init_veh_dist.csv); default: seeded uniform over the access nodes",
+        "per vehicle, or with a probability column a distribution drawn from as FleetPy draws "
+        "from its init_veh_dist.csv (MT19937 seeded with --seed); default: none (the fleet is "
+        "placed by --fleet-placement)",
     )
 
 
@@ -165,8 +166,9 @@ def rules_record(
 
 
 def read_positions(path: Path, network: RoadNetwork, fleet_size: int, seed: int) -> list[int]:
-    """Dense start nodes of the fleet from `path` (see `--initial-positions`)."""
-    from services.rng import derive_rng
+    """Dense start nodes of the fleet from `path` (see `--initial-positions`); a probability
+    column is drawn from as FleetPy draws from its init_veh_dist.csv (services.fleet_placement)."""
+    from services.fleet_placement import fleetpy_start_nodes
 
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -182,14 +184,18 @@ def read_positions(path: Path, network: RoadNetwork, fleet_size: int, seed: int)
                 f"not a node of network {network.name!r}"
             ) from None
     if "probability" in rows[0]:
-        import numpy as np
-
-        weights = np.array([float(r["probability"]) for r in rows])
-        if not (np.all(weights >= 0) and weights.sum() > 0):
+        weights = []
+        for line, row in enumerate(rows, start=2):
+            try:
+                weights.append(float(row["probability"]))
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"--initial-positions {path} line {line}: probability "
+                    f"{row['probability']!r} is not a number"
+                ) from None
+        if not (all(w >= 0 for w in weights) and sum(weights) > 0):
             raise ValueError(f"--initial-positions {path}: probabilities must be >= 0, sum > 0")
-        rng = derive_rng(seed, "fleet")
-        picks = rng.choice(len(nodes), size=fleet_size, replace=True, p=weights / weights.sum())
-        return [int(nodes[k]) for k in picks]
+        return fleetpy_start_nodes(nodes, fleet_size, seed, weights)
     if len(nodes) != fleet_size:
         raise ValueError(
             f"--initial-positions {path}: {len(nodes)} rows for --fleet {fleet_size} vehicles"
