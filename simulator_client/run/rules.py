@@ -13,6 +13,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from services.fleet_placement import PLACEMENTS
 from services.objective import (
     FLEETPY_DISTANCE_COST_CT_PER_M,
     FLEETPY_VALUE_OF_TIME_CT_PER_S,
@@ -24,14 +27,21 @@ if TYPE_CHECKING:
     from dispatcher.types import AssignmentConfig
     from services.domain import ServiceParams
     from services.network.core import RoadNetwork
+    from services.scenario import Scenario
 
 PROFILES: dict[str, dict[str, Any]] = {
-    "paper": {"release": "request", "detour_limit": "paper", "objective": "system-time"},
+    "paper": {
+        "release": "request",
+        "detour_limit": "paper",
+        "objective": "system-time",
+        "fleet_placement": "uniform",
+    },
     "fleetpy": {
         "release": "floored",
         "detour_limit": "fleetpy",
         "objective": "distance-and-user-times",
         "reassign_unpicked": True,
+        "fleet_placement": "fleetpy",
     },
 }
 
@@ -42,8 +52,9 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
         "--rules",
         choices=tuple(PROFILES),
         default="paper",
-        help="paper: release at the request time, detour from the pick-up's departure, eq. 5 "
-        "(default); fleetpy: FleetPy's release, detour limit, objective and re-assignment",
+        help="paper: release at the request time, detour from the pick-up's departure, eq. 5, "
+        "uniform fleet placement (default); fleetpy: FleetPy's release, detour limit, "
+        "objective, re-assignment and fleet placement",
     )
     g.add_argument(
         "--release",
@@ -82,19 +93,29 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
         f"(default {FLEETPY_DISTANCE_COST_CT_PER_M}, FleetPy's)",
     )
     g.add_argument(
+        "--fleet-placement",
+        choices=PLACEMENTS,
+        default=None,
+        help="uniform: each vehicle on a seeded uniform access node; fleetpy: FleetPy's draw "
+        "(its stop-only nodes, numpy's MT19937 seeded with --seed; seed 0 is FleetPy's "
+        "example fleet); default: the --rules profile's (paper: uniform); "
+        "--initial-positions overrides it",
+    )
+    g.add_argument(
         "--initial-positions",
         type=Path,
         default=None,
         help="CSV of the fleet's start nodes (column node_index, FleetPy node numbers): one row "
-        "per vehicle, or with a probability column a distribution to draw from (FleetPy's "
-        "init_veh_dist.csv); default: seeded uniform over the access nodes",
+        "per vehicle, or with a probability column a distribution drawn from as FleetPy draws "
+        "from its init_veh_dist.csv (MT19937 seeded with --seed); default: none (the fleet is "
+        "placed by --fleet-placement)",
     )
 
 
 def rules_of(args: argparse.Namespace) -> dict[str, Any]:
     """The rules in force: the profile's, with the explicit options over them."""
     rules = dict(PROFILES[args.rules])
-    for name in ("release", "detour_limit", "objective"):
+    for name in ("release", "detour_limit", "objective", "fleet_placement"):
         value = getattr(args, name, None)
         if value is not None:
             rules[name] = value
@@ -121,16 +142,22 @@ def apply_rules(
 
 
 def rules_record(
-    profile: str, params: ServiceParams, config: AssignmentConfig, positions: Path | None
+    profile: str,
+    params: ServiceParams,
+    config: AssignmentConfig,
+    positions: Path | None,
+    fleet_placement: str = "uniform",
 ) -> dict[str, Any]:
     """kpis.json's "rules" block."""
+    drawn = "seeded uniform" if fleet_placement == "uniform" else "FleetPy's draw"
     record: dict[str, Any] = {
         "profile": profile,
         "release": params.release,
         "detour_limit": params.detour_limit,
         "reassign_unpicked": config.reassign_unpicked,
         "objective": params.objective,
-        "initial_positions": str(positions) if positions is not None else "seeded uniform",
+        "fleet_placement": fleet_placement if positions is None else "file",
+        "initial_positions": str(positions) if positions is not None else drawn,
     }
     if params.objective != "system-time":
         record["value_of_time_ct_per_s"] = params.value_of_time_ct_per_s
@@ -139,8 +166,9 @@ def rules_record(
 
 
 def read_positions(path: Path, network: RoadNetwork, fleet_size: int, seed: int) -> list[int]:
-    """Dense start nodes of the fleet from `path` (see `--initial-positions`)."""
-    from services.rng import derive_rng
+    """Dense start nodes of the fleet from `path` (see `--initial-positions`); a probability
+    column is drawn from as FleetPy draws from its init_veh_dist.csv (services.fleet_placement)."""
+    from services.fleet_placement import fleetpy_start_nodes
 
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -156,16 +184,47 @@ def read_positions(path: Path, network: RoadNetwork, fleet_size: int, seed: int)
                 f"not a node of network {network.name!r}"
             ) from None
     if "probability" in rows[0]:
-        import numpy as np
-
-        weights = np.array([float(r["probability"]) for r in rows])
-        if not (np.all(weights >= 0) and weights.sum() > 0):
+        weights = []
+        for line, row in enumerate(rows, start=2):
+            try:
+                weights.append(float(row["probability"]))
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"--initial-positions {path} line {line}: probability "
+                    f"{row['probability']!r} is not a number"
+                ) from None
+        if not (all(w >= 0 for w in weights) and sum(weights) > 0):
             raise ValueError(f"--initial-positions {path}: probabilities must be >= 0, sum > 0")
-        rng = derive_rng(seed, "fleet")
-        picks = rng.choice(len(nodes), size=fleet_size, replace=True, p=weights / weights.sum())
-        return [int(nodes[k]) for k in picks]
+        return fleetpy_start_nodes(nodes, fleet_size, seed, weights)
     if len(nodes) != fleet_size:
         raise ValueError(
             f"--initial-positions {path}: {len(nodes)} rows for --fleet {fleet_size} vehicles"
         )
     return [int(x) for x in nodes]
+
+
+def placed_start_nodes(
+    placement: str, scenario: Scenario, fleet_size: int, seed: int
+) -> list[int] | None:
+    """The fleet's start nodes under `--fleet-placement` (None: the world's seeded uniform draw).
+
+    fleetpy: FleetPy draws among its network's stop-only nodes, or all its nodes if it has none
+    (`services.fleet_placement`); on fleetpy-example those are read from its nodes.csv (node
+    numbers as FleetPy's), elsewhere every node of the network in its own order."""
+    if placement == "uniform":
+        return None
+    from services.fleet_placement import fleetpy_start_nodes
+
+    network = scenario.network
+    if scenario.name == "fleetpy-example":
+        from services.network.fleetpy import stop_only_ids
+        from services.scenario_build import data_dir
+
+        candidates = stop_only_ids(data_dir() / "fleetpy_example" / "network")
+        if candidates.size == 0:
+            candidates = np.sort(network.external_ids)
+        return [
+            int(network.node_of_external(int(x)))
+            for x in fleetpy_start_nodes(candidates, fleet_size, seed)
+        ]
+    return fleetpy_start_nodes(np.arange(network.node_count), fleet_size, seed)
