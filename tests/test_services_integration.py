@@ -37,10 +37,11 @@ pytestmark = [pytest.mark.slow, pytest.mark.redis]
 SLICE = ["--scenario", "chicago", "--seed", "0", "--start", "7h", "--end", "8h"]
 FLEET = "60"
 RIDEPOOL = [sys.executable, "-m", "simulator_client.cli"]
-STARTUP_S = 300.0
-"""Bound on a service's start (a cold cache builds the all-pairs tables first)."""
-RUN_S = 600.0
-"""Bound on one replay of the slice."""
+STARTUP_S = 900.0
+"""Guard on a service's start (a cold cache builds the all-pairs tables first, and a fresh
+checkout compiles the kernels): against a hang, not a speed check, so far above the usual."""
+RUN_S = 1200.0
+"""Guard on one replay of the slice (as STARTUP_S: a hang, not a speed check)."""
 
 
 def _free_port() -> int:
