@@ -9,7 +9,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from itertools import combinations
 
-from dispatcher.bundles import Shareability, VehicleBundles, unpicked_ids, vehicle_bundles
+from dispatcher.bundle_kernel import MAX_CANDIDATES
+from dispatcher.bundles import Shareability, VehicleBundles, fleet_bundles, unpicked_ids
 from dispatcher.candidates import capped_candidate_lists
 from dispatcher.ilp import current_choice, solve_assignment
 from dispatcher.insertion import assign_by_insertion
@@ -64,26 +65,22 @@ def _assign_v2rb(
         for ids in unpicked.values():  # pooled in one schedule now: shareable by evidence
             known += combinations(ids, 2)
     share = Shareability(timing, capacity_seats=params.capacity_seats, known=known)
-    per_vehicle: list[VehicleBundles] = []
     always = [[requests[rid] for rid in unpicked[v.id]] if reassign else [] for v in vehicles]
     candidates, bound = capped_candidate_lists(
         vehicles, pool, timing, limit=config.max_candidate_requests, always=always
     )
     candidate_cap_hits = sum(bound)
-    for v, cands in zip(vehicles, candidates, strict=True):
-        per_vehicle.append(
-            vehicle_bundles(
-                v,
-                cands,
-                requests=requests,
-                timing=timing,
-                params=params,
-                shareability=share,
-                reassign_unpicked=reassign,
-                max_bundles=config.max_bundles_per_vehicle,
-                max_schedules=config.max_schedules_per_bundle,
-            )
-        )
+    per_vehicle: list[VehicleBundles] = fleet_bundles(
+        vehicles,
+        candidates,
+        requests=requests,
+        timing=timing,
+        params=params,
+        shareability=share,
+        reassign_unpicked=reassign,
+        max_bundles=config.max_bundles_per_vehicle,
+        max_schedules=config.max_schedules_per_bundle,
+    )
     # A vehicle whose only bundle is its current one, holding only its mandatory requests, has no
     # choice: it keeps that bundle and stays out of the ILP.
     in_model = [vb for vb in per_vehicle if len(vb.bundles) > 1 or vb.bundles[0].optional_ids]
@@ -177,9 +174,9 @@ def _check_config(config: AssignmentConfig) -> None:
     for name in ("max_bundles_per_vehicle", "max_schedules_per_bundle"):
         if getattr(config, name) < 1:
             raise ValueError(f"AssignmentConfig.{name} must be >= 1, not {getattr(config, name)}")
-    if config.max_candidate_requests < 0:
+    if not 0 <= config.max_candidate_requests <= MAX_CANDIDATES:
         raise ValueError(
-            f"AssignmentConfig.max_candidate_requests must be >= 0, "
+            f"AssignmentConfig.max_candidate_requests must be in 0..{MAX_CANDIDATES}, "
             f"not {config.max_candidate_requests}"
         )
 

@@ -11,32 +11,53 @@ A new bundle's schedules come from `best_insertion` of one request into the kept
 of its (n-1)-subset bundles; the `max_schedules_per_bundle` earliest-ending ones are kept (under
 the distance-and-user-times objective: the cheapest ones, `services.objective`).
 
-All work is capped by counts and done in sorted id order, so the result is deterministic.
+All work is capped by counts and done in sorted id order, so the result is deterministic. The
+enumeration of a whole batch is one compiled call (`dispatcher.bundle_kernel`, the one
+implementation, on `services.schedule_kernel`'s insertion); a bundle's schedules are built as
+`Schedule`s only when asked for (`Bundle.schedule`).
 """
 
 from __future__ import annotations
 
-from bisect import bisect_right
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import numpy as np
+
+from dispatcher.bundle_kernel import MAX_CANDIDATES, enumerate_bundles_kernel, shareable_kernel
 from dispatcher.candidates import candidate_lists
-from services.domain import Request, Schedule, ServiceParams, VehiclePlan
-from services.ids import RequestId, VehicleId
-from services.schedules import (
-    TIME_EPS_S,
-    ScheduleArrays,
-    Timing,
-    best_insertion,
-    bundle_value,
-    dropoff_stop,
-    end_time_s,
-    pickup_stop,
-    rank_key,
-)
+from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
+from services.ids import NodeId, RequestId, VehicleId
+from services.schedules import ScheduleArrays, Timing, bundle_value
 
 Key = tuple[RequestId, ...]
 """Sorted ids of a bundle's optional requests."""
+
+
+class BundleTable:
+    """The kept schedules of one enumeration's bundles, as the kernel's flat arrays."""
+
+    __slots__ = ("_codes", "_first", "_nodes", "_offsets")
+
+    def __init__(self, first: np.ndarray, offsets: np.ndarray, codes: np.ndarray,
+                 nodes: np.ndarray) -> None:  # fmt: skip
+        self._first = first.tolist()
+        self._offsets = offsets.tolist()
+        self._codes = codes
+        self._nodes = nodes
+
+    def count(self, bundle: int) -> int:
+        return self._first[bundle + 1] - self._first[bundle]
+
+    def schedule(self, bundle: int, k: int) -> Schedule:
+        s = self._first[bundle] + k
+        lo, hi = self._offsets[s], self._offsets[s + 1]
+        pickup, dropoff = StopKind.PICKUP, StopKind.DROPOFF
+        return tuple(
+            Stop(NodeId(node), RequestId(code >> 1), pickup if code & 1 else dropoff)
+            for node, code in zip(self._nodes[lo:hi].tolist(), self._codes[lo:hi].tolist(),
+                                  strict=True)  # fmt: skip
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,17 +67,29 @@ class Bundle:
     """Every request the bundle serves (mandatory and optional), sorted."""
     optional_ids: Key
     """Its optional requests, sorted: the ones the bundle adds to the mandatory set."""
-    schedule: Schedule
-    """The representative (earliest-ending) schedule."""
     end_s: float
+    """When the vehicle is free after the representative schedule."""
     objective_s: float
     """Eq. 5: (end − vehicle planning time) − π · len(request_ids); under the
     distance-and-user-times objective its value − its reward per request (`services.objective`),
     in cents despite the name."""
     is_current: bool = False
     """The vehicle's current bundle (what it is doing now)."""
-    schedules: tuple[Schedule, ...] = ()
-    """The kept schedules, earliest-ending first (`schedule` is the first)."""
+    table: BundleTable | None = field(default=None, repr=False, compare=False)
+    index: int = field(default=0, repr=False, compare=False)
+    """Where its kept schedules are in `table`."""
+
+    @property
+    def schedule(self) -> Schedule:
+        """The representative (best) schedule."""
+        assert self.table is not None
+        return self.table.schedule(self.index, 0)
+
+    @property
+    def schedules(self) -> tuple[Schedule, ...]:
+        """The kept schedules, best first (`schedule` is the first)."""
+        assert self.table is not None
+        return tuple(self.table.schedule(self.index, k) for k in range(self.table.count(self.index)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,26 +131,35 @@ def candidate_requests(
     return got
 
 
+def _pool_arrays(pool: Sequence[Request]) -> tuple[np.ndarray, np.ndarray]:
+    floats = np.array(
+        [(r.time_s, r.latest_pickup_s, r.max_ride_time_s) for r in pool], dtype=np.float64
+    ).reshape(len(pool), 3)
+    ints = np.array(
+        [(r.origin, r.destination, r.id) for r in pool], dtype=np.int64
+    ).reshape(len(pool), 3)
+    return floats, ints
+
+
+def _objective_args(timing: Timing) -> tuple[tuple, tuple]:
+    o = timing.objective
+    obj = (o.code, float(o.value_of_time_ct_per_s), float(o.distance_cost_ct_per_m))
+    tables = (timing.tt_array, timing.dist_array, timing.node_count, float(timing.boarding_s))
+    return obj, tables
+
+
 def shareable(a: Request, b: Request, timing: Timing, *, capacity_seats: int) -> bool:
     """Grade-2 condition: a hypothetical vehicle at one of the two origins at the later request
-    time can serve both requests."""
-    t0 = a.time_s if a.time_s >= b.time_s else b.time_s
-    for first, second in ((a, b), (b, a)):
-        if t0 > first.latest_pickup_s + TIME_EPS_S:
-            continue
-        # cheap bound: the second pick-up is reached no earlier than t0 + the direct drive
-        drive_s = timing.tt(int(first.origin), int(second.origin))
-        if t0 + drive_s > second.latest_pickup_s + TIME_EPS_S:
-            continue
-        hyp = VehiclePlan(VehicleId(-1), first.origin, t0, capacity_seats)
-        base = (pickup_stop(first), dropoff_stop(first))
-        if best_insertion(hyp, base, second, {first.id: first}, timing) is not None:
-            return True
-    return False
+    time can serve both requests (`bundle_kernel.shareable_kernel`)."""
+    timing.need([a.origin, a.destination, b.origin, b.destination])
+    floats, ints = _pool_arrays([a, b])
+    obj, tables = _objective_args(timing)
+    return bool(shareable_kernel(0, 1, floats, ints, capacity_seats, obj, tables))
 
 
 class Shareability:
-    """Memoised `shareable` over one batch's requests (computed once per pair, on demand)."""
+    """Memoised `shareable` over one batch's requests (computed once per pair, on demand; the
+    enumeration fills it through `matrix` and `absorb`)."""
 
     def __init__(
         self,
@@ -128,7 +170,7 @@ class Shareability:
     ) -> None:
         """`known`: pairs shareable by evidence (served by one vehicle's current schedule)."""
         self._timing = timing
-        self._capacity = capacity_seats
+        self.capacity_seats = capacity_seats
         self._memo: dict[tuple[RequestId, RequestId], bool] = {}
         for a, b in known:
             self._memo[(a, b) if a < b else (b, a)] = True
@@ -137,36 +179,28 @@ class Shareability:
         key = (a.id, b.id) if a.id < b.id else (b.id, a.id)
         got = self._memo.get(key)
         if got is None:
-            got = self._memo[key] = shareable(a, b, self._timing, capacity_seats=self._capacity)
+            got = self._memo[key] = shareable(a, b, self._timing, capacity_seats=self.capacity_seats)
         return got
+
+    def matrix(self, ids: Sequence[RequestId]) -> np.ndarray:
+        """int8 (P, P) over the sorted `ids`: 1 shareable, 0 not, -1 not known yet."""
+        out = np.full((len(ids), len(ids)), -1, dtype=np.int8)
+        if self._memo:
+            at = {rid: k for k, rid in enumerate(ids)}
+            for (a, b), ok in self._memo.items():
+                i, j = at.get(a), at.get(b)
+                if i is not None and j is not None:
+                    out[i, j] = out[j, i] = int(ok)
+        return out
+
+    def absorb(self, ids: Sequence[RequestId], matrix: np.ndarray) -> None:
+        """Remember the pairs `matrix` (from `matrix(ids)`) knows."""
+        for i, j in np.argwhere(np.triu(matrix >= 0, 1)).tolist():
+            self._memo.setdefault((ids[i], ids[j]), bool(matrix[i, j]))
 
     @property
     def shareable_pairs(self) -> int:
         return sum(self._memo.values())
-
-
-def _bundle(
-    vehicle: VehiclePlan,
-    mandatory: tuple[RequestId, ...],
-    key: Key,
-    kept: Sequence[tuple[float, Schedule]],
-    params: ServiceParams,
-    ctx: tuple[Mapping[RequestId, Request], Timing],
-    *,
-    is_current: bool = False,
-) -> Bundle:
-    """`kept` holds (rank key, schedule)s, best first (`services.schedules.rank_key`)."""
-    requests, timing = ctx
-    ids = tuple(sorted(mandatory + key))
-    rank, schedule = kept[0]
-    end_s = (
-        rank if timing.objective.is_system_time else end_time_s(vehicle, schedule, requests, timing)
-    )
-    value = bundle_value(
-        vehicle, schedule, end_s, len(ids), requests, timing, params.assignment_reward_s
-    )
-    alternatives = tuple(s for _, s in kept)
-    return Bundle(vehicle.id, ids, key, schedule, end_s, value, is_current, alternatives)
 
 
 def vehicle_bundles(
@@ -181,206 +215,149 @@ def vehicle_bundles(
     max_bundles: int = 200,
     max_schedules: int = 3,
 ) -> VehicleBundles:
-    """Every V2RB of `vehicle` over the optional `candidates` (sorted by id), within the caps.
+    """Every V2RB of `vehicle` over the optional `candidates` (sorted by id), within the caps:
+    `fleet_bundles` of one vehicle."""
+    (got,) = fleet_bundles(
+        [vehicle], [candidates], requests=requests, timing=timing, params=params,
+        shareability=shareability, reassign_unpicked=reassign_unpicked,
+        max_bundles=max_bundles, max_schedules=max_schedules,
+    )  # fmt: skip
+    return got
+
+
+def fleet_bundles(
+    vehicles: Sequence[VehiclePlan],
+    candidates: Sequence[Sequence[Request]],
+    *,
+    requests: Mapping[RequestId, Request],
+    timing: Timing,
+    params: ServiceParams,
+    shareability: Shareability,
+    reassign_unpicked: bool = False,
+    max_bundles: int = 200,
+    max_schedules: int = 3,
+) -> list[VehicleBundles]:
+    """Every vehicle's V2RBs over its optional candidates (each list sorted by id).
 
     Without reassignment the current bundle (on-board + assigned requests, current schedule) is
     grade 0 and every bundle grows from it. With reassignment grade 0 is the on-board requests
     alone (the current schedule without the unpicked requests' stops); the vehicle's unpicked
-    requests must then be in `candidates`, and the current bundle sits at the grade of their count.
-    """
-    ctx = (requests, timing)
-    current_sched = vehicle.schedule
-    current_end = _key(vehicle, current_sched, ctx)
-    unpicked = unpicked_ids(vehicle)
-    if not candidates and not (reassign_unpicked and unpicked):
-        # nothing to add: the current bundle alone, as the enumeration below would give
-        mandatory = tuple(sorted(set(vehicle.onboard) | set(unpicked)))
-        kept = [(current_end, current_sched)]
-        current = _bundle(vehicle, mandatory, (), kept, params, ctx, is_current=True)
-        return VehicleBundles(vehicle.id, (current,), mandatory, False)
-    if reassign_unpicked:
-        mandatory = tuple(vehicle.onboard)
-        cur_key: Key = unpicked
-        onboard = set(vehicle.onboard)
-        base_sched = tuple(s for s in current_sched if s.request_id in onboard)
-        base_end = _key(vehicle, base_sched, ctx)
-        cand_ids = [r.id for r in candidates]
-        missing = sorted(set(unpicked) - set(cand_ids))
-        if missing:
-            raise ValueError(f"candidates: vehicle {vehicle.id} misses its unpicked {missing}")
-    else:
-        mandatory = tuple(sorted(set(vehicle.onboard) | set(unpicked)))
-        cur_key = ()
-        base_sched, base_end = current_sched, current_end
-    levels = _grow(
-        vehicle,
-        (base_end, base_sched),
-        (cur_key, current_end, current_sched),
-        candidates,
-        requests=requests,
-        timing=timing,
-        shareability=shareability,
-        max_bundles=max_bundles,
-        max_schedules=max_schedules,
-    )
-    cap_hit = levels.cap_hit
-    grades = levels.levels
-    cur_list = grades[len(cur_key)].get(cur_key) if len(cur_key) < len(grades) else None
-    cur_kept = cur_list or [(current_end, current_sched)]
-    out = [_bundle(vehicle, mandatory, cur_key, cur_kept, params, ctx, is_current=True)]
-    for grade in grades:
-        for key in sorted(grade):
-            if key != cur_key:
-                out.append(_bundle(vehicle, mandatory, key, grade[key], params, ctx))
-    # only with reassignment and max_bundles == 1 can the on-board-only bundle exceed the cap
-    return VehicleBundles(vehicle.id, tuple(out[:max_bundles]), mandatory, cap_hit)
+    requests must then be in its candidates, and the current bundle sits at the grade of their
+    count."""
+    pool_by_id = {r.id: r for cands in candidates for r in cands}
+    pool_ids = sorted(pool_by_id)
+    at = {rid: k for k, rid in enumerate(pool_ids)}
+    n_v = len(vehicles)
+    width = max([1, *(len(c) for c in candidates)])
+    if width > MAX_CANDIDATES:
+        raise ValueError(
+            f"candidates: a vehicle has {width} candidate requests, at most {MAX_CANDIDATES}"
+        )
+    cand = np.zeros((n_v, width), dtype=np.int64)
+    veh_i = np.zeros((n_v, 4), dtype=np.int64)
+    veh_t = np.zeros(n_v, dtype=np.float64)
+    cur_mask = np.zeros(n_v, dtype=np.int64)
+    sched_rows: list[tuple[ScheduleArrays, list[int]]] = []
+    mandatory: list[tuple[RequestId, ...]] = []
+    cur_keys: list[Key] = []
+    for k, (v, cands) in enumerate(zip(vehicles, candidates, strict=True)):
+        ids = [r.id for r in cands]
+        cand[k, : len(ids)] = [at[rid] for rid in ids]
+        veh_i[k] = (v.node, len(v.onboard), v.capacity_seats, len(ids))
+        veh_t[k] = v.time_s
+        unpicked = unpicked_ids(v)
+        current = _rows_of(v, v.schedule, requests)
+        if reassign_unpicked and unpicked:
+            missing = sorted(set(unpicked) - set(ids))
+            if missing:
+                raise ValueError(f"candidates: vehicle {v.id} misses its unpicked {missing}")
+            onboard = set(v.onboard)
+            base_sched = tuple(s for s in v.schedule if s.request_id in onboard)
+            sched_rows += [_rows_of(v, base_sched, requests), current]
+            pos = {rid: q for q, rid in enumerate(ids)}
+            cur_mask[k] = sum(1 << pos[rid] for rid in unpicked)
+            mandatory.append(tuple(v.onboard))
+            cur_keys.append(unpicked)
+        else:
+            sched_rows += [current, current]
+            mandatory.append(tuple(sorted(set(v.onboard) | set(unpicked))))
+            cur_keys.append(())
+    if timing.rows is not None:  # on-demand routing: every row the enumeration may read
+        timing.need(np.concatenate([
+            veh_i[:, 0], *(a.nodes for a, _ in sched_rows),
+            [pool_by_id[rid].origin for rid in pool_ids],
+            [pool_by_id[rid].destination for rid in pool_ids],
+        ]).astype(np.int64))  # fmt: skip
+    pool = [pool_by_id[rid] for rid in pool_ids]
+    pool_f, pool_i = _pool_arrays(pool)
+    share = shareability.matrix(pool_ids)
+    obj, tables = _objective_args(timing)
+    (v_count, v_cap, _, o_mask, o_first, o_end, o_value, _, s_off, f_code, f_node) = (
+        enumerate_bundles_kernel(
+            veh_i, veh_t, cur_mask, _stack_rows(sched_rows), cand, (pool_f, pool_i, share),
+            int(shareability.capacity_seats), obj, tables, (int(max_bundles), int(max_schedules)),
+        )
+    )  # fmt: skip
+    shareability.absorb(pool_ids, share)
+    table = BundleTable(o_first, s_off, f_code, f_node)
+    masks, ends, values = o_mask.tolist(), o_end.tolist(), o_value.tolist()
+    reward = timing.objective.reward_per_request(params.assignment_reward_s)
+    system = timing.objective.is_system_time
+    out: list[VehicleBundles] = []
+    b = 0
+    for k, v in enumerate(vehicles):
+        ids = [r.id for r in candidates[k]]
+        bundles = []
+        for q in range(int(v_count[k])):
+            mask = masks[b]
+            key = tuple(rid for p, rid in enumerate(ids) if mask >> p & 1)
+            all_ids = tuple(sorted(mandatory[k] + key))
+            end_s = ends[b]
+            if system:
+                value = bundle_value(v, (), end_s, len(all_ids), requests, timing,
+                                     params.assignment_reward_s)  # fmt: skip
+            else:
+                value = values[b] - reward * len(all_ids)
+            bundles.append(Bundle(v.id, all_ids, key, end_s, value, q == 0, table, b))
+            b += 1
+        out.append(VehicleBundles(v.id, tuple(bundles), mandatory[k], bool(v_cap[k])))
+    return out
 
 
-@dataclass(slots=True)
-class _Levels:
-    levels: list[dict[Key, list[tuple[float, Schedule]]]]
-    cap_hit: bool
+def _rows_of(
+    vehicle: VehiclePlan, schedule: Schedule, requests: Mapping[RequestId, Request]
+) -> tuple[ScheduleArrays, list[int]]:
+    """The schedule's arrays and stop codes (request id × 2 + 1 for a pick-up)."""
+    codes = [2 * s.request_id + (1 if s.is_pickup else 0) for s in schedule]
+    return ScheduleArrays.of(vehicle, schedule, requests), codes
 
 
-def _grow(
-    vehicle: VehiclePlan,
-    base: tuple[float, Schedule],
-    current: tuple[Key, float, Schedule],
-    candidates: Sequence[Request],
-    *,
-    requests: Mapping[RequestId, Request],
-    timing: Timing,
-    shareability: Shareability,
-    max_bundles: int,
-    max_schedules: int,
-) -> _Levels:
-    """Bundles by grade: levels[n] maps an n-key to its kept (end, schedule)s, best first."""
-    cur_key, cur_end, cur_sched = current
-    by_id = {r.id: r for r in candidates}
-    arrays = _ArraysMemo(vehicle, requests)
-    cand_ids = [r.id for r in candidates]
-    levels: list[dict[Key, list[tuple[float, Schedule]]]] = [{(): [base]}]
-    if cur_key == ():
-        levels[0][()] = [(cur_end, cur_sched)]
-    total = 1 if cur_key == () else 2  # the current bundle and the grade-0 bundle
-    if total >= max_bundles:
-        return _Levels(levels, cap_hit=bool(candidates))
-    grade = 0
-    while True:
-        grade += 1
-        prev = levels[-1]
-        new: dict[Key, list[tuple[float, Schedule]]] = {}
-        full = False
-        for parent in sorted(prev):
-            start = bisect_right(cand_ids, parent[-1]) if parent else 0
-            for rid in cand_ids[start:]:
-                key = parent + (rid,)
-                if not _subsets_exist(key, prev, by_id, shareability):
-                    continue
-                kept = _insert_all(vehicle, key, prev, by_id, arrays, timing, max_schedules)
-                if key == cur_key:
-                    kept = _with_current(kept, cur_end, cur_sched, max_schedules)
-                if kept:
-                    new[key] = kept
-                    if key != cur_key:
-                        total += 1
-                    if total >= max_bundles:
-                        full = True
-                        break
-            if full:
-                break
-        if len(cur_key) == grade and cur_key not in new:
-            new[cur_key] = [(cur_end, cur_sched)]
-        levels.append(new)
-        if full:
-            return _Levels(levels, cap_hit=True)
-        if not new:
-            levels.pop()
-            return _Levels(levels, cap_hit=False)
-
-
-def _subsets_exist(
-    key: Key,
-    prev: Mapping[Key, object],
-    by_id: Mapping[RequestId, Request],
-    shareability: Shareability,
-) -> bool:
-    """Grade-n condition (and the grade-2 shareability) for `key`; its prefix exists already."""
-    n = len(key)
-    if n == 2:
-        return (key[1],) in prev and shareability(by_id[key[0]], by_id[key[1]])
-    # dropping the last id gives the parent (it exists); drop each other id in turn
-    return all(key[:i] + key[i + 1 :] in prev for i in range(n - 1))
-
-
-def _insert_all(
-    vehicle: VehiclePlan,
-    key: Key,
-    prev: Mapping[Key, list[tuple[float, Schedule]]],
-    by_id: Mapping[RequestId, Request],
-    arrays: _ArraysMemo,
-    timing: Timing,
-    max_schedules: int,
-) -> list[tuple[float, Schedule]]:
-    """Insert each request of `key` into the kept schedules of the bundle without it."""
-    found: dict[Schedule, tuple[float, int]] = {}
-    for i, rid in enumerate(key):
-        for _, sched in prev.get(key[:i] + key[i + 1 :], ()):
-            ins = best_insertion(
-                vehicle, sched, by_id[rid], arrays.requests, timing, arrays=arrays(sched)
+def _stack_rows(rows: Sequence[tuple[ScheduleArrays, list[int]]]) -> tuple:
+    """The kernel's (nodes, pick_of, floats, codes, lens) rows."""
+    width = max([1, *(len(c) for _, c in rows)])
+    count = len(rows)
+    nodes = np.zeros((count, width), np.int64)
+    pick_of = np.zeros((count, width), np.int64)
+    floats = np.zeros((count, width, 4), np.float64)
+    codes = np.zeros((count, width), np.int64)
+    lens = np.zeros(count, np.int64)
+    for k, (a, c) in enumerate(rows):
+        m = len(c)
+        if m:
+            nodes[k, :m], pick_of[k, :m], floats[k, :m], codes[k, :m] = (
+                a.nodes, a.pick_of, a.floats, c
             )
-            if ins is not None and ins.schedule not in found:
-                rank = ins.end_s if timing.objective.is_system_time else ins.cost
-                found[ins.schedule] = (rank, len(found))
-    ranked = sorted(found.items(), key=lambda kv: kv[1])
-    return [(end, sched) for sched, (end, _) in ranked[:max_schedules]]
-
-
-def _key(
-    vehicle: VehiclePlan, schedule: Schedule, ctx: tuple[Mapping[RequestId, Request], Timing]
-) -> float:
-    requests, timing = ctx
-    return rank_key(
-        vehicle, schedule, requests, timing, end_time_s(vehicle, schedule, requests, timing)
-    )
-
-
-class _ArraysMemo:
-    """The `ScheduleArrays` of each kept schedule, built once (a schedule takes several requests).
-
-    Keyed by object identity: the kept schedules live as long as the enumeration."""
-
-    def __init__(self, vehicle: VehiclePlan, requests: Mapping[RequestId, Request]) -> None:
-        self.vehicle = vehicle
-        self.requests = requests
-        self._memo: dict[int, tuple[Schedule, ScheduleArrays]] = {}
-
-    def __call__(self, schedule: Schedule) -> ScheduleArrays:
-        got = self._memo.get(id(schedule))
-        if got is None or got[0] is not schedule:
-            got = (schedule, ScheduleArrays.of(self.vehicle, schedule, self.requests))
-            self._memo[id(schedule)] = got
-        return got[1]
-
-
-def _with_current(
-    kept: list[tuple[float, Schedule]], cur_end: float, cur_sched: Schedule, max_schedules: int
-) -> list[tuple[float, Schedule]]:
-    """`kept` with the current schedule always among them (it is what the vehicle does now)."""
-    if any(s == cur_sched for _, s in kept):
-        return kept
-    merged = sorted(kept + [(cur_end, cur_sched)], key=lambda x: x[0])
-    if len(merged) > max_schedules:
-        merged = [x for x in merged if x[1] != cur_sched][: max_schedules - 1]
-        merged = sorted(merged + [(cur_end, cur_sched)], key=lambda x: x[0])
-    return merged
+        lens[k] = m
+    return nodes, pick_of, floats, codes, lens
 
 
 __all__ = [
     "Bundle",
     "Shareability",
     "VehicleBundles",
+    "BundleTable",
     "candidate_requests",
+    "fleet_bundles",
     "reach_s",
     "shareable",
     "unpicked_ids",

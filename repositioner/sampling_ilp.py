@@ -18,7 +18,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from ortools.linear_solver import pywraplp
+import numpy as np
+from ortools.linear_solver import linear_solver_pb2, pywraplp
+from ortools.linear_solver.python import model_builder_helper as mbh
 from ortools.sat.python import cp_model
 
 from repositioner.sampling_model import IlpInput, LinearModel, build_model, read_solution
@@ -90,23 +92,29 @@ def _solve_lp(lm: LinearModel, time_limit_s: float) -> tuple[list[float] | None,
     """Optimal LP-relaxation values (None if GLOP did not prove optimality), time limit hit."""
     solver = pywraplp.Solver.CreateSolver("GLOP")
     solver.SetTimeLimit(int(time_limit_s * 1000))
-    xs = [solver.NumVar(float(lo), float(hi), "") for lo, hi in zip(lm.lb, lm.ub, strict=True)]
-    inf = solver.infinity()
-    for vs, cs, lo, hi in lm.rows:
-        row = solver.RowConstraint(
-            -inf if lo is None else float(lo), inf if hi is None else float(hi)
-        )
-        for v, c in zip(vs, cs, strict=True):
-            row.SetCoefficient(xs[v], float(c))
-    objective = solver.Objective()
-    for var, c in zip(xs, lm.cost, strict=True):
-        if c:
-            objective.SetCoefficient(var, float(c))
-    objective.SetMinimization()
+    error = solver.LoadModelFromProto(_lp_proto(lm))
+    if error:
+        raise RuntimeError(f"sampling LP: OR-Tools did not load the model: {error}")
+    xs = solver.variables()
     status = solver.Solve()
     if status != pywraplp.Solver.OPTIMAL:
         return None, status == pywraplp.Solver.NOT_SOLVED
     return [var.solution_value() for var in xs], False
+
+
+def _lp_proto(lm: LinearModel) -> linear_solver_pb2.MPModelProto:
+    """The LP relaxation, minimised, loaded in bulk (rows and their terms in model order)."""
+    helper = mbh.ModelBuilderHelper()
+    lo, hi = lm.row_bounds()
+    helper.fill_model_from_sparse_data(
+        np.asarray(lm.lb, np.float64),
+        np.asarray(lm.ub, np.float64),
+        np.asarray(lm.cost, np.float64),
+        lo,
+        hi,
+        lm.matrix().astype(np.float64),
+    )
+    return mbh.to_mpmodel_proto(helper)
 
 
 def _solve_cp(

@@ -38,6 +38,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from repositioner.forward_sim import SampleOutcome
 
@@ -83,18 +84,36 @@ class LinearModel:
         vs = [v for v, a in merged.items() if a]
         self.rows.append((vs, [merged[v] for v in vs], lo, hi))
 
-    def feasible(self, x: Sequence[int]) -> bool:
-        """Exact integer check of bounds and rows."""
-        if any(not lo <= v <= hi for v, lo, hi in zip(x, self.lb, self.ub, strict=True)):
+    def matrix(self) -> sp.csr_matrix:
+        """The rows' coefficients as a sparse int64 matrix (rows × variables), terms in order."""
+        lengths = np.fromiter((len(vs) for vs, _, _, _ in self.rows), np.int64, len(self.rows))
+        indptr = np.zeros(len(self.rows) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=indptr[1:])
+        total = int(indptr[-1])
+        indices = np.fromiter(
+            (v for vs, _, _, _ in self.rows for v in vs), np.int64, total
+        )
+        data = np.fromiter((c for _, cs, _, _ in self.rows for c in cs), np.int64, total)
+        return sp.csr_matrix((data, indices, indptr), shape=(len(self.rows), len(self.lb)))
+
+    def row_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """float64 (rows,) lower and upper bounds, ±inf where a side is open."""
+        lo = np.array([-np.inf if lo is None else lo for _, _, lo, _ in self.rows], np.float64)
+        hi = np.array([np.inf if hi is None else hi for _, _, _, hi in self.rows], np.float64)
+        return lo, hi
+
+    def feasible(self, x: Sequence[int], matrix: sp.csr_matrix | None = None) -> bool:
+        """Exact integer check of bounds and rows (int64 sums; `matrix`: `self.matrix()`)."""
+        xs = np.asarray(x, dtype=np.int64)
+        if np.any(xs < np.asarray(self.lb)) or np.any(xs > np.asarray(self.ub)):
             return False
-        for vs, cs, lo, hi in self.rows:
-            total = sum(c * x[v] for v, c in zip(vs, cs, strict=True))
-            if (lo is not None and total < lo) or (hi is not None and total > hi):
-                return False
-        return True
+        a = self.matrix() if matrix is None else matrix
+        total = a @ xs
+        lo, hi = self.row_bounds()
+        return not (np.any(total < lo) or np.any(total > hi))
 
     def objective(self, x: Sequence[int]) -> int:
-        return sum(c * v for c, v in zip(self.cost, x, strict=True) if c)
+        return int(np.dot(np.asarray(self.cost, np.int64), np.asarray(x, np.int64)))
 
 
 @dataclass(slots=True)
