@@ -28,7 +28,7 @@ from dispatcher.bundle_kernel import MAX_CANDIDATES, enumerate_bundles_kernel, s
 from dispatcher.candidates import candidate_lists
 from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import ScheduleArrays, Timing, bundle_value
+from services.schedules import ScheduleArrays, Timing
 
 Key = tuple[RequestId, ...]
 """Sorted ids of a bundle's optional requests."""
@@ -244,6 +244,8 @@ def fleet_bundles(
     alone (the current schedule without the unpicked requests' stops); the vehicle's unpicked
     requests must then be in its candidates, and the current bundle sits at the grade of their
     count."""
+    if not vehicles:
+        return []
     pool_by_id = {r.id: r for cands in candidates for r in cands}
     pool_ids = sorted(pool_by_id)
     at = {rid: k for k, rid in enumerate(pool_ids)}
@@ -300,27 +302,32 @@ def fleet_bundles(
     )  # fmt: skip
     shareability.absorb(pool_ids, share)
     table = BundleTable(o_first, s_off, f_code, f_node)
-    masks, ends, values = o_mask.tolist(), o_end.tolist(), o_value.tolist()
+    # every bundle's optional ids (its mask's bits over its vehicle's candidates, in id order)
+    owner = np.repeat(np.arange(n_v), v_count)
+    bits = (o_mask[:, None] >> np.arange(width)) & 1
+    rows, cols = np.nonzero(bits)
+    cand_ids = pool_i[cand, 2] if len(pool) else cand  # no pool: no bits set
+    key_ids = cand_ids[owner[rows], cols].tolist()
+    key_off = np.zeros(len(o_mask) + 1, dtype=np.int64)
+    np.cumsum(bits.sum(axis=1), out=key_off[1:])
+    served = key_off[1:] - key_off[:-1] + np.array([len(m) for m in mandatory])[owner]
     reward = timing.objective.reward_per_request(params.assignment_reward_s)
-    system = timing.objective.is_system_time
+    if timing.objective.is_system_time:  # eq. 5: duration − π per request (`bundle_value`)
+        values = ((o_end - veh_t[owner]) - reward * served).tolist()
+    else:
+        values = (o_value - reward * served).tolist()
+    ends, offs = o_end.tolist(), key_off.tolist()
     out: list[VehicleBundles] = []
     b = 0
     for k, v in enumerate(vehicles):
-        ids = [r.id for r in candidates[k]]
+        must = mandatory[k]
         bundles = []
         for q in range(int(v_count[k])):
-            mask = masks[b]
-            key = tuple(rid for p, rid in enumerate(ids) if mask >> p & 1)
-            all_ids = tuple(sorted(mandatory[k] + key))
-            end_s = ends[b]
-            if system:
-                value = bundle_value(v, (), end_s, len(all_ids), requests, timing,
-                                     params.assignment_reward_s)  # fmt: skip
-            else:
-                value = values[b] - reward * len(all_ids)
-            bundles.append(Bundle(v.id, all_ids, key, end_s, value, q == 0, table, b))
+            key = tuple(key_ids[offs[b] : offs[b + 1]])
+            all_ids = tuple(sorted(must + key)) if must else key
+            bundles.append(Bundle(v.id, all_ids, key, ends[b], values[b], q == 0, table, b))
             b += 1
-        out.append(VehicleBundles(v.id, tuple(bundles), mandatory[k], bool(v_cap[k])))
+        out.append(VehicleBundles(v.id, tuple(bundles), must, bool(v_cap[k])))
     return out
 
 
