@@ -28,7 +28,8 @@ from dispatcher.bundle_kernel import MAX_CANDIDATES, enumerate_bundles_kernel, s
 from dispatcher.candidates import candidate_lists
 from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import ScheduleArrays, Timing
+from services.schedule_arrays import stop_rows
+from services.schedules import Timing
 
 Key = tuple[RequestId, ...]
 """Sorted ids of a bundle's optional requests."""
@@ -259,7 +260,7 @@ def fleet_bundles(
     veh_i = np.zeros((n_v, 4), dtype=np.int64)
     veh_t = np.zeros(n_v, dtype=np.float64)
     cur_mask = np.zeros(n_v, dtype=np.int64)
-    sched_rows: list[tuple[ScheduleArrays, list[int]]] = []
+    stacked = _Stacked()
     mandatory: list[tuple[RequestId, ...]] = []
     cur_keys: list[Key] = []
     for k, (v, cands) in enumerate(zip(vehicles, candidates, strict=True)):
@@ -268,25 +269,26 @@ def fleet_bundles(
         veh_i[k] = (v.node, len(v.onboard), v.capacity_seats, len(ids))
         veh_t[k] = v.time_s
         unpicked = unpicked_ids(v)
-        current = _rows_of(v, v.schedule, requests)
         if reassign_unpicked and unpicked:
             missing = sorted(set(unpicked) - set(ids))
             if missing:
                 raise ValueError(f"candidates: vehicle {v.id} misses its unpicked {missing}")
             onboard = set(v.onboard)
             base_sched = tuple(s for s in v.schedule if s.request_id in onboard)
-            sched_rows += [_rows_of(v, base_sched, requests), current]
+            stacked.add(v, base_sched, requests)
+            stacked.add(v, v.schedule, requests)
             pos = {rid: q for q, rid in enumerate(ids)}
             cur_mask[k] = sum(1 << pos[rid] for rid in unpicked)
             mandatory.append(tuple(v.onboard))
             cur_keys.append(unpicked)
         else:
-            sched_rows += [current, current]
+            stacked.add(v, v.schedule, requests)
+            stacked.repeat()
             mandatory.append(tuple(sorted(set(v.onboard) | set(unpicked))))
             cur_keys.append(())
     if timing.rows is not None:  # on-demand routing: every row the enumeration may read
         timing.need(np.concatenate([
-            veh_i[:, 0], *(a.nodes for a, _ in sched_rows),
+            veh_i[:, 0], stacked.nodes,
             [pool_by_id[rid].origin for rid in pool_ids],
             [pool_by_id[rid].destination for rid in pool_ids],
         ]).astype(np.int64))  # fmt: skip
@@ -296,7 +298,7 @@ def fleet_bundles(
     obj, tables = _objective_args(timing)
     (v_count, v_cap, _, o_mask, o_first, o_end, o_value, _, s_off, f_code, f_node) = (
         enumerate_bundles_kernel(
-            veh_i, veh_t, cur_mask, _stack_rows(sched_rows), cand, (pool_f, pool_i, share),
+            veh_i, veh_t, cur_mask, stacked.arrays(), cand, (pool_f, pool_i, share),
             int(shareability.capacity_seats), obj, tables, (int(max_bundles), int(max_schedules)),
         )
     )  # fmt: skip
@@ -331,31 +333,43 @@ def fleet_bundles(
     return out
 
 
-def _rows_of(
-    vehicle: VehiclePlan, schedule: Schedule, requests: Mapping[RequestId, Request]
-) -> tuple[ScheduleArrays, list[int]]:
-    """The schedule's arrays and stop codes (request id × 2 + 1 for a pick-up)."""
-    codes = [2 * s.request_id + (1 if s.is_pickup else 0) for s in schedule]
-    return ScheduleArrays.of(vehicle, schedule, requests), codes
+class _Stacked:
+    """Schedules as the kernel's rows (nodes, pick_of, floats, codes, lens), built in one go."""
 
+    def __init__(self) -> None:
+        self.nodes: list[int] = []
+        self.pick_of: list[int] = []
+        self.floats: list[tuple[float, float, float, float]] = []
+        self.codes: list[int] = []
+        self.lens: list[int] = []
 
-def _stack_rows(rows: Sequence[tuple[ScheduleArrays, list[int]]]) -> tuple:
-    """The kernel's (nodes, pick_of, floats, codes, lens) rows."""
-    width = max([1, *(len(c) for _, c in rows)])
-    count = len(rows)
-    nodes = np.zeros((count, width), np.int64)
-    pick_of = np.zeros((count, width), np.int64)
-    floats = np.zeros((count, width, 4), np.float64)
-    codes = np.zeros((count, width), np.int64)
-    lens = np.zeros(count, np.int64)
-    for k, (a, c) in enumerate(rows):
-        m = len(c)
+    def add(self, vehicle: VehiclePlan, schedule: Schedule, requests: Mapping) -> None:
+        stop_rows(vehicle, schedule, requests, self.nodes, self.pick_of, self.floats)
+        self.codes += [2 * s.request_id + (1 if s.is_pickup else 0) for s in schedule]
+        self.lens.append(len(schedule))
+
+    def repeat(self) -> None:
+        """The last schedule once more."""
+        m = self.lens[-1]
         if m:
-            nodes[k, :m], pick_of[k, :m], floats[k, :m], codes[k, :m] = (
-                a.nodes, a.pick_of, a.floats, c
-            )
-        lens[k] = m
-    return nodes, pick_of, floats, codes, lens
+            for part in (self.nodes, self.pick_of, self.floats, self.codes):
+                part += part[-m:]
+        self.lens.append(m)
+
+    def arrays(self) -> tuple:
+        lens = np.array(self.lens, dtype=np.int64)
+        count, width = len(lens), max(1, int(lens.max(initial=0)))
+        row = np.repeat(np.arange(count), lens)
+        col = np.arange(len(row)) - np.repeat(np.cumsum(lens) - lens, lens)
+        out = []
+        for part, shape in ((self.nodes, ()), (self.pick_of, ()), (self.floats, (4,)),
+                            (self.codes, ())):  # fmt: skip
+            dtype = np.float64 if shape else np.int64
+            flat = np.array(part, dtype=dtype).reshape(-1, *shape)
+            table = np.zeros((count, width, *flat.shape[1:]), dtype=dtype)
+            table[row, col] = flat
+            out.append(table)
+        return (*out, lens)
 
 
 __all__ = [

@@ -26,6 +26,39 @@ if TYPE_CHECKING:
     from services.schedules import Timing
 
 
+def stop_rows(
+    vehicle: VehiclePlan,
+    schedule: Schedule,
+    requests: Mapping[RequestId, Request],
+    nodes: list[int],
+    pick_of: list[int],
+    rows: list[tuple[float, float, float, float]],
+) -> None:
+    """Append the schedule's `ScheduleArrays` entries to the three lists (pick-up indices count
+    from the schedule's first stop), so that many schedules can be stacked at once."""
+    picked_at: dict[RequestId, int] = {}
+    for k, stop in enumerate(schedule):
+        rid = stop.request_id
+        nodes.append(stop.node)
+        if stop.kind is StopKind.PICKUP:
+            r = requests[rid]
+            picked_at[rid] = k
+            pick_of.append(PICKUP)
+            rows.append((r.time_s, r.latest_pickup_s, 0.0, 0.0))
+            continue
+        # a drop-off's request time is for the objective's user times (timing ignores it)
+        p = picked_at.get(rid)
+        if p is None:
+            known = requests.get(rid)
+            rq_time = known.time_s if known is not None else 0.0
+            pick_of.append(ONBOARD)
+            rows.append((rq_time, 0.0, 0.0, vehicle.ride_deadline_s[rid]))
+        else:
+            r = requests[rid]
+            pick_of.append(p)
+            rows.append((r.time_s, 0.0, r.max_ride_time_s, 0.0))
+
+
 @dataclass(frozen=True, slots=True)
 class ScheduleArrays:
     """`nodes` int64 (m,), `pick_of` int64 (m,), `floats` float64 (m, 4): see the kernel module."""
@@ -42,27 +75,7 @@ class ScheduleArrays:
         nodes: list[int] = []
         pick_of: list[int] = []
         rows: list[tuple[float, float, float, float]] = []
-        picked_at: dict[RequestId, int] = {}
-        for k, stop in enumerate(schedule):
-            rid = stop.request_id
-            nodes.append(stop.node)
-            if stop.kind is StopKind.PICKUP:
-                r = requests[rid]
-                picked_at[rid] = k
-                pick_of.append(PICKUP)
-                rows.append((r.time_s, r.latest_pickup_s, 0.0, 0.0))
-                continue
-            # a drop-off's request time is for the objective's user times (timing ignores it)
-            p = picked_at.get(rid)
-            if p is None:
-                known = requests.get(rid)
-                rq_time = known.time_s if known is not None else 0.0
-                pick_of.append(ONBOARD)
-                rows.append((rq_time, 0.0, 0.0, vehicle.ride_deadline_s[rid]))
-            else:
-                r = requests[rid]
-                pick_of.append(p)
-                rows.append((r.time_s, 0.0, r.max_ride_time_s, 0.0))
+        stop_rows(vehicle, schedule, requests, nodes, pick_of, rows)
         return ScheduleArrays(
             np.array(nodes, dtype=np.int64),
             np.array(pick_of, dtype=np.int64),
