@@ -168,7 +168,7 @@ def _room(ws, need):
 
 @njit(cache=True)
 def _put_inserted(ws, dst, src, i, j, rq, rid):
-    """Row `dst` of `ws`: row `src` with request `rid`'s pick-up before stop i, drop-off before j."""
+    """Row `dst` of `ws`: row `src` with the pick-up of `rid` before stop i, drop-off before j."""
     nodes, pick, floats, codes, lens = ws
     m = lens[src]
     origin, destination, rq_time, latest, ride = rq
@@ -195,7 +195,7 @@ def _put_inserted(ws, dst, src, i, j, rq, rid):
 
 @njit(cache=True)
 def _bundle_room(bs, need):
-    """The bundle arrays `bs` with room for `need` bundles."""
+    """The bundle arrays `bs` (mask, keys, count, rows, ranks, order) with room for `need`."""
     b_mask, b_keys, b_n, b_sched, b_rank, order = bs
     if need <= b_mask.shape[0]:
         return bs
@@ -211,253 +211,308 @@ def _bundle_room(bs, need):
 
 
 @njit(cache=True)
-def _enumerate(veh, ws, cand, k_n, cur_mask, pool_f, pool_i, share, capacity, obj, tables, limits):
-    """One vehicle's bundles: (bundle arrays, their count, the emitted ids in order, the
-    working store, cap hit). Rows 0 and 1 of `ws` hold the base and the current schedule."""
+def _admissible(mask, r, parent, grade, b_keys, index, cand, pool, capacity, obj, tables):
+    """`bundles._subsets_exist`: the grade-2 shareability, or every (n-1)-subset exists."""
+    pool_f, pool_i, share = pool
+    if grade == 2:
+        if (np.int64(1) << r) not in index:
+            return False
+        a, b = cand[b_keys[parent, 0]], cand[r]
+        if share[a, b] < 0:
+            ok = shareable_kernel(a, b, pool_f, pool_i, capacity, obj, tables)
+            share[a, b] = share[b, a] = 1 if ok else 0
+        return share[a, b] == 1
+    for i in range(grade - 1):  # dropping the last id gives the parent (it exists)
+        if (mask & ~(np.int64(1) << b_keys[parent, i])) not in index:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _insert_all(mask, r, parent, grade, bundles, index, ws, ns, veh, cand, pool, obj, tables, keep):
+    """`bundles._insert_all`: each request of the key into the kept schedules of the bundle
+    without it; the distinct results, best `keep` first. Returns (ranks, rows, ws, ns)."""
     node0, t0, load0, cap = veh
     code, vot, dc = obj
     tt, dist, n, bs = tables
-    max_bundles, keep = limits
-    nodes, pick, floats, codes, lens = ws
-    base_rank = _rank(code, vot, dc, node0, t0, nodes[0, : lens[0]], pick[0, : lens[0]],
-                      floats[0, : lens[0]], tt, dist, n, bs)[0]  # fmt: skip
-    cur_rank = _rank(code, vot, dc, node0, t0, nodes[1, : lens[1]], pick[1, : lens[1]],
-                     floats[1, : lens[1]], tt, dist, n, bs)[0]  # fmt: skip
-    kk = max(k_n, 1)
+    pool_f, pool_i, _ = pool
+    _, b_keys, b_n, b_sched, _, _ = bundles
+    f_rank = np.empty(grade * keep, np.float64)
+    f_row = np.empty(grade * keep, np.int64)
+    nf = 0
+    for i in range(grade):
+        ki = b_keys[parent, i] if i < grade - 1 else r
+        sub = index[mask & ~(np.int64(1) << ki)]
+        p = cand[ki]
+        rq = (pool_i[p, 0], pool_i[p, 1], pool_f[p, 0], pool_f[p, 1], pool_f[p, 2])
+        for k in range(b_n[sub]):
+            s = b_sched[sub, k]
+            m = ws[4][s]
+            ii, jj, _, rank = _insertion(
+                code, vot, dc, node0, t0, load0, cap,
+                ws[0][s, :m], ws[1][s, :m], ws[2][s, :m], rq, tt, dist, n, bs,
+            )  # fmt: skip
+            if ii < 0:
+                continue
+            ws = _room(ws, ns + 1)
+            _put_inserted(ws, ns, s, ii, jj, rq, pool_i[p, 2])
+            dup = False
+            for f in range(nf):
+                dup = dup or _same(ws[3], ws[4], f_row[f], ns)
+            if not dup:
+                f_rank[nf], f_row[nf] = rank, ns
+                nf += 1
+                ns += 1
+    k_rank, k_row = _sorted_kept(f_rank, f_row, nf, keep)
+    return k_rank, k_row, ws, ns
+
+
+@njit(cache=True)
+def _store(bundles, nb, mask, keys, grade, k_rank, k_row):
+    """Bundle `nb` with key `keys[:grade]` and the kept (rank, row)s; returns the arrays."""
+    bundles = _bundle_room(bundles, nb + 1)
+    b_mask, b_keys, b_n, b_sched, b_rank, order = bundles
+    b_mask[nb] = mask
+    b_keys[nb, :grade] = keys[:grade]
+    b_n[nb] = k_row.shape[0]
+    b_sched[nb, : k_row.shape[0]] = k_row
+    b_rank[nb, : k_row.shape[0]] = k_rank
+    order[nb] = nb
+    return bundles
+
+
+@njit(cache=True)
+def _mask_keys(mask, k_n):
+    keys = np.zeros(max(k_n, 1), np.int64)
+    q = 0
+    for k in range(k_n):
+        if (mask >> k) & 1:
+            keys[q] = k
+            q += 1
+    return keys, q
+
+
+@njit(cache=True)
+def _grade(grade, lev, bundles, nb, index, ws, ns, ctx, cur, total):
+    """Grow grade `grade` from the previous level `order[lev[0]:lev[1]]` (`bundles._grow`'s
+    loop). Returns (bundles, nb, ws, ns, total, full)."""
+    veh, cand, k_n, pool, capacity, obj, tables, max_bundles, keep = ctx
+    cur_mask, cur_rank = cur
+    keys = np.zeros(max(k_n, 1), np.int64)
+    for pi in range(lev[0], lev[1]):
+        parent = bundles[5][pi]
+        keys[: grade - 1] = bundles[1][parent, : grade - 1]
+        last = keys[grade - 2] if grade > 1 else -1
+        for r in range(last + 1, k_n):
+            mask = bundles[0][parent] | (np.int64(1) << r)
+            b_keys = bundles[1]
+            if not _admissible(mask, r, parent, grade, b_keys, index, cand, pool, capacity, obj,
+                               tables):  # fmt: skip
+                continue
+            k_rank, k_row, ws, ns = _insert_all(
+                mask, r, parent, grade, bundles, index, ws, ns, veh, cand, pool, obj, tables, keep
+            )
+            if mask == cur_mask:
+                k_rank, k_row = _with_current(k_rank, k_row, cur_rank, 1, ws[3], ws[4], keep)
+            if k_row.shape[0] == 0:
+                continue
+            keys[grade - 1] = r
+            bundles = _store(bundles, nb, mask, keys, grade, k_rank, k_row)
+            index[mask] = nb
+            nb += 1
+            total += mask != cur_mask
+            if total >= max_bundles:
+                return bundles, nb, ws, ns, total, True
+    return bundles, nb, ws, ns, total, False
+
+
+@njit(cache=True)
+def _store_current(bundles, nb, cur, k_n, grade, level_start):
+    """The current bundle with the current schedule alone, placed in key order in its level."""
+    cur_mask, cur_rank = cur
+    keys, _ = _mask_keys(cur_mask, k_n)
+    one = np.ones(1, np.int64)
+    bundles = _store(bundles, nb, cur_mask, keys, grade, np.full(1, cur_rank), one)
+    order = bundles[5]
+    pos = nb
+    while pos > level_start and _lex_less(bundles[1], nb, order[pos - 1], grade):
+        order[pos] = order[pos - 1]
+        pos -= 1
+    order[pos] = nb
+    return bundles
+
+
+@njit(cache=True)
+def _enumerate(ws, ctx, cur_mask):
+    """One vehicle's bundles (`bundles.fleet_bundles`): (bundle arrays, the emitted ids in
+    order, the working store, cap hit). Rows 0 and 1 of `ws` hold the base and current schedule."""
+    veh, cand, k_n, pool, capacity, obj, tables, max_bundles, keep = ctx
+    code, vot, dc = obj
+    tt, dist, n, bs = tables
+    ranks = np.zeros(2, np.float64)
+    for q in range(2):
+        m = ws[4][q]
+        ranks[q] = _rank(code, vot, dc, veh[0], veh[1], ws[0][q, :m], ws[1][q, :m],
+                         ws[2][q, :m], tt, dist, n, bs)[0]  # fmt: skip
+    cur = (cur_mask, ranks[1])
     start = min(max_bundles + 2, 64)
     bundles = (
-        np.zeros(start, np.int64), np.zeros((start, kk), np.int64), np.zeros(start, np.int64),
-        np.zeros((start, keep), np.int64), np.zeros((start, keep), np.float64),
-        np.zeros(start, np.int64),
+        np.zeros(start, np.int64), np.zeros((start, max(k_n, 1)), np.int64),
+        np.zeros(start, np.int64), np.zeros((start, keep), np.int64),
+        np.zeros((start, keep), np.float64), np.zeros(start, np.int64),
     )  # fmt: skip
-    index = dict()
-    index[np.int64(0)] = np.int64(0)
-    b_mask, b_keys, b_n, b_sched, b_rank, order = bundles
-    b_n[0] = 1
-    if cur_mask == 0:
-        b_sched[0, 0], b_rank[0, 0] = 1, cur_rank
-    else:
-        b_sched[0, 0], b_rank[0, 0] = 0, base_rank
+    first = 1 if cur_mask == 0 else 0  # grade 0: the current schedule, or the base one
+    keys = np.zeros(1, np.int64)
+    bundles = _store(bundles, 0, 0, keys, 0, ranks[first : first + 1], np.full(1, first))
+    index = {np.int64(0): np.int64(0)}
     nb, ns = 1, 2
-    lev_start = [0, 1]
-    cur_grade = 0
-    for k in range(k_n):
-        if (cur_mask >> k) & 1:
-            cur_grade += 1
+    lev = [0, 1]
+    cur_grade = _mask_keys(cur_mask, k_n)[1]
     total = 1 if cur_mask == 0 else 2
-    cap_hit = False
-    if total >= max_bundles:
-        cap_hit = k_n > 0
-    else:
-        grade = 0
-        full = False
-        while True:
-            grade += 1
-            p_lo, p_hi = lev_start[-2], lev_start[-1]
-            for pi in range(p_lo, p_hi):
-                parent = order[pi]
-                last = b_keys[parent, grade - 2] if grade > 1 else -1
-                for r in range(last + 1, k_n):
-                    mask = b_mask[parent] | (np.int64(1) << r)
-                    if grade == 2:
-                        if (np.int64(1) << r) not in index:
-                            continue
-                        a, b = cand[b_keys[parent, 0]], cand[r]
-                        if share[a, b] < 0:
-                            ok = shareable_kernel(a, b, pool_f, pool_i, capacity, obj, tables)
-                            share[a, b] = share[b, a] = 1 if ok else 0
-                        if share[a, b] == 0:
-                            continue
-                    elif grade > 2:
-                        exists = True
-                        for i in range(grade - 1):
-                            if (mask & ~(np.int64(1) << b_keys[parent, i])) not in index:
-                                exists = False
-                                break
-                        if not exists:
-                            continue
-                    # _insert_all: each request of the key into its subset's kept schedules
-                    f_rank = np.empty(grade * keep, np.float64)
-                    f_row = np.empty(grade * keep, np.int64)
-                    nf = 0
-                    for i in range(grade):
-                        ki = b_keys[parent, i] if i < grade - 1 else r
-                        sub = index[mask & ~(np.int64(1) << ki)]
-                        p = cand[ki]
-                        rq = (pool_i[p, 0], pool_i[p, 1], pool_f[p, 0], pool_f[p, 1], pool_f[p, 2])
-                        for k in range(b_n[sub]):
-                            s = b_sched[sub, k]
-                            m = ws[4][s]
-                            ii, jj, _, rank = _insertion(
-                                code, vot, dc, node0, t0, load0, cap,
-                                ws[0][s, :m], ws[1][s, :m], ws[2][s, :m], rq, tt, dist, n, bs,
-                            )  # fmt: skip
-                            if ii < 0:
-                                continue
-                            ws = _room(ws, ns + 1)
-                            _put_inserted(ws, ns, s, ii, jj, rq, pool_i[p, 2])
-                            dup = False
-                            for f in range(nf):
-                                if _same(ws[3], ws[4], f_row[f], ns):
-                                    dup = True
-                                    break
-                            if dup:
-                                continue
-                            f_rank[nf], f_row[nf] = rank, ns
-                            nf += 1
-                            ns += 1
-                    k_rank, k_row = _sorted_kept(f_rank, f_row, nf, keep)
-                    if mask == cur_mask:
-                        k_rank, k_row = _with_current(k_rank, k_row, cur_rank, 1, ws[3], ws[4],
-                                                      keep)  # fmt: skip
-                    if k_row.shape[0] == 0:
-                        continue
-                    bundles = _bundle_room(bundles, nb + 1)
-                    b_mask, b_keys, b_n, b_sched, b_rank, order = bundles
-                    b_mask[nb] = mask
-                    b_keys[nb, : grade - 1] = b_keys[parent, : grade - 1]
-                    b_keys[nb, grade - 1] = r
-                    b_n[nb] = k_row.shape[0]
-                    b_sched[nb, : k_row.shape[0]] = k_row
-                    b_rank[nb, : k_row.shape[0]] = k_rank
-                    order[nb] = nb
-                    index[mask] = nb
-                    nb += 1
-                    if mask != cur_mask:
-                        total += 1
-                    if total >= max_bundles:
-                        full = True
-                        break
-                if full:
-                    break
-            if cur_grade == grade and cur_mask not in index:
-                bundles = _bundle_room(bundles, nb + 1)
-                b_mask, b_keys, b_n, b_sched, b_rank, order = bundles
-                b_mask[nb] = cur_mask
-                q = 0
-                for k in range(k_n):
-                    if (cur_mask >> k) & 1:
-                        b_keys[nb, q] = k
-                        q += 1
-                b_n[nb], b_sched[nb, 0], b_rank[nb, 0] = 1, 1, cur_rank
-                index[cur_mask] = nb
-                pos = nb  # keep the level in key order
-                while pos > p_hi and _lex_less(b_keys, nb, order[pos - 1], grade):
-                    order[pos] = order[pos - 1]
-                    pos -= 1
-                order[pos] = nb
-                nb += 1
-            if nb > p_hi:
-                lev_start.append(nb)
-            if full:
-                cap_hit = True
-                break
-            if nb == p_hi:
-                break
-    # emitted: the current bundle, then every other by grade and key, at most max_bundles
-    out = np.empty(min(nb + 1, max_bundles), np.int64)
-    cur = index.get(cur_mask, np.int64(-1))
-    if cur < 0:
-        bundles = _bundle_room(bundles, nb + 1)
-        b_mask, b_keys, b_n, b_sched, b_rank, order = bundles
-        b_mask[nb], b_n[nb], b_sched[nb, 0], b_rank[nb, 0] = cur_mask, 1, 1, cur_rank
-        cur = nb
-        nb += 1
-    out[0] = cur
-    q = 1
-    for pos in range(lev_start[-1]):
-        if q >= out.shape[0]:
+    cap_hit = total >= max_bundles and k_n > 0
+    grade = 0
+    while total < max_bundles:
+        grade += 1
+        level_start = nb
+        bundles, nb, ws, ns, total, full = _grade(
+            grade, (lev[-2], lev[-1]), bundles, nb, index, ws, ns, ctx, cur, total
+        )
+        if cur_grade == grade and cur_mask not in index:
+            bundles = _store_current(bundles, nb, cur, k_n, grade, level_start)
+            index[cur_mask] = nb
+            nb += 1
+        if nb > level_start:
+            lev.append(nb)
+        if full or nb == level_start:
+            cap_hit = full
             break
-        b = order[pos]
-        if b_mask[b] != cur_mask:
+    return _emit(bundles, nb, index, lev[-1], cur, max_bundles), ws, cap_hit
+
+
+@njit(cache=True)
+def _emit(bundles, nb, index, end, cur, max_bundles):
+    """(bundles, ids): the current bundle, then every other by grade and key, at most
+    `max_bundles`; the current one is made from the current schedule if it was not grown."""
+    cur_mask, cur_rank = cur
+    c = index.get(cur_mask, np.int64(-1))
+    if c < 0:
+        bundles = _store(bundles, nb, cur_mask, np.zeros(1, np.int64), 0, np.full(1, cur_rank),
+                         np.ones(1, np.int64))  # fmt: skip
+        c = nb
+    out = np.empty(min(nb + 1, max_bundles), np.int64)
+    out[0] = c
+    q = 1
+    for pos in range(end):
+        b = bundles[5][pos]
+        if q < out.shape[0] and bundles[0][b] != cur_mask:
             out[q] = b
             q += 1
-    return bundles, out[:q], ws, cap_hit
+    return bundles, out[:q]
+
+
+@njit(cache=True)
+def _vehicle_store(rows, v, width):
+    """Vehicle v's working store: its base and current rows, room for more."""
+    r_nodes, r_pick, r_floats, r_codes, r_lens = rows
+    ws = (
+        np.zeros((8, width), np.int64), np.zeros((8, width), np.int64),
+        np.zeros((8, width, 4), np.float64), np.zeros((8, width), np.int64),
+        np.zeros(8, np.int64),
+    )  # fmt: skip
+    for q in range(2):
+        m = r_lens[2 * v + q]
+        ws[0][q, :m] = r_nodes[2 * v + q, :m]
+        ws[1][q, :m] = r_pick[2 * v + q, :m]
+        ws[2][q, :m] = r_floats[2 * v + q, :m]
+        ws[3][q, :m] = r_codes[2 * v + q, :m]
+        ws[4][q] = m
+    return ws
+
+
+@njit(cache=True)
+def _out_room(acc, nb, ns, nf):
+    """The output arrays `acc` with room for nb bundles, ns schedules and nf stops."""
+    o_mask, o_first, o_end, o_value, s_off, f_code, f_node = acc
+    if nb > o_mask.shape[0]:
+        size = max(nb, 2 * o_mask.shape[0])
+        o_mask, o_end = _grow_flat(o_mask, size), _grow_flat(o_end, size)
+        o_value = _grow_flat(o_value, size)
+        o_first = _grow_flat(o_first, size + 1)
+    if ns + 1 > s_off.shape[0]:
+        s_off = _grow_flat(s_off, max(ns + 1, 2 * s_off.shape[0]))
+    if nf > f_code.shape[0]:
+        size = max(nf, 2 * f_code.shape[0])
+        f_code, f_node = _grow_flat(f_code, size), _grow_flat(f_node, size)
+    return o_mask, o_first, o_end, o_value, s_off, f_code, f_node
+
+
+@njit(cache=True)
+def _copy_out(acc, counts, bundles, out, ws, veh, obj, tables):
+    """Append the emitted bundles and their kept schedules to the output arrays."""
+    code, vot, dc = obj
+    tt, dist, n, bs = tables
+    nb, ns, nf = counts
+    b_mask, _, b_n, b_sched, b_rank, _ = bundles
+    for b in out:
+        stops = 0
+        for k in range(b_n[b]):
+            stops += ws[4][b_sched[b, k]]
+        acc = _out_room(acc, nb + 1, ns + b_n[b], nf + stops)
+        o_mask, o_first, o_end, o_value, s_off, f_code, f_node = acc
+        o_mask[nb], o_first[nb] = b_mask[b], ns
+        for k in range(b_n[b]):
+            s = b_sched[b, k]
+            m = ws[4][s]
+            f_code[nf : nf + m] = ws[3][s, :m]
+            f_node[nf : nf + m] = ws[0][s, :m]
+            nf += m
+            ns += 1
+            s_off[ns] = nf
+        s = b_sched[b, 0]
+        m = ws[4][s]
+        if code == SYSTEM_TIME:
+            o_end[nb] = b_rank[b, 0]
+        else:
+            o_value[nb], o_end[nb] = _rank(code, vot, dc, veh[0], veh[1], ws[0][s, :m],
+                                           ws[1][s, :m], ws[2][s, :m], tt, dist, n, bs)  # fmt: skip
+        nb += 1
+        o_first[nb] = ns
+    return acc, (nb, ns, nf)
 
 
 @njit(cache=True)
 def enumerate_bundles_kernel(veh_i, veh_t, cur_mask, rows, cand, pool, capacity, obj, tables,
                              limits):  # fmt: skip
-    """Every vehicle's bundles (module docstring): the arrays of a `BundleTable`.
+    """Every vehicle's bundles (module docstring): (bundles per vehicle, cap hit per vehicle,
+    and per bundle its key mask, first schedule, end time and value (the distance-and-user-times
+    objective's; 0 under eq. 5), the schedules' stop offsets, stop codes and nodes).
 
     `veh_i` (V, 4): planning node, load, capacity, candidate count; `veh_t` (V,) planning time;
     `rows` = (nodes, pick_of, floats, codes, lens) with 2 rows per vehicle; `pool` = (floats
     (P, 3): time, latest pick-up, max ride time; ints (P, 3): origin, destination, id; the
-    shareability memo (P, P) int8, -1 unknown, filled in place)."""
-    r_nodes, r_pick, r_floats, r_codes, r_lens = rows
-    pool_f, pool_i, share = pool
-    code, vot, dc = obj
-    tt, dist, n, bs = tables
-    keep = limits[1]
+    shareability memo (P, P) int8, -1 unknown, filled in place); `limits` = (max bundles, max
+    schedules per bundle)."""
     n_v = veh_i.shape[0]
-    o_vehicle = np.zeros(64, np.int64)
-    o_mask = np.zeros(64, np.int64)
-    o_first = np.zeros(65, np.int64)
-    o_end = np.zeros(64, np.float64)
-    o_value = np.zeros(64, np.float64)
-    s_rank = np.zeros(64, np.float64)
-    s_off = np.zeros(65, np.int64)
-    f_code = np.zeros(256, np.int64)
-    f_node = np.zeros(256, np.int64)
+    acc = (
+        np.zeros(64, np.int64), np.zeros(65, np.int64), np.zeros(64, np.float64),
+        np.zeros(64, np.float64), np.zeros(65, np.int64), np.zeros(256, np.int64),
+        np.zeros(256, np.int64),
+    )  # fmt: skip
+    counts = (0, 0, 0)
     v_cap_hit = np.zeros(n_v, np.bool_)
     v_count = np.zeros(n_v, np.int64)
-    nb = ns = nf = 0
     for v in range(n_v):
         k_n = veh_i[v, 3]
-        width = max(r_lens[2 * v], r_lens[2 * v + 1]) + 2 * k_n + 2
-        ws = (
-            np.zeros((8, width), np.int64), np.zeros((8, width), np.int64),
-            np.zeros((8, width, 4), np.float64), np.zeros((8, width), np.int64),
-            np.zeros(8, np.int64),
-        )  # fmt: skip
-        for q in range(2):
-            m = r_lens[2 * v + q]
-            ws[0][q, :m] = r_nodes[2 * v + q, :m]
-            ws[1][q, :m] = r_pick[2 * v + q, :m]
-            ws[2][q, :m] = r_floats[2 * v + q, :m]
-            ws[3][q, :m] = r_codes[2 * v + q, :m]
-            ws[4][q] = m
+        width = max(rows[4][2 * v], rows[4][2 * v + 1]) + 2 * k_n + 2
+        ws = _vehicle_store(rows, v, width)
         veh = (veh_i[v, 0], veh_t[v], veh_i[v, 1], veh_i[v, 2])
-        bundles, out, ws, cap_hit = _enumerate(
-            veh, ws, cand[v], k_n, cur_mask[v], pool_f, pool_i, share, capacity, obj, tables,
-            limits,
-        )  # fmt: skip
-        b_mask, _, b_n, b_sched, b_rank, _ = bundles
-        v_cap_hit[v] = cap_hit
-        v_count[v] = out.shape[0]
-        if nb + out.shape[0] > o_vehicle.shape[0]:
-            size = max(nb + out.shape[0], 2 * o_vehicle.shape[0])
-            o_vehicle, o_mask = _grow_flat(o_vehicle, size), _grow_flat(o_mask, size)
-            o_end, o_value = _grow_flat(o_end, size), _grow_flat(o_value, size)
-            o_first = _grow_flat(o_first, size + 1)
-        for b in out:
-            o_vehicle[nb], o_mask[nb] = v, b_mask[b]
-            o_first[nb] = ns
-            for k in range(b_n[b]):
-                s = b_sched[b, k]
-                m = ws[4][s]
-                if ns + 1 >= s_rank.shape[0]:
-                    s_rank = _grow_flat(s_rank, 2 * s_rank.shape[0])
-                    s_off = _grow_flat(s_off, 2 * s_off.shape[0])
-                if nf + m > f_code.shape[0]:
-                    size = max(nf + m, 2 * f_code.shape[0])
-                    f_code, f_node = _grow_flat(f_code, size), _grow_flat(f_node, size)
-                s_rank[ns] = b_rank[b, k]
-                f_code[nf : nf + m] = ws[3][s, :m]
-                f_node[nf : nf + m] = ws[0][s, :m]
-                nf += m
-                ns += 1
-                s_off[ns] = nf
-            s = b_sched[b, 0]
-            m = ws[4][s]
-            if code == SYSTEM_TIME:
-                o_end[nb] = b_rank[b, 0]
-            else:
-                o_value[nb], o_end[nb] = _rank(code, vot, dc, veh[0], veh[1], ws[0][s, :m],
-                                               ws[1][s, :m], ws[2][s, :m], tt, dist, n, bs)
-            nb += 1
-        o_first[nb] = ns
+        ctx = (veh, cand[v], k_n, pool, capacity, obj, tables, limits[0], limits[1])
+        (bundles, out), ws, cap_hit = _enumerate(ws, ctx, cur_mask[v])
+        v_cap_hit[v], v_count[v] = cap_hit, out.shape[0]
+        acc, counts = _copy_out(acc, counts, bundles, out, ws, veh, obj, tables)
+    nb, ns, nf = counts
+    o_mask, o_first, o_end, o_value, s_off, f_code, f_node = acc
     return (
-        v_count, v_cap_hit, o_vehicle[:nb], o_mask[:nb], o_first[: nb + 1], o_end[:nb],
-        o_value[:nb], s_rank[:ns], s_off[: ns + 1], f_code[:nf], f_node[:nf],
+        v_count, v_cap_hit, o_mask[:nb], o_first[: nb + 1], o_end[:nb], o_value[:nb],
+        s_off[: ns + 1], f_code[:nf], f_node[:nf],
     )  # fmt: skip

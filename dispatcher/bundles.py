@@ -56,8 +56,9 @@ class BundleTable:
         pickup, dropoff = StopKind.PICKUP, StopKind.DROPOFF
         return tuple(
             Stop(NodeId(node), RequestId(code >> 1), pickup if code & 1 else dropoff)
-            for node, code in zip(self._nodes[lo:hi].tolist(), self._codes[lo:hi].tolist(),
-                                  strict=True)  # fmt: skip
+            for node, code in zip(
+                self._nodes[lo:hi].tolist(), self._codes[lo:hi].tolist(), strict=True
+            )  # fmt: skip
         )
 
 
@@ -90,7 +91,9 @@ class Bundle:
     def schedules(self) -> tuple[Schedule, ...]:
         """The kept schedules, best first (`schedule` is the first)."""
         assert self.table is not None
-        return tuple(self.table.schedule(self.index, k) for k in range(self.table.count(self.index)))
+        return tuple(
+            self.table.schedule(self.index, k) for k in range(self.table.count(self.index))
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,9 +139,9 @@ def _pool_arrays(pool: Sequence[Request]) -> tuple[np.ndarray, np.ndarray]:
     floats = np.array(
         [(r.time_s, r.latest_pickup_s, r.max_ride_time_s) for r in pool], dtype=np.float64
     ).reshape(len(pool), 3)
-    ints = np.array(
-        [(r.origin, r.destination, r.id) for r in pool], dtype=np.int64
-    ).reshape(len(pool), 3)
+    ints = np.array([(r.origin, r.destination, r.id) for r in pool], dtype=np.int64).reshape(
+        len(pool), 3
+    )
     return floats, ints
 
 
@@ -180,7 +183,9 @@ class Shareability:
         key = (a.id, b.id) if a.id < b.id else (b.id, a.id)
         got = self._memo.get(key)
         if got is None:
-            got = self._memo[key] = shareable(a, b, self._timing, capacity_seats=self.capacity_seats)
+            got = self._memo[key] = shareable(
+                a, b, self._timing, capacity_seats=self.capacity_seats
+            )
         return got
 
     def matrix(self, ids: Sequence[RequestId]) -> np.ndarray:
@@ -296,7 +301,7 @@ def fleet_bundles(
     pool_f, pool_i = _pool_arrays(pool)
     share = shareability.matrix(pool_ids)
     obj, tables = _objective_args(timing)
-    (v_count, v_cap, _, o_mask, o_first, o_end, o_value, _, s_off, f_code, f_node) = (
+    (v_count, v_cap, o_mask, o_first, o_end, o_value, s_off, f_code, f_node) = (
         enumerate_bundles_kernel(
             veh_i, veh_t, cur_mask, stacked.arrays(), cand, (pool_f, pool_i, share),
             int(shareability.capacity_seats), obj, tables, (int(max_bundles), int(max_schedules)),

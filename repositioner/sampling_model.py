@@ -90,9 +90,7 @@ class LinearModel:
         indptr = np.zeros(len(self.rows) + 1, dtype=np.int64)
         np.cumsum(lengths, out=indptr[1:])
         total = int(indptr[-1])
-        indices = np.fromiter(
-            (v for vs, _, _, _ in self.rows for v in vs), np.int64, total
-        )
+        indices = np.fromiter((v for vs, _, _, _ in self.rows for v in vs), np.int64, total)
         data = np.fromiter((c for _, cs, _, _ in self.rows for c in cs), np.int64, total)
         return sp.csr_matrix((data, indices, indptr), shape=(len(self.rows), len(self.lb)))
 
