@@ -1,0 +1,142 @@
+"""Properties of the compiled V2RB enumeration (`dispatcher.bundle_kernel` via `fleet_bundles`).
+
+Random fleets on a 5 × 5 grid (60 s links, boarding 30 s): idle vehicles, vehicles with an
+assigned, unpicked request, vehicles with a request on board; both reassignment modes.
+"""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from dispatcher.bundles import Shareability, candidate_requests, fleet_bundles, vehicle_bundles
+from services.domain import Request, ServiceParams, VehiclePlan
+from services.ids import NodeId, RequestId, VehicleId
+from services.schedules import Timing, best_insertion, check, dropoff_stop, end_time_s
+
+P = ServiceParams()
+SIDE = 5
+
+
+def grid_timing(link_s: float = 60.0) -> Timing:
+    n = SIDE * SIDE
+    tt = [
+        link_s * (abs(a // SIDE - b // SIDE) + abs(a % SIDE - b % SIDE))
+        for a in range(n)
+        for b in range(n)
+    ]
+    return Timing(tt, n, 30.0)
+
+
+def request(rid: int, t: float, o: int, d: int, tm: Timing) -> Request:
+    direct = tm.tt(o, d)
+    return Request.create(
+        RequestId(rid), t, NodeId(o), NodeId(d),
+        direct_time_s=direct, direct_distance_m=10.0 * direct, params=P,
+    )  # fmt: skip
+
+
+def trip_nodes(rng: random.Random) -> tuple[int, int]:
+    o = rng.randrange(SIDE * SIDE)
+    d = rng.choice([x for x in range(SIDE * SIDE) if x != o])
+    return o, d
+
+
+def random_batch(seed: int, tm: Timing, *, reassign: bool):
+    """(vehicles, their candidates, every request) of a random batch."""
+    rng = random.Random(seed)
+    requests: dict[RequestId, Request] = {}
+    vehicles = []
+    next_id = 100
+    for vid in range(6):
+        node, t0 = rng.randrange(SIDE * SIDE), rng.uniform(0.0, 60.0)
+        v = VehiclePlan(VehicleId(vid), NodeId(node), t0, 4)
+        kind = rng.choice(("idle", "assigned", "onboard"))
+        if kind == "onboard":
+            d = rng.choice([x for x in range(SIDE * SIDE) if x != node])
+            r = request(next_id, 0.0, node, d, tm)
+            deadline = t0 + r.max_ride_time_s
+            v = VehiclePlan(v.id, v.node, t0, 4, (r.id,), {r.id: deadline}, (dropoff_stop(r),))
+            requests[r.id], next_id = r, next_id + 1
+        elif kind == "assigned":
+            o, d = trip_nodes(rng)
+            r = request(next_id, t0, o, d, tm)
+            ins = best_insertion(v, (), r, requests, tm)
+            if ins is not None:
+                v = VehiclePlan(v.id, v.node, t0, 4, schedule=ins.schedule)
+                requests[r.id] = r
+            next_id += 1
+        vehicles.append(v)
+    new = []
+    for rid in range(8):
+        o, d = trip_nodes(rng)
+        new.append(request(rid, rng.uniform(0.0, 120.0), o, d, tm))
+    requests.update({r.id: r for r in new})
+    pool = list(new)
+    candidates = []
+    for v in vehicles:
+        unpicked = [requests[s.request_id] for s in v.schedule if s.is_pickup]
+        always = unpicked if reassign else []
+        if reassign:
+            pool_v = sorted(pool + unpicked, key=lambda r: r.id)
+        else:
+            pool_v = pool
+        candidates.append(candidate_requests(v, pool_v, tm, limit=5, always=always))
+    return vehicles, candidates, requests
+
+
+def summary(vb):
+    return (
+        vb.vehicle_id,
+        vb.mandatory_ids,
+        vb.cap_hit,
+        [
+            (b.request_ids, b.optional_ids, b.end_s, b.objective_s, b.is_current, b.schedules)
+            for b in vb.bundles
+        ],
+    )
+
+
+@pytest.mark.parametrize("reassign", [False, True])
+@pytest.mark.parametrize("seed", range(6))
+def test_a_fleet_enumerated_at_once_equals_each_vehicle_alone(seed: int, reassign: bool):
+    tm = grid_timing()
+    vehicles, candidates, requests = random_batch(seed, tm, reassign=reassign)
+    kw = dict(requests=requests, timing=tm, params=P, reassign_unpicked=reassign)
+    share_fleet = Shareability(tm, capacity_seats=4)
+    fleet = fleet_bundles(vehicles, candidates, shareability=share_fleet, **kw)
+    share_one = Shareability(tm, capacity_seats=4)
+    alone = [
+        vehicle_bundles(v, c, shareability=share_one, **kw)
+        for v, c in zip(vehicles, candidates, strict=True)
+    ]
+    assert [summary(vb) for vb in fleet] == [summary(vb) for vb in alone]
+    assert share_fleet.shareable_pairs == share_one.shareable_pairs
+
+
+@pytest.mark.parametrize("reassign", [False, True])
+@pytest.mark.parametrize("seed", range(6))
+def test_every_kept_schedule_is_feasible_distinct_and_ranked(seed: int, reassign: bool):
+    tm = grid_timing()
+    vehicles, candidates, requests = random_batch(seed, tm, reassign=reassign)
+    share = Shareability(tm, capacity_seats=4)
+    per_vehicle = fleet_bundles(
+        vehicles, candidates, requests=requests, timing=tm, params=P, shareability=share,
+        reassign_unpicked=reassign,
+    )  # fmt: skip
+    grown = 0
+    for v, vb in zip(vehicles, per_vehicle, strict=True):
+        assert vb.bundles[0].is_current and v.schedule in vb.bundles[0].schedules
+        for b in vb.bundles:
+            ends = [end_time_s(v, s, requests, tm) for s in b.schedules]
+            assert len(set(b.schedules)) == len(b.schedules)
+            assert ends == sorted(ends) and b.end_s == ends[0]
+            assert b.objective_s == (b.end_s - v.time_s) - P.assignment_reward_s * len(
+                b.request_ids
+            )
+            for s in b.schedules:
+                assert check(v, s, requests, tm) is None
+                assert {x.request_id for x in s} | set(v.onboard) == set(b.request_ids)
+            grown += len(b.optional_ids) > 1
+    assert grown > 0  # the instances do pool requests
