@@ -65,9 +65,20 @@ def add_repositioning_options(p: argparse.ArgumentParser) -> None:
 
 def workers_arg(text: str) -> int | str:
     """argparse type of --workers: a count >= 1 or 'auto'."""
-    from repositioner.sampling import parse_workers
-
     try:
         return parse_workers(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def parse_workers(value: int | str) -> int | str:
+    """A worker count (>= 1) or "auto"; anything else is a ValueError naming the value."""
+    if value == "auto":
+        return "auto"
+    try:
+        count = int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"workers must be a count >= 1 or 'auto', got {value!r}") from None
+    if count < 1 or str(count) != str(value).strip():
+        raise ValueError(f"workers must be a count >= 1 or 'auto', got {value!r}")
+    return count

@@ -27,6 +27,7 @@ import numpy as np
 
 from repositioner.base import Context, FleetSnapshot, Forecast, RepositionOrder
 from repositioner.forward_sim import SampleOutcome, SampleWorld, simulate_sample
+from repositioner.options import parse_workers
 from repositioner.sampling_ilp import IlpInput, IlpResult, solve_sampling_ilp
 from services.ids import NodeId, VehicleId, ZoneId
 from services.network import RoadNetwork
@@ -188,19 +189,6 @@ def zone_map(net: RoadNetwork, zone_of_node: np.ndarray, centroids: np.ndarray) 
         net.ensure_rows(part)
         out[part] = np.argmin(net.time_s[np.ix_(part, cents)], axis=1)
     return out
-
-
-def parse_workers(value: int | str) -> int | str:
-    """A worker count (>= 1) or "auto"; anything else is a ValueError naming the value."""
-    if value == "auto":
-        return "auto"
-    try:
-        count = int(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"workers must be a count >= 1 or 'auto', got {value!r}") from None
-    if count < 1 or str(count) != str(value).strip():
-        raise ValueError(f"workers must be a count >= 1 or 'auto', got {value!r}")
-    return count
 
 
 def auto_workers(samples: int) -> int:

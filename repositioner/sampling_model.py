@@ -36,9 +36,9 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from repositioner.forward_sim import SampleOutcome
 
@@ -84,8 +84,10 @@ class LinearModel:
         vs = [v for v, a in merged.items() if a]
         self.rows.append((vs, [merged[v] for v in vs], lo, hi))
 
-    def matrix(self) -> sp.csr_matrix:
+    def matrix(self) -> Any:
         """The rows' coefficients as a sparse int64 matrix (rows × variables), terms in order."""
+        import scipy.sparse as sp  # here: only a sampling step needs scipy.sparse
+
         lengths = np.fromiter((len(vs) for vs, _, _, _ in self.rows), np.int64, len(self.rows))
         indptr = np.zeros(len(self.rows) + 1, dtype=np.int64)
         np.cumsum(lengths, out=indptr[1:])
@@ -100,7 +102,7 @@ class LinearModel:
         hi = np.array([np.inf if hi is None else hi for _, _, _, hi in self.rows], np.float64)
         return lo, hi
 
-    def feasible(self, x: Sequence[int], matrix: sp.csr_matrix | None = None) -> bool:
+    def feasible(self, x: Sequence[int], matrix: Any = None) -> bool:
         """Exact integer check of bounds and rows (int64 sums; `matrix`: `self.matrix()`)."""
         xs = np.asarray(x, dtype=np.int64)
         if np.any(xs < np.asarray(self.lb)) or np.any(xs > np.asarray(self.ub)):

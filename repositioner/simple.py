@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from repositioner import zone_lp
 from repositioner.base import Context, FleetSnapshot, Forecast, RepositionOrder
@@ -78,6 +77,8 @@ class React:
         # A forbidden pair costs more than every allowed pair together, so the optimum uses as
         # few of them as possible (= as many allowed pairs as possible); they are dropped after.
         forbidden_s = float(cost[allowed].sum()) + 1.0
+        from scipy.optimize import linear_sum_assignment  # here: scipy.optimize is slow to import
+
         rows, cols = linear_sum_assignment(np.where(allowed, cost, forbidden_s))
         orders = [
             RepositionOrder(vehicle_ids[i], NodeId(int(origin_nodes[j])))

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from ortools.linear_solver import pywraplp
 
 from services import cache
 from services.ids import ZoneId
@@ -29,10 +28,7 @@ WINDOW_CENTROIDS = 15
 WINDOW_PASSES = 3
 WINDOW_NODE_LIMIT = 1000
 
-_STATUS = {
-    getattr(pywraplp.Solver, name): name
-    for name in "OPTIMAL FEASIBLE INFEASIBLE UNBOUNDED ABNORMAL MODEL_INVALID NOT_SOLVED".split()
-}
+_STATUS_NAMES = "OPTIMAL FEASIBLE INFEASIBLE UNBOUNDED ABNORMAL MODEL_INVALID NOT_SOLVED".split()
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,6 +318,8 @@ def _solve_ilp(
     sub: np.ndarray, hint: np.ndarray, node_limit: int, time_limit_s: float
 ) -> tuple[np.ndarray | None, str, str, float]:
     """The set-cover ILP on `sub[column, row]`: picked columns (None if none found), bound."""
+    from ortools.linear_solver import pywraplp  # here: zones usually come from the cache
+
     solver = pywraplp.Solver.CreateSolver("SCIP")
     name = "SCIP"
     if solver is None:
@@ -349,7 +347,7 @@ def _solve_ilp(
     params = pywraplp.MPSolverParameters()
     params.SetDoubleParam(params.RELATIVE_MIP_GAP, 0.0)
     code = solver.Solve(params)
-    status = _STATUS.get(code, str(code))
+    status = {getattr(pywraplp.Solver, name): name for name in _STATUS_NAMES}.get(code, str(code))
     if code not in (pywraplp.Solver.OPTIMAL, pywraplp.Solver.FEASIBLE):
         return None, name, status, 0.0
     picked = np.array([c for c, var in enumerate(x) if var.solution_value() > 0.5], dtype=np.int64)

@@ -23,8 +23,6 @@ from collections import OrderedDict
 from collections.abc import Iterable
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
 _MAP_NORESERVE = getattr(mmap, "MAP_NORESERVE", 0x4000 if sys.platform == "linux" else 0)
 ROW_BYTES_PER_NODE = 12
@@ -125,6 +123,8 @@ class RowSolver:
         h.update(self._stops.tobytes())
         self.digest = h.hexdigest()[:20]
         """Names the rows this solver computes (a digest of its inputs)."""
+        import scipy.sparse as sp  # here: dense runs never build a row solver
+
         self._graph = sp.csr_matrix((e_time, (split_from, e_to)), shape=(size, size))
 
     @property
@@ -141,6 +141,8 @@ class RowSolver:
         if rows.size == 0:
             empty = np.zeros((0, n), dtype=np.float32)
             return empty, empty.copy(), np.zeros((0, n), dtype=np.int32)
+        from scipy.sparse.csgraph import dijkstra
+
         time, pred = dijkstra(
             self._graph, directed=True, indices=self._sources[rows], return_predecessors=True
         )
