@@ -96,10 +96,10 @@ def solve_sampling_ilp(
 def _solve_lp(lm: LinearModel, time_limit_s: float) -> tuple[list[float] | None, bool]:
     """Optimal LP-relaxation values (None if GLOP did not prove optimality), time limit hit."""
     solver = pywraplp.Solver.CreateSolver("GLOP")
-    solver.SetTimeLimit(int(time_limit_s * WALL_LIMIT_FACTOR * 1000))
-    error = solver.LoadModelFromProto(_lp_proto(lm))
+    error = solver.LoadModelFromProto(_lp_proto(lm))  # first: loading may reset the solver
     if error:
         raise RuntimeError(f"sampling LP: OR-Tools did not load the model: {error}")
+    solver.SetTimeLimit(int(time_limit_s * WALL_LIMIT_FACTOR * 1000))
     xs = solver.variables()
     status = solver.Solve()
     if status != pywraplp.Solver.OPTIMAL:
