@@ -357,8 +357,10 @@ class _Stacked:
         """The last schedule once more."""
         m = self.lens[-1]
         if m:
-            for part in (self.nodes, self.pick_of, self.floats, self.codes):
-                part += part[-m:]
+            self.nodes += self.nodes[-m:]
+            self.pick_of += self.pick_of[-m:]
+            self.floats += self.floats[-m:]
+            self.codes += self.codes[-m:]
         self.lens.append(m)
 
     def arrays(self) -> tuple:
