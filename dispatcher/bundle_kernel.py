@@ -4,8 +4,8 @@ One call enumerates every vehicle's bundles (`enumerate_bundles_kernel`). Inputs
 arrays; a vehicle v has two schedule rows (`services.schedule_kernel`'s layout plus `codes`, a
 stop's request id × 2 + 1 for a pick-up): row 2v its grade-0 ("base") schedule, row 2v + 1 its
 current one (the same schedule unless reassignment takes its unpicked requests out of the base).
-Its optional candidates are `cand[v, :cand_n[v]]`, indices into the batch's pool, sorted by id;
-a bundle's key is the bit mask of its candidates (bit k: the vehicle's k-th candidate), and
+Its optional candidates are `cand[v, :k]` (k = `veh_i[v, 3]`), indices into the pool, by id;
+a bundle's key is the bit mask of its candidates (bit q: the vehicle's q-th candidate), and
 `cur_mask[v]` is the current bundle's key (its unpicked requests; 0 without reassignment).
 
 The output lists every vehicle's bundles in `vehicle_bundles`' order (the current bundle first,
@@ -17,7 +17,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from services.objective import SYSTEM_TIME, _inserted_arrays, best_insertion_cost_kernel
+from dispatcher.bundle_store import (
+    lex_less,
+    mask_keys,
+    out_room,
+    put_inserted,
+    same_schedule,
+    sorted_kept,
+    store_bundle,
+    store_room,
+    vehicle_store,
+)
+from services.objective import SYSTEM_TIME, best_insertion_cost_kernel
 from services.objective import schedule_cost as _schedule_cost
 from services.schedule_kernel import (
     F_LATEST,
@@ -31,20 +42,6 @@ from services.schedule_kernel import (
 
 MAX_CANDIDATES = 62
 """Candidates of one vehicle the bit-mask keys can hold (`AssignmentConfig` checks the cap)."""
-
-
-@njit(cache=True)
-def _grow_rows(arr, rows):
-    out = np.zeros((rows,) + arr.shape[1:], dtype=arr.dtype)
-    out[: arr.shape[0]] = arr
-    return out
-
-
-@njit(cache=True)
-def _grow_flat(arr, size):
-    out = np.zeros(size, dtype=arr.dtype)
-    out[: arr.shape[0]] = arr
-    return out
 
 
 @njit(cache=True)
@@ -109,105 +106,20 @@ def shareable_kernel(a, b, pool_f, pool_i, capacity, obj, tables):
 
 
 @njit(cache=True)
-def _same(ws_code, ws_len, a, b):
-    if ws_len[a] != ws_len[b]:
-        return False
-    for k in range(ws_len[a]):
-        if ws_code[a, k] != ws_code[b, k]:
-            return False
-    return True
-
-
-@njit(cache=True)
-def _sorted_kept(rank, row, count, keep):
-    """The first `keep` (rank, row)s by rank, ties in their order (a stable sort)."""
-    order = np.argsort(rank[:count], kind="mergesort")[:keep]
-    return rank[:count][order], row[:count][order]
-
-
-@njit(cache=True)
 def _with_current(k_rank, k_row, cur_rank, cur_row, ws_code, ws_len, keep):
     """`kept` with the current schedule among them (`bundles._with_current`)."""
     for k in range(k_row.shape[0]):
-        if _same(ws_code, ws_len, k_row[k], cur_row):
+        if same_schedule(ws_code, ws_len, k_row[k], cur_row):
             return k_rank, k_row
     rank = np.append(k_rank, cur_rank)
     row = np.append(k_row, cur_row)
-    rank, row = _sorted_kept(rank, row, rank.shape[0], rank.shape[0])
+    rank, row = sorted_kept(rank, row, rank.shape[0], rank.shape[0])
     if rank.shape[0] > keep:
         others = np.flatnonzero(row != cur_row)[: keep - 1]
         rank = np.append(rank[others], cur_rank)
         row = np.append(row[others], cur_row)
-        rank, row = _sorted_kept(rank, row, rank.shape[0], rank.shape[0])
+        rank, row = sorted_kept(rank, row, rank.shape[0], rank.shape[0])
     return rank, row
-
-
-@njit(cache=True)
-def _lex_less(keys, a, b, grade):
-    for k in range(grade):
-        if keys[a, k] != keys[b, k]:
-            return keys[a, k] < keys[b, k]
-    return False
-
-
-@njit(cache=True)
-def _room(ws, need):
-    """The working store `ws` with room for `need` schedule rows."""
-    nodes, pick, floats, codes, lens = ws
-    if need <= nodes.shape[0]:
-        return ws
-    rows = max(need, 2 * nodes.shape[0])
-    return (
-        _grow_rows(nodes, rows),
-        _grow_rows(pick, rows),
-        _grow_rows(floats, rows),
-        _grow_rows(codes, rows),
-        _grow_flat(lens, rows),
-    )
-
-
-@njit(cache=True)
-def _put_inserted(ws, dst, src, i, j, rq, rid):
-    """Row `dst` of `ws`: row `src` with the pick-up of `rid` before stop i, drop-off before j."""
-    nodes, pick, floats, codes, lens = ws
-    m = lens[src]
-    origin, destination, rq_time, latest, ride = rq
-    a_nodes, a_pick, a_floats = _inserted_arrays(
-        i, j, nodes[src, :m], pick[src, :m], floats[src, :m],
-        origin, destination, rq_time, latest, ride,
-    )  # fmt: skip
-    nodes[dst, : m + 2] = a_nodes
-    pick[dst, : m + 2] = a_pick
-    floats[dst, : m + 2] = a_floats
-    q = 0
-    for k in range(m + 1):
-        if k == i:
-            codes[dst, q] = 2 * rid + 1
-            q += 1
-        if k == j:
-            codes[dst, q] = 2 * rid
-            q += 1
-        if k < m:
-            codes[dst, q] = codes[src, k]
-            q += 1
-    lens[dst] = m + 2
-
-
-@njit(cache=True)
-def _bundle_room(bs, need):
-    """The bundle arrays `bs` (mask, keys, count, rows, ranks, order) with room for `need`."""
-    b_mask, b_keys, b_n, b_sched, b_rank, order = bs
-    if need <= b_mask.shape[0]:
-        return bs
-    rows = max(need, 2 * b_mask.shape[0])
-    return (
-        _grow_flat(b_mask, rows),
-        _grow_rows(b_keys, rows),
-        _grow_flat(b_n, rows),
-        _grow_rows(b_sched, rows),
-        _grow_rows(b_rank, rows),
-        _grow_flat(order, rows),
-    )
 
 
 @njit(cache=True)
@@ -254,42 +166,17 @@ def _insert_all(mask, r, parent, grade, bundles, index, ws, ns, veh, cand, pool,
             )  # fmt: skip
             if ii < 0:
                 continue
-            ws = _room(ws, ns + 1)
-            _put_inserted(ws, ns, s, ii, jj, rq, pool_i[p, 2])
+            ws = store_room(ws, ns + 1)
+            put_inserted(ws, ns, s, ii, jj, rq, pool_i[p, 2])
             dup = False
             for f in range(nf):
-                dup = dup or _same(ws[3], ws[4], f_row[f], ns)
+                dup = dup or same_schedule(ws[3], ws[4], f_row[f], ns)
             if not dup:
                 f_rank[nf], f_row[nf] = rank, ns
                 nf += 1
                 ns += 1
-    k_rank, k_row = _sorted_kept(f_rank, f_row, nf, keep)
+    k_rank, k_row = sorted_kept(f_rank, f_row, nf, keep)
     return k_rank, k_row, ws, ns
-
-
-@njit(cache=True)
-def _store(bundles, nb, mask, keys, grade, k_rank, k_row):
-    """Bundle `nb` with key `keys[:grade]` and the kept (rank, row)s; returns the arrays."""
-    bundles = _bundle_room(bundles, nb + 1)
-    b_mask, b_keys, b_n, b_sched, b_rank, order = bundles
-    b_mask[nb] = mask
-    b_keys[nb, :grade] = keys[:grade]
-    b_n[nb] = k_row.shape[0]
-    b_sched[nb, : k_row.shape[0]] = k_row
-    b_rank[nb, : k_row.shape[0]] = k_rank
-    order[nb] = nb
-    return bundles
-
-
-@njit(cache=True)
-def _mask_keys(mask, k_n):
-    keys = np.zeros(max(k_n, 1), np.int64)
-    q = 0
-    for k in range(k_n):
-        if (mask >> k) & 1:
-            keys[q] = k
-            q += 1
-    return keys, q
 
 
 @njit(cache=True)
@@ -317,7 +204,7 @@ def _grade(grade, lev, bundles, nb, index, ws, ns, ctx, cur, total):
             if k_row.shape[0] == 0:
                 continue
             keys[grade - 1] = r
-            bundles = _store(bundles, nb, mask, keys, grade, k_rank, k_row)
+            bundles = store_bundle(bundles, nb, mask, keys, grade, k_rank, k_row)
             index[mask] = nb
             nb += 1
             total += mask != cur_mask
@@ -330,12 +217,12 @@ def _grade(grade, lev, bundles, nb, index, ws, ns, ctx, cur, total):
 def _store_current(bundles, nb, cur, k_n, grade, level_start):
     """The current bundle with the current schedule alone, placed in key order in its level."""
     cur_mask, cur_rank = cur
-    keys, _ = _mask_keys(cur_mask, k_n)
+    keys, _ = mask_keys(cur_mask, k_n)
     one = np.ones(1, np.int64)
-    bundles = _store(bundles, nb, cur_mask, keys, grade, np.full(1, cur_rank), one)
+    bundles = store_bundle(bundles, nb, cur_mask, keys, grade, np.full(1, cur_rank), one)
     order = bundles[5]
     pos = nb
-    while pos > level_start and _lex_less(bundles[1], nb, order[pos - 1], grade):
+    while pos > level_start and lex_less(bundles[1], nb, order[pos - 1], grade):
         order[pos] = order[pos - 1]
         pos -= 1
     order[pos] = nb
@@ -363,11 +250,11 @@ def _enumerate(ws, ctx, cur_mask):
     )  # fmt: skip
     first = 1 if cur_mask == 0 else 0  # grade 0: the current schedule, or the base one
     keys = np.zeros(1, np.int64)
-    bundles = _store(bundles, 0, 0, keys, 0, ranks[first : first + 1], np.full(1, first))
+    bundles = store_bundle(bundles, 0, 0, keys, 0, ranks[first : first + 1], np.full(1, first))
     index = {np.int64(0): np.int64(0)}
     nb, ns = 1, 2
     lev = [0, 1]
-    cur_grade = _mask_keys(cur_mask, k_n)[1]
+    cur_grade = mask_keys(cur_mask, k_n)[1]
     total = 1 if cur_mask == 0 else 2
     cap_hit = total >= max_bundles and k_n > 0
     grade = 0
@@ -396,8 +283,8 @@ def _emit(bundles, nb, index, end, cur, max_bundles):
     cur_mask, cur_rank = cur
     c = index.get(cur_mask, np.int64(-1))
     if c < 0:
-        bundles = _store(bundles, nb, cur_mask, np.zeros(1, np.int64), 0, np.full(1, cur_rank),
-                         np.ones(1, np.int64))  # fmt: skip
+        keys, one = np.zeros(1, np.int64), np.ones(1, np.int64)
+        bundles = store_bundle(bundles, nb, cur_mask, keys, 0, np.full(1, cur_rank), one)
         c = nb
     out = np.empty(min(nb + 1, max_bundles), np.int64)
     out[0] = c
@@ -411,42 +298,6 @@ def _emit(bundles, nb, index, end, cur, max_bundles):
 
 
 @njit(cache=True)
-def _vehicle_store(rows, v, width):
-    """Vehicle v's working store: its base and current rows, room for more."""
-    r_nodes, r_pick, r_floats, r_codes, r_lens = rows
-    ws = (
-        np.zeros((8, width), np.int64), np.zeros((8, width), np.int64),
-        np.zeros((8, width, 4), np.float64), np.zeros((8, width), np.int64),
-        np.zeros(8, np.int64),
-    )  # fmt: skip
-    for q in range(2):
-        m = r_lens[2 * v + q]
-        ws[0][q, :m] = r_nodes[2 * v + q, :m]
-        ws[1][q, :m] = r_pick[2 * v + q, :m]
-        ws[2][q, :m] = r_floats[2 * v + q, :m]
-        ws[3][q, :m] = r_codes[2 * v + q, :m]
-        ws[4][q] = m
-    return ws
-
-
-@njit(cache=True)
-def _out_room(acc, nb, ns, nf):
-    """The output arrays `acc` with room for nb bundles, ns schedules and nf stops."""
-    o_mask, o_first, o_end, o_value, s_off, f_code, f_node = acc
-    if nb > o_mask.shape[0]:
-        size = max(nb, 2 * o_mask.shape[0])
-        o_mask, o_end = _grow_flat(o_mask, size), _grow_flat(o_end, size)
-        o_value = _grow_flat(o_value, size)
-        o_first = _grow_flat(o_first, size + 1)
-    if ns + 1 > s_off.shape[0]:
-        s_off = _grow_flat(s_off, max(ns + 1, 2 * s_off.shape[0]))
-    if nf > f_code.shape[0]:
-        size = max(nf, 2 * f_code.shape[0])
-        f_code, f_node = _grow_flat(f_code, size), _grow_flat(f_node, size)
-    return o_mask, o_first, o_end, o_value, s_off, f_code, f_node
-
-
-@njit(cache=True)
 def _copy_out(acc, counts, bundles, out, ws, veh, obj, tables):
     """Append the emitted bundles and their kept schedules to the output arrays."""
     code, vot, dc = obj
@@ -457,7 +308,7 @@ def _copy_out(acc, counts, bundles, out, ws, veh, obj, tables):
         stops = 0
         for k in range(b_n[b]):
             stops += ws[4][b_sched[b, k]]
-        acc = _out_room(acc, nb + 1, ns + b_n[b], nf + stops)
+        acc = out_room(acc, nb + 1, ns + b_n[b], nf + stops)
         o_mask, o_first, o_end, o_value, s_off, f_code, f_node = acc
         o_mask[nb], o_first[nb] = b_mask[b], ns
         for k in range(b_n[b]):
@@ -504,7 +355,7 @@ def enumerate_bundles_kernel(veh_i, veh_t, cur_mask, rows, cand, pool, capacity,
     for v in range(n_v):
         k_n = veh_i[v, 3]
         width = max(rows[4][2 * v], rows[4][2 * v + 1]) + 2 * k_n + 2
-        ws = _vehicle_store(rows, v, width)
+        ws = vehicle_store(rows, v, width)
         veh = (veh_i[v, 0], veh_t[v], veh_i[v, 1], veh_i[v, 2])
         ctx = (veh, cand[v], k_n, pool, capacity, obj, tables, limits[0], limits[1])
         (bundles, out), ws, cap_hit = _enumerate(ws, ctx, cur_mask[v])
