@@ -31,7 +31,13 @@ Model (per aligned bin b of `bin_s`, origin zone o, destination zone d):
   volume is the last interval's count (as the myopic forecast has it; night demand falls fast,
   274 -> 46 requests an hour on 2022-05-17, so an hour's mean lags it), spread over zone pairs
   as the last hour's requests are (~20 requests an interval over 104 x 104 pairs: one
-  interval's pairs are mostly noise, an hour's four times fewer so).
+  interval's pairs are mostly noise, an hour's four times fewer so);
+- the part of either window (the last interval, the last hour) before the day's start, t = 0,
+  holds no request of today (the scenario's clock starts at midnight): there the history's
+  profile stands in for what today has not shown yet, periodic, so its late evening (with the
+  2022-05-16 export as the history of 2022-05-17: the very hour before the day begins). At
+  00:00 the night's first bins are the history's 23:45 volume spread as its 23:00-24:00 pairs;
+  from 01:00 on, today alone speaks. No parameter.
 
 Parameters, none fitted on the day the case study scores (2022-05-17):
 - `volume_bins` = 4 (± 1 h) and `window_bins` = 8 (± 2 h): fitted on 2022-05-16 alone, by a
@@ -66,6 +72,8 @@ if TYPE_CHECKING:
     from services.zones import Zoning
 
 LEVEL_CLIP = (0.25, 4.0)
+DAY_START_S = 0.0
+"""The clock of a scenario starts at midnight of the day it plays: no request is older."""
 
 
 class LearnedForecast:
@@ -180,10 +188,23 @@ class LearnedForecast:
         """(Z, Z) for a bin the history is blind in: the last interval's count per `bin_s`,
         spread over zone pairs as the requests of the last `observe_s` are."""
         last = last_interval(recent_requests, now_s, self.interval_s)
-        volume = zone_pair_totals(last, self.zoning).sum() * (bin_s / self.interval_s)
-        pairs = zone_pair_totals(last_interval(recent_requests, now_s, self.observe_s), self.zoning)
+        volume = (
+            zone_pair_totals(last, self.zoning).sum()
+            + self.before_day_start(now_s, self.interval_s).sum()
+        ) * (bin_s / self.interval_s)
+        pairs = zone_pair_totals(
+            last_interval(recent_requests, now_s, self.observe_s), self.zoning
+        ) + self.before_day_start(now_s, self.observe_s)
         total = pairs.sum()
         return pairs * (volume / total) if total > 0 else pairs
+
+    def before_day_start(self, now_s: float, span_s: float) -> np.ndarray:
+        """(Z, Z): the history's smoothed profile over the part of [now - span_s, now) before
+        t = 0, the day's start, where no snapshot can hold a request of today (zeros if none)."""
+        if now_s - span_s >= DAY_START_S:
+            return np.zeros((self.zone_count, self.zone_count))
+        unseen_s = min(DAY_START_S, now_s) - (now_s - span_s)
+        return self.profile.over_bins(now_s - span_s, unseen_s, unseen_s)[0]
 
     def _blind_bins(self, now_s: float, n: int, bin_s: float) -> np.ndarray:
         """Query bins whose middle falls in an aligned bin the history has no request in."""

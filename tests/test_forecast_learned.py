@@ -1,6 +1,7 @@
 """The learned forecast: the history's smoothed time-of-day volume, its zone-pair shares pooled
 over neighbouring bins, today's level and each origin zone's from the last interval, and the
-myopic forecast's volume spread as the last hour's requests where the history is blind. Nothing
+myopic forecast's volume spread as the last hour's requests where the history is blind, with the
+history's late evening standing in for the part of the windows before the day's start. Nothing
 after `now` may enter, nothing before the last hour either."""
 
 from __future__ import annotations
@@ -231,3 +232,32 @@ def test_the_error_measure_is_zero_for_the_day_itself_and_positive_otherwise():
     assert forecast_mae(PerfectForecast(today, FZ), today, FZ)["pair"] == 0.0
     learned = forecast_mae(LearnedForecast([HISTORY], FZ), today, FZ)
     assert learned["pair"] > 0 and learned["total"] > 0
+
+
+def test_before_the_days_start_the_history_stands_in_for_the_unseen_part_of_the_windows():
+    # the history sees 23:00-24:00 (the evening before the day's start) and 05:00-10:00
+    late = day({b: [(0, 2)] * 4 + [(2, 0)] * 2 for b in range(92, 96)})
+    f = LearnedForecast([late + HISTORY], FZ)
+    # 00:00, nothing seen yet: the history's last interval and last hour speak alone
+    got = f.rates(0.0, horizon_s=2700.0, bin_s=BIN, recent_requests=[])
+    np.testing.assert_allclose(got, [[[0, 4.0], [2.0, 0]]] * 3)
+    np.testing.assert_allclose(f.before_day_start(0.0, 900.0), [[0, 4.0], [2.0, 0]])
+    # 00:30: the last interval is today's (2 requests zone 1 -> 1); the hour's first half is
+    # the history's (8 zone 0 -> 1, 4 zone 1 -> 0), its second half today's
+    now = 1800.0
+    seen = [req(1000, now - 300.0, 2, 3), req(1001, now - 200.0, 2, 3)]
+    got = f.rates(now, horizon_s=900.0, bin_s=BIN, recent_requests=seen)
+    np.testing.assert_allclose(got[0], np.array([[0, 8.0], [4.0, 2.0]]) * (2.0 / 14.0))
+    # 01:00 on: the windows lie after the day's start, the history's evening no longer counts
+    for now in (3600.0, 4 * 3600.0):
+        seen = [req(1000, now - 300.0, 2, 3)]
+        np.testing.assert_array_equal(f.before_day_start(now, RECENT_WINDOW_S), np.zeros((2, 2)))
+        got = f.rates(now, horizon_s=900.0, bin_s=BIN, recent_requests=seen)
+        np.testing.assert_allclose(got[0], [[0, 0], [0, 1.0]])
+
+
+def test_only_the_part_of_a_window_before_the_days_start_is_read_off_the_history():
+    every_bin = LearnedForecast([day({b: [(0, 2)] * 4 + [(2, 0)] * 2 for b in range(96)})], FZ)
+    # [-30 min, 30 min): the history's 23:30-24:00 (2 bins of 6), not its 00:00-00:30
+    np.testing.assert_allclose(every_bin.before_day_start(1800.0, 3600.0), [[0, 8.0], [4.0, 0]])
+    np.testing.assert_allclose(every_bin.before_day_start(900.0, 900.0), np.zeros((2, 2)))
