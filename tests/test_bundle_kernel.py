@@ -9,6 +9,7 @@ from __future__ import annotations
 import random
 
 import pytest
+from test_dispatcher import grid, req
 
 from dispatcher.bundles import Shareability, candidate_requests, fleet_bundles, vehicle_bundles
 from services.domain import Request, ServiceParams, VehiclePlan
@@ -17,24 +18,6 @@ from services.schedules import Timing, best_insertion, check, dropoff_stop, end_
 
 P = ServiceParams()
 SIDE = 5
-
-
-def grid_timing(link_s: float = 60.0) -> Timing:
-    n = SIDE * SIDE
-    tt = [
-        link_s * (abs(a // SIDE - b // SIDE) + abs(a % SIDE - b % SIDE))
-        for a in range(n)
-        for b in range(n)
-    ]
-    return Timing(tt, n, 30.0)
-
-
-def request(rid: int, t: float, o: int, d: int, tm: Timing) -> Request:
-    direct = tm.tt(o, d)
-    return Request.create(
-        RequestId(rid), t, NodeId(o), NodeId(d),
-        direct_time_s=direct, direct_distance_m=10.0 * direct, params=P,
-    )  # fmt: skip
 
 
 def trip_nodes(rng: random.Random) -> tuple[int, int]:
@@ -55,13 +38,13 @@ def random_batch(seed: int, tm: Timing, *, reassign: bool):
         kind = rng.choice(("idle", "assigned", "onboard"))
         if kind == "onboard":
             d = rng.choice([x for x in range(SIDE * SIDE) if x != node])
-            r = request(next_id, 0.0, node, d, tm)
+            r = req(next_id, 0.0, node, d, tm)
             deadline = t0 + r.max_ride_time_s
             v = VehiclePlan(v.id, v.node, t0, 4, (r.id,), {r.id: deadline}, (dropoff_stop(r),))
             requests[r.id], next_id = r, next_id + 1
         elif kind == "assigned":
             o, d = trip_nodes(rng)
-            r = request(next_id, t0, o, d, tm)
+            r = req(next_id, t0, o, d, tm)
             ins = best_insertion(v, (), r, requests, tm)
             if ins is not None:
                 v = VehiclePlan(v.id, v.node, t0, 4, schedule=ins.schedule)
@@ -71,7 +54,7 @@ def random_batch(seed: int, tm: Timing, *, reassign: bool):
     new = []
     for rid in range(8):
         o, d = trip_nodes(rng)
-        new.append(request(rid, rng.uniform(0.0, 120.0), o, d, tm))
+        new.append(req(rid, rng.uniform(0.0, 120.0), o, d, tm))
     requests.update({r.id: r for r in new})
     pool = list(new)
     candidates = []
@@ -101,7 +84,7 @@ def summary(vb):
 @pytest.mark.parametrize("reassign", [False, True])
 @pytest.mark.parametrize("seed", range(6))
 def test_a_fleet_enumerated_at_once_equals_each_vehicle_alone(seed: int, reassign: bool):
-    tm = grid_timing()
+    tm = grid(SIDE)
     vehicles, candidates, requests = random_batch(seed, tm, reassign=reassign)
     kw = dict(requests=requests, timing=tm, params=P, reassign_unpicked=reassign)
     share_fleet = Shareability(tm, capacity_seats=4)
@@ -118,7 +101,7 @@ def test_a_fleet_enumerated_at_once_equals_each_vehicle_alone(seed: int, reassig
 @pytest.mark.parametrize("reassign", [False, True])
 @pytest.mark.parametrize("seed", range(6))
 def test_every_kept_schedule_is_feasible_distinct_and_ranked(seed: int, reassign: bool):
-    tm = grid_timing()
+    tm = grid(SIDE)
     vehicles, candidates, requests = random_batch(seed, tm, reassign=reassign)
     share = Shareability(tm, capacity_seats=4)
     per_vehicle = fleet_bundles(
