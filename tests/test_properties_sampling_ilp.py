@@ -14,7 +14,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from test_sampling import PI, outcome, tour
+from test_sampling_ilp_tours import PI, outcome, tour
 
 from repositioner.forward_sim import SampleOutcome
 from repositioner.sampling_ilp import IlpInput, IlpResult, solve_sampling_ilp

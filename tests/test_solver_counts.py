@@ -9,7 +9,8 @@ import random
 import numpy as np
 import pytest
 from test_dispatcher import _city, batch, line, req, veh
-from test_sampling import TWO_ZONES, line_context, outcome, plan, rates, snapshot, tour
+from test_sampling import TWO_ZONES, line_context, plan, rates, snapshot
+from test_sampling_ilp_tours import outcome, tour
 from tiny_world import line_network, make_request, one_zone
 
 from dispatcher.bundles import candidate_requests
