@@ -75,3 +75,14 @@ def test_redis_tokens_are_outside_every_run(redis_client, prefix) -> None:
         assert store.tokens.token_by_digest(record.digest) == record
     finally:
         store.tokens.revoke_token(record.token_id)
+
+
+def test_a_new_token_is_read_as_an_option_value_on_a_command_line() -> None:
+    # token_urlsafe draws '-' as a first character once in 64; `--token -x...` is then an error
+    from simulator_client.cli.main import build_parser
+
+    parser = build_parser()
+    for _ in range(2000):
+        token, _record = new_token("operator")
+        args = parser.parse_args(["replay", "--token", token, "--fleet", "3", "--out", "o"])
+        assert args.token == token

@@ -1,9 +1,11 @@
 """API tokens: who may call the dispatcher, in which role. Only a hash of each token is stored.
 
-A token is `secrets.token_urlsafe(32)` (256 random bits), shown once when created; the store keeps
-its SHA-256 digest with a `TokenRecord` (id, role, vehicle id, creation time, label). Tokens are
-not a run's: they live under `TOKENS_KEY`, outside every run's prefix, so they outlive runs and
-`ridepool tokens create` works before a dispatcher starts. A revoked token is deleted.
+A token is `rp_` + `secrets.token_urlsafe(32)` (256 random bits), shown once when created. The
+prefix makes a leaked token easy to recognise and keeps it from starting with `-`, which a command
+line would read as an option (`--token -x...`). The store keeps its SHA-256 digest with a
+`TokenRecord` (id, role, vehicle id, creation time, label). Tokens are not a run's: they live
+under `TOKENS_KEY`, outside every run's prefix, so they outlive runs and `ridepool tokens create`
+works before a dispatcher starts. A revoked token is deleted.
 
 Roles: `operator` (everything), `vehicle` (bound to one vehicle id), `rider` (its own requests);
 `dispatcher.api.auth` decides what each may call.
@@ -36,6 +38,7 @@ if TYPE_CHECKING:
 TOKENS_KEY = "ridepool:tokens"
 """The Redis hash of every token (not under a run's prefix: `Keys.for_run` refuses "tokens")."""
 TOKEN_BYTES = 32
+TOKEN_PREFIX = "rp_"
 MAX_LABEL_CHARS = 200
 
 
@@ -110,7 +113,7 @@ def new_token(
         raise ValueError(f"vehicle_id={vehicle_id}: must be an int in [0, 2**63)")
     if label is not None and not 0 < len(label) <= MAX_LABEL_CHARS:
         raise ValueError(f"label={label[:40]!r}: must be 1-{MAX_LABEL_CHARS} characters")
-    token = secrets.token_urlsafe(TOKEN_BYTES)
+    token = TOKEN_PREFIX + secrets.token_urlsafe(TOKEN_BYTES)
     record = TokenRecord(
         token_id=secrets.token_hex(6),
         role=role,
