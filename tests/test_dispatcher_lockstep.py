@@ -212,6 +212,7 @@ def test_orders_go_to_idle_vehicles_only(store: FleetStore) -> None:
     answer = core.advance_clock(60.0)
     assert answer.batches[0].assigned == {0: 1}  # vehicle 1 waits at node 1: the closest
     assert [(o.vehicle_id, o.target_node) for o in answer.orders] == [(2, 5)]
+    assert answer.orders[0].from_node == 2  # where it was when sent (the map's arrow starts)
     v2 = store.get_vehicle(VehicleId(2))
     assert v2.repositioning == (5, 60.0 + 300.0) and not v2.is_idle
     assert store.get_vehicle(VehicleId(1)).repositioning is None
@@ -295,7 +296,7 @@ def test_a_tick_retried_after_a_lost_answer_answers_with_its_orders(store: Fleet
         core.advance_clock(60.0)  # the orders were applied, then the answer was lost
     assert store.get_vehicle(VehicleId(2)).repositioning == (5, 60.0 + 300.0)
     answer = core.advance_clock(60.0)  # the client retries the step
-    assert [(o.vehicle_id, o.target_node) for o in answer.orders] == [(2, 5)]
+    assert [(o.vehicle_id, o.target_node, o.from_node) for o in answer.orders] == [(2, 5, 2)]
     assert [b.batch_no for b in answer.batches] == [1]
     again = dispatcher().advance_clock(60.0)  # a restarted dispatcher answers the same
     assert again.orders == answer.orders and again.schedules == answer.schedules

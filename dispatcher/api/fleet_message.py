@@ -105,8 +105,11 @@ class MessageBuilder:
 
     def order(self, order: OrderRecord, vehicles: Mapping[int, VehicleRecord]) -> dict[str, Any]:
         target = int(order.target_node)
-        record = vehicles.get(int(order.vehicle_id))
-        origin = target if record is None else int(record.plan.node)
+        if order.from_node is not None:
+            origin = int(order.from_node)
+        else:  # an order from an older answer book: where the vehicle is now
+            record = vehicles.get(int(order.vehicle_id))
+            origin = target if record is None else int(record.plan.node)
         return {
             "vehicle_id": int(order.vehicle_id),
             **self.node("from_node", origin, "from"),

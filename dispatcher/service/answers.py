@@ -101,7 +101,11 @@ def decode_batch(text: str) -> BatchAnswer:
 
 
 def encode_tick(answer: TickAnswer) -> str:
-    orders = [[int(o.vehicle_id), int(o.target_node)] for o in answer.orders]
+    orders = [
+        [int(o.vehicle_id), int(o.target_node)]
+        + ([] if o.from_node is None else [int(o.from_node)])
+        for o in answer.orders
+    ]
     return orjson.dumps(
         {"orders": orders, "waited_s": answer.waited_s, "solver": dict(answer.solver)}
     ).decode()
@@ -109,9 +113,16 @@ def encode_tick(answer: TickAnswer) -> str:
 
 def decode_tick(text: str) -> TickAnswer:
     raw = orjson.loads(text)
-    orders = tuple(OrderRecord(VehicleId(int(v)), NodeId(int(n))) for v, n in raw["orders"])
+    orders = tuple(
+        OrderRecord(VehicleId(int(o[0])), NodeId(int(o[1])), _from_node(o)) for o in raw["orders"]
+    )
     waited = raw.get("waited_s")
     return TickAnswer(orders, None if waited is None else float(waited), raw.get("solver", {}))
+
+
+def _from_node(order: Sequence[int]) -> NodeId | None:
+    """An applied order's origin (books written before it was kept have none)."""
+    return NodeId(int(order[2])) if len(order) > 2 else None
 
 
 def _stops(schedule: Schedule) -> list[list[Any]]:

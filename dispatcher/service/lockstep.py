@@ -429,10 +429,10 @@ class Lockstep:
             arrival_s = plan.time_s + self.timing.tt(plan.node, target)
             leg = (NodeId(target), arrival_s)
             if rec.id not in writes and rec.repositioning == leg and not plan.schedule:
-                applied.append(OrderRecord(rec.id, NodeId(target)))  # applied before
+                applied.append(OrderRecord(rec.id, NodeId(target), plan.node))  # applied before
                 continue
             if not rec.is_idle or target == plan.node:
                 continue  # as the world: idle vehicles only, and never to where they are
             writes[rec.id] = replace(rec, repositioning=leg)
-            applied.append(OrderRecord(rec.id, NodeId(target)))
+            applied.append(OrderRecord(rec.id, NodeId(target), plan.node))
         return list(writes.values()), applied

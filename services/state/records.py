@@ -250,6 +250,10 @@ class OrderRecord:
 
     vehicle_id: VehicleId
     target_node: NodeId
+    from_node: NodeId | None = None
+    """Where the vehicle was when the dispatcher applied the order (an applied order's); None as
+    the repositioner pushed it. The fleet map draws the arrow from here, not from where the
+    vehicle is by the time the message is built."""
 
 
 @dataclass(frozen=True, slots=True)
