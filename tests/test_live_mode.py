@@ -54,6 +54,18 @@ def metric(api: httpx.Client, name: str) -> float:
 # -- 300 vehicles, nobody reports -------------------------------------------------------------
 
 
+def clock_and_batches(api: httpx.Client) -> tuple[dict, float]:
+    """The clock and the batch counter read between two batches (the clock goes on meanwhile:
+    a read that straddles a commit is read again)."""
+    for _ in range(50):
+        before = metric(api, "ridepool_dispatcher_batches_total")
+        clock = ok(api.get("/clock"))
+        after = metric(api, "ridepool_dispatcher_batches_total")
+        if before == after and ok(api.get("/clock"))["batch_no"] == clock["batch_no"]:
+            return clock, after
+    raise AssertionError("the batch counter never held still for four reads")
+
+
 def test_a_fleet_nobody_reports_on_keeps_every_batch_running(chicago, store) -> None:
     settings = DispatcherSettings(
         scenario="chicago", start_s=T0, end_s=T0 + 3600, clock="live", speed=60.0,
@@ -75,11 +87,10 @@ def test_a_fleet_nobody_reports_on_keeps_every_batch_running(chicago, store) -> 
             threading.Event().wait(0.2)
         assert len(posted) >= 20
         wait_until("the batch at 13 min", lambda: ok(api.get("/clock"))["last_batch_s"] >= T0 + 780)
-        clock = ok(api.get("/clock"))
         records = [ok(api.get(f"/requests/{rid}")) for rid in posted]
         health = ok(api.get("/healthz"))
         failures = metric(api, "ridepool_batch_failures_total")
-        batches = metric(api, "ridepool_dispatcher_batches_total")
+        clock, batches = clock_and_batches(api)
     last_s = clock["last_batch_s"]
     assert failures == 0 and health["status"] == "ok", health
     assert batches == clock["batch_no"] + 1  # every batch of the clock committed, none failed
