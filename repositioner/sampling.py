@@ -128,7 +128,8 @@ def build_world(
 ) -> SampleWorld:
     """The inputs every sample shares; bins of δ = `params.repositioning_interval_s` from now."""
     net, zoning, params = context.network, context.zoning, context.params
-    if net.routing != "dense":
+    distance_m, predecessor = net.distance_m, net.predecessor
+    if net.routing != "dense" or distance_m is None or predecessor is None:
         # the forward simulation is one compiled loop that may read any row of the tables
         raise ValueError(
             f"sampling repositioning needs dense routing; network {net.name!r} has "
@@ -162,8 +163,8 @@ def build_world(
     return SampleWorld(
         now_s=float(snapshot.now_s),
         time_s=net.time_s,
-        distance_m=net.distance_m,
-        predecessor=net.predecessor,
+        distance_m=distance_m,
+        predecessor=predecessor,
         timing=timing_for(net, params),
         zone_of_node=zone_map(net, zoning.zone_of_node, zoning.centroids),
         centroids=np.asarray(zoning.centroids, dtype=np.int64),
