@@ -1,4 +1,5 @@
-"""On-disk cache of derived arrays (network tables, zones), keyed by a digest of the inputs.
+"""On-disk cache of derived arrays (network tables, routable parts, zones), keyed by a digest
+of the inputs.
 
 The cache lives in $RIDEPOOL_CACHE_DIR, else ~/.cache/ridepool. An entry is a folder
 `<kind>-<key>/` of one `.npy` file per array; arrays are memory-mapped read-only when loaded

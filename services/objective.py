@@ -26,6 +26,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from services.objective_names import (
+    DISTANCE_AND_USER_TIMES,
+    FLEETPY_DISTANCE_COST_CT_PER_M,
+    FLEETPY_MAX_DELAY_S,
+    FLEETPY_MAX_DISTANCE_M,
+    FLEETPY_VALUE_OF_TIME_CT_PER_S,
+    OBJECTIVES,
+    SYSTEM_TIME,
+)
 from services.schedule_kernel import (
     F_DEADLINE,
     F_LATEST,
@@ -36,15 +45,6 @@ from services.schedule_kernel import (
     TIME_EPS_S,
     stop_times_kernel,
 )
-
-SYSTEM_TIME, DISTANCE_AND_USER_TIMES = 0, 1
-OBJECTIVES = ("system-time", "distance-and-user-times")
-"""Names (the CLI's `--objective` choices), indexed by code."""
-
-FLEETPY_VALUE_OF_TIME_CT_PER_S = 0.45833
-FLEETPY_DISTANCE_COST_CT_PER_M = 0.0694
-FLEETPY_MAX_DISTANCE_M = 100_000.0
-FLEETPY_MAX_DELAY_S = 7200.0
 
 
 @dataclass(frozen=True, slots=True)

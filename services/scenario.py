@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from services.domain import Request, ServiceParams
-from services.network import RoadNetwork
-from services.zones import Zoning
+
+if TYPE_CHECKING:
+    from services.network.core import RoadNetwork
+    from services.zones import Zoning
 
 
 @dataclass(eq=False)

@@ -7,20 +7,22 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.calibration import calibration_factor
 from services.domain import Request, ServiceParams
 from services.ids import NodeId, RequestId
-from services.network import RoadNetwork, load_fleetpy_network, load_graphml, load_tntp_chicago
-from services.network.core import parse_routing
+from services.network.core import RoadNetwork, parse_routing
 from services.scenario import Scenario
-from services.trips import DropReport, TripTable, load_trips
-from services.trips_fleetpy import load_fleetpy_demand
-from services.zones import Zoning, build_zones
-from services.zones_fleetpy import read_fleetpy_zones
+
+if TYPE_CHECKING:
+    from services.trips import DropReport, TripTable
+    from services.zones import Zoning
+
+# The loaders (trips, networks, zones) are imported in the functions that use them: the command
+# line takes this module's names (SCENARIOS, ScenarioConfig) for its options and `--help`, and a
+# FleetPy run needs neither the Chicago trip parser nor the zone builder.
 
 SCENARIOS = ("chicago", "fleetpy-example")
 DEFAULT_TRIPS = "taxi_trips_2022-05-16.csv"
@@ -83,6 +85,12 @@ def build_scenario(config: ScenarioConfig, *, progress: Progress | None = None) 
 
 
 def _build_chicago(config: ScenarioConfig, say: Progress) -> Scenario:
+    from services.calibration import calibration_factor
+    from services.network.graphml import load_graphml
+    from services.network.tntp import load_tntp_chicago
+    from services.trips import load_trips
+    from services.zones import build_zones
+
     chicago = data_dir() / "chicago"
     if config.graphml is not None:
         say(f"loading street graph {config.graphml}")
@@ -126,6 +134,10 @@ def _build_chicago(config: ScenarioConfig, say: Progress) -> Scenario:
 
 
 def _build_fleetpy(config: ScenarioConfig, say: Progress) -> Scenario:
+    from services.network.fleetpy import load_fleetpy_network
+    from services.trips_fleetpy import load_fleetpy_demand
+    from services.zones_fleetpy import read_fleetpy_zones
+
     root = data_dir() / "fleetpy_example"
     say("loading the FleetPy example network")
     network = load_fleetpy_network(root / "network", routing=config.routing)

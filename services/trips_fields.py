@@ -8,17 +8,21 @@ zone (`2019-10-05 07:45:00`, `2022-05-16T17:30:00.000`, the portal API's floatin
 Chicago local time already; a time with a zone (`2022-05-16 22:30:00 UTC`, BigQuery's form, or
 `...Z`, `...+00:00`) and integer epoch seconds (UTC) are converted to Chicago local time
 (daylight saving time included).
+
+pandas (the unusual number and timestamp forms) and shapely (centroid coordinates) are imported
+where they are needed: a file of plain numbers and the two common timestamp forms needs neither.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
-import shapely
 
-from services.geo import Geography
+if TYPE_CHECKING:
+    from services.geo import Geography
 
 LOCAL_FORMATS = ("%m/%d/%Y %I:%M:%S %p", "%Y-%m-%d %H:%M:%S")
 """The two common forms, parsed fast by pyarrow; anything else goes through ISO 8601 / epoch."""
@@ -59,6 +63,8 @@ def parse_numbers(values: pa.Array | np.ndarray) -> tuple[np.ndarray, np.ndarray
         numbers = pc.cast(pc.if_else(pc.equal(text, ""), None, text), pa.float64())
         out = numbers.to_numpy(zero_copy_only=False).astype(np.float64, copy=True)
     except pa.ArrowInvalid:  # some are not: pandas decides each one (thousands separators too)
+        import pandas as pd
+
         series = pd.Series(text.to_pylist(), dtype=object)
         if series.str.contains(",", regex=False).any():  # "1,234"
             series = series.str.replace(",", "", regex=False)
@@ -71,6 +77,8 @@ def parse_numbers(values: pa.Array | np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def _other_timestamps(text: pa.Array) -> np.ndarray:
     """datetime64[s] Chicago local time of ISO 8601 (zoned or not) and epoch-second entries."""
+    import pandas as pd
+
     series = pd.Series(text.to_pylist(), dtype=object)
     out = np.full(len(series), np.datetime64("NaT"), dtype="datetime64[s]")
     epoch = series.str.fullmatch(_EPOCH).to_numpy(dtype=bool)
@@ -114,6 +122,8 @@ def locate_points(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(tract index, area index) of the polygons holding each point (boundary included), -1
     where none or where a coordinate is NaN. Distinct points are located once."""
+    import shapely
+
     tract = np.full(lon.shape, -1, dtype=np.int64)
     area = np.full(lon.shape, -1, dtype=np.int64)
     ok = np.isfinite(lon) & np.isfinite(lat)

@@ -13,13 +13,15 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from services import cache
 from services.ids import ZoneId
-from services.network.core import RoadNetwork
+
+if TYPE_CHECKING:
+    from services.network.core import RoadNetwork
 
 ZONES_FORMAT = 1
 """Bump when the cached zone arrays change meaning."""
@@ -237,6 +239,8 @@ def _dominated(sets: np.ndarray, *, superset_drops: bool) -> np.ndarray:
 
     Among equal rows the lowest index is kept; an empty row counts as a subset of every row.
     """
+    import scipy.sparse as sp  # here: zones usually come from the cache
+
     m = sp.csr_matrix(sets.astype(np.float32))
     size = np.asarray(sets.sum(axis=1)).ravel()
     inter = (m @ m.T).tocoo()

@@ -436,3 +436,33 @@ def test_chicago_tntp_network() -> None:
         path = net.path(int(a), int(b))
         total = sum(edge_time[x, y] for x, y in pairwise(path))
         assert net.time_s[a, b] == pytest.approx(total, rel=1e-5)
+
+
+def test_routable_part_is_cached_with_the_same_masks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With the cache, the pruned network equals the one computed; the second load reads the
+    masks (no graph search), and an entry of the wrong length is computed again."""
+    monkeypatch.setenv("RIDEPOOL_CACHE_DIR", str(tmp_path))
+    edges = [(0, 1, 1, 1), (1, 0, 1, 1), (1, 2, 1, 1), (2, 3, 1, 1), (3, 0, 1, 1), (4, 0, 1, 1)]
+    stops = np.array([False, False, True, False, False])
+    computed = tables_module.prune_to_largest_scc(arrays_of(5, edges, stop_only=stops))
+    first = tables_module.prune_to_largest_scc(arrays_of(5, edges, stop_only=stops), use_cache=True)
+    assert len(list(tmp_path.glob("routable-*"))) == 1
+
+    def no_search(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the routable part was searched instead of read from the cache")
+
+    with monkeypatch.context() as m:
+        m.setattr(tables_module, "routable_part", no_search)
+        second = tables_module.prune_to_largest_scc(
+            arrays_of(5, edges, stop_only=stops), use_cache=True
+        )
+    for pruned in (first, second):
+        assert pruned.node_count == computed.node_count == 4
+        for name in ("external_ids", "edge_from", "edge_to", "access", "stop_only"):
+            assert np.array_equal(getattr(pruned, name), getattr(computed, name)), name
+    (entry,) = tmp_path.glob("routable-*")
+    np.save(entry / "keep.npy", np.ones(3, dtype=bool))  # wrong length: not used
+    third = tables_module.prune_to_largest_scc(arrays_of(5, edges, stop_only=stops), use_cache=True)
+    assert np.array_equal(third.external_ids, computed.external_ids)

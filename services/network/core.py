@@ -200,11 +200,13 @@ class RoadNetwork:
             return [a]
         if self.rows is not None:
             self.rows.ensure_one(int(a))
-        row = self.predecessor[a]
+        # a memoryview's items are Python ints; indexing a memory-mapped row item by item goes
+        # through np.memmap.__getitem__ (Python code) for every step of the path
+        row = memoryview(np.asarray(self.predecessor[a]))
         nodes = [b]
         node = int(b)
         while node != a:
-            node = int(row[node])
+            node = row[node]
             if node < 0:
                 raise ValueError(f"no path from node {a} to node {b}")
             nodes.append(NodeId(node))

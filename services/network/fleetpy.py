@@ -188,7 +188,7 @@ def load_fleetpy_network(
         stop_only=stop_only,
     )
     if largest_scc:
-        arrays = prune_to_largest_scc(arrays)
+        arrays = prune_to_largest_scc(arrays, use_cache=use_cache)
     sources = [folder / "nodes.csv", folder / "edges.csv"]
     sources += [folder / "crs.info"] if epsg is not None else []
     network = build_network(

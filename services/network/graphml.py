@@ -168,7 +168,7 @@ def load_graphml(
         access=access,
     )
     if largest_scc:
-        arrays = prune_to_largest_scc(arrays)
+        arrays = prune_to_largest_scc(arrays, use_cache=use_cache)
     params = {"loader": "graphml", "default_speed_kph": default_speed_kph, "scc": largest_scc}
     return build_network(
         arrays,

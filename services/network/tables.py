@@ -15,18 +15,23 @@ import hashlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from services import cache
 from services.network.core import RoadNetwork, resolve_routing
 from services.network.rows import RowSolver, split_stop_only
 
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+
+# scipy.sparse (the graph of `routable_part`) is imported where it is used: a warm load reads
+# the routable part from the cache (kind "routable") and never needs it.
+
 CACHE_KIND = "network"
 TIME_CACHE_KIND = "network-time"
+SCC_CACHE_KIND = "routable"
 _CHUNK_CELLS = 1 << 23
 """Dijkstra rows are processed in chunks of about this many table cells, to bound memory."""
 
@@ -123,6 +128,9 @@ def fastest_parallel_edges(
 
 def _reachable(graph: sp.csr_matrix, start: np.ndarray) -> np.ndarray:
     """Bool mask of the nodes reachable from any node where `start` is true (start included)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import breadth_first_order
+
     size = graph.shape[0]
     starts = np.flatnonzero(start)
     coo = graph.tocoo()
@@ -153,6 +161,9 @@ def routable_part(
     """
     if n == 0:
         return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
     stops = np.zeros(n, dtype=bool) if stop_only is None else np.asarray(stop_only, dtype=bool)
     size, split_from, sources = split_stop_only(n, edge_from, stops)
     edge_to = np.asarray(edge_to, dtype=np.int64)
@@ -340,15 +351,39 @@ def build_network(
     )
 
 
-def prune_to_largest_scc(arrays: NetworkArrays) -> NetworkArrays:
+def prune_to_largest_scc(arrays: NetworkArrays, *, use_cache: bool = False) -> NetworkArrays:
     """The network restricted to its largest strongly connected part (see `routable_part`).
 
     Tail nodes of stop-only nodes are not access nodes: only a route from their stop reaches them.
+    With `use_cache`, the part's masks are read from (or written to) the cache (kind
+    "routable", keyed by the digest of the node count, edges and stop-only flags).
     """
-    keep, core = routable_part(
-        arrays.node_count, arrays.edge_from, arrays.edge_to, stop_only=arrays.stop_only
-    )
+    keep, core = _routable_masks(arrays, use_cache=use_cache)
     pruned = arrays.subset(keep)
     if arrays.stop_only is not None:
         pruned.access = pruned.access & (core | arrays.stop_only)[keep]
     return pruned
+
+
+def _routable_masks(arrays: NetworkArrays, *, use_cache: bool) -> tuple[np.ndarray, np.ndarray]:
+    """`routable_part` of `arrays` (keep, core), from the cache when `use_cache` and present."""
+    n = arrays.node_count
+    key = cache.digest(params={"content": _content_digest(arrays)}) if use_cache else ""
+    if use_cache:
+        entry = cache.load_arrays(SCC_CACHE_KIND, key)
+        masks = _scc_masks(entry, n)
+        if masks is not None:
+            return masks
+    keep, core = routable_part(n, arrays.edge_from, arrays.edge_to, stop_only=arrays.stop_only)
+    if use_cache:
+        cache.save_arrays(SCC_CACHE_KIND, key, {"keep": keep, "core": core})
+    return keep, core
+
+
+def _scc_masks(entry: dict[str, np.ndarray] | None, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    if entry is None or "keep" not in entry or "core" not in entry:
+        return None
+    keep, core = np.asarray(entry["keep"]), np.asarray(entry["core"])
+    if any(m.shape != (n,) or m.dtype != np.bool_ for m in (keep, core)):
+        return None
+    return keep, core

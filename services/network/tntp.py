@@ -269,7 +269,7 @@ def load_tntp_chicago(
         edge_time_s=link_time_s(links)[keep_link],
         access=access,
     )
-    arrays = prune_to_largest_scc(arrays.subset(used))
+    arrays = prune_to_largest_scc(arrays.subset(used), use_cache=use_cache)
     params = {
         "loader": "tntp_chicago",
         "boundary_buffer_m": boundary_buffer_m,

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib.metadata
 import json
 import sys
 from collections.abc import Sequence
 
 from services.cli_options import add_scenario_options, scenario_config, stderr_line
 from services.runtime import tune_gc
-from services.scenario_build import build_scenario
 
 EPILOG = """examples:
   ridepool scenario show                       summary of the default Chicago day
@@ -27,6 +25,8 @@ Environment variables (RIDEPOOL_*, an option given always wins): `ridepool env` 
 
 
 def cmd_scenario_show(args: argparse.Namespace) -> int:
+    from services.scenario_build import build_scenario
+
     scenario = build_scenario(scenario_config(args), progress=None if args.json else stderr_line)
     s = scenario.summary
     if args.json:
@@ -60,7 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--version", action="version", version=f"ridepool {package_version()}")
+    parser.add_argument(
+        "--version", action=VersionAction, help="show the installed version and exit"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     scen = sub.add_parser("scenario", help="build or inspect a scenario")
@@ -119,9 +121,23 @@ def _print_help(parser: argparse.ArgumentParser, _args: argparse.Namespace) -> i
     return 0
 
 
+class VersionAction(argparse.Action):
+    """`--version`: prints `ridepool <version>` and exits 0; the version is read from the
+    installed distribution only then (importlib.metadata is slow to import for every run)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_args: object, **_kw: object) -> None:
+        sys.stdout.write(f"ridepool {package_version()}\n")
+        parser.exit()
+
+
 def package_version() -> str:
     """The installed distribution's version (pyproject.toml), or "unknown" from a bare
     checkout that was never installed."""
+    import importlib.metadata
+
     try:
         return importlib.metadata.version("ridepool")
     except importlib.metadata.PackageNotFoundError:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from services.fleet_placement import PLACEMENTS
-from services.objective import (
+from services.objective_names import (
     FLEETPY_DISTANCE_COST_CT_PER_M,
     FLEETPY_VALUE_OF_TIME_CT_PER_S,
     OBJECTIVES,

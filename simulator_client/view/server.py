@@ -19,12 +19,14 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
-from services.network import RoadNetwork
+if TYPE_CHECKING:  # pandas is imported where the run's files are read (not for `--help`)
+    import pandas as pd
+
+    from services.network.core import RoadNetwork
 
 NODE_COLUMNS = ("node", "from_node", "to_node", "target_node", "origin", "destination")
 DEFAULT_PORT = 8765
@@ -84,6 +86,8 @@ class NodeIds:
 
     def dense_frame(self, frame: pd.DataFrame) -> pd.DataFrame:
         """`frame` with every node column as dense indices (nulls stay null)."""
+        import pandas as pd
+
         out = frame.copy()
         for col in NODE_COLUMNS:
             if col not in out:
@@ -116,6 +120,8 @@ def read_run(run_dir: Path) -> RunFiles:
                 f"{run_dir / name}: missing (ridepool simulate / replay --out writes it)"
             )
     kpis = json.loads((run_dir / "kpis.json").read_text())
+    import pandas as pd
+
     events = pd.read_parquet(run_dir / "events.parquet")
     states = run_dir / "fleet_states.csv"
     zones = run_dir / "zones.csv"
