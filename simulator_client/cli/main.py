@@ -7,6 +7,7 @@ import functools
 import json
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from services.cli_options import add_scenario_options, scenario_config, stderr_line
 from services.runtime import tune_gc
@@ -125,7 +126,7 @@ class VersionAction(argparse.Action):
     """`--version`: prints `ridepool <version>` and exits 0; the version is read from the
     installed distribution only then (importlib.metadata is slow to import for every run)."""
 
-    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: object) -> None:
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser: argparse.ArgumentParser, *_args: object, **_kw: object) -> None:
