@@ -89,20 +89,37 @@ class LearnedForecast:
         observe_s: float = RECENT_WINDOW_S,
         window_bins: int = 8,
         volume_bins: int = 4,
-        pseudo_count: float = 10.0,
-        origin_pseudo_count: float = 10.0,
+        destination_window_bins: int = 24,
+        destination_pseudo_count: float = 1000.0,
+        pseudo_count: float = 100.0,
+        origin_pseudo_count: float = 30.0,
+        level_decay_s: float = float("inf"),
         day_s: float = DAY_S,
     ) -> None:
         if not history_days:
             raise ValueError("forecast 'learned' needs at least one history day")
-        for name, width in (("window_bins", window_bins), ("volume_bins", volume_bins)):
+        for name, width in (
+            ("window_bins", window_bins),
+            ("volume_bins", volume_bins),
+            ("destination_window_bins", destination_window_bins),
+        ):
             if width < 0:
                 raise ValueError(f"{name} must be >= 0, got {width!r}")
+        if not destination_pseudo_count >= 0:
+            raise ValueError(
+                f"destination_pseudo_count must be >= 0, got {destination_pseudo_count!r}"
+            )
+        if destination_pseudo_count > 0 and destination_window_bins < window_bins:
+            raise ValueError(
+                f"destination_window_bins must be >= window_bins={window_bins}, "
+                f"got {destination_window_bins!r}"
+            )
         for name, value in (
             ("pseudo_count", pseudo_count),
             ("origin_pseudo_count", origin_pseudo_count),
             ("interval_s", interval_s),
             ("observe_s", observe_s),
+            ("level_decay_s", level_decay_s),
         ):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
@@ -120,13 +137,22 @@ class LearnedForecast:
         self.observe_s = float(observe_s)
         self.pseudo_count = float(pseudo_count)
         self.origin_pseudo_count = float(origin_pseudo_count)
+        self.level_decay_s = float(level_decay_s)
         self.day_count = len(history_days)
         self.blind = counts.sum(axis=(1, 2)) <= 0
         """Aligned bins in which no history day has a request."""
         self.volume = _smoothed_volume(counts.sum(axis=(1, 2)), self.blind, volume_bins)
         """V_b: mean requests per aligned bin, smoothed (0 where blind)."""
         self.profile = _PiecewiseRate(
-            _spread(self.volume, counts, window_bins), bin_s, periodic=True
+            _spread(
+                self.volume,
+                counts,
+                window_bins,
+                prior_bins=destination_window_bins,
+                prior_count=destination_pseudo_count,
+            ),
+            bin_s,
+            periodic=True,
         )
 
     def _recent(self, now_s: float, recent_requests: Sequence[Request]) -> list[Request]:
@@ -176,11 +202,21 @@ class LearnedForecast:
         before = base.sum(axis=(1, 2))
         after = corrected.sum(axis=(1, 2))
         scale = np.divide(before, after, out=np.zeros_like(before), where=after > 0)
-        learned = corrected * (scale * self.level(now_s, recent_requests))[:, None, None]
+        learned = corrected * (scale * self.horizon_levels(now_s, n, bin_s, recent_requests))[
+            :, None, None
+        ]
         learned[self._blind_bins(now_s, n, bin_s)] = self.today_alone(
             now_s, bin_s=bin_s, recent_requests=recent_requests
         )
         return learned
+
+    def horizon_levels(
+        self, now_s: float, n: int, bin_s: float, recent_requests: Sequence[Request]
+    ) -> np.ndarray:
+        """(T,): L reverting towards 1 over the horizon, L ** exp(-t / level_decay_s) at each
+        query bin's middle t after now (L itself with the default, no decay)."""
+        mids_s = (np.arange(n) + 0.5) * bin_s
+        return self.level(now_s, recent_requests) ** np.exp(-mids_s / self.level_decay_s)
 
     def today_alone(
         self, now_s: float, *, bin_s: float, recent_requests: Sequence[Request]
@@ -230,11 +266,35 @@ def _smoothed_volume(volume: np.ndarray, blind: np.ndarray, width_bins: int) -> 
     return out
 
 
-def _spread(volume: np.ndarray, counts: np.ndarray, window_bins: int) -> np.ndarray:
-    """V_b · S_bod: each bin's volume spread over zone pairs as in the bins around it."""
+def _pooled(counts: np.ndarray, width_bins: int) -> np.ndarray:
+    """Counts summed over the bins within `width_bins` of each bin (triangular, periodic)."""
     pooled = np.zeros_like(counts)
-    for shift, w in _kernel(window_bins):
+    for shift, w in _kernel(width_bins):
         pooled += w * np.roll(counts, shift, axis=0)  # periodic: the day wraps
+    return pooled
+
+
+def _spread(
+    volume: np.ndarray,
+    counts: np.ndarray,
+    window_bins: int,
+    *,
+    prior_bins: int = 0,
+    prior_count: float = 0.0,
+) -> np.ndarray:
+    """V_b · S_bod: each bin's volume spread over zone pairs as in the bins around it.
+
+    S_bod = P(o | b) · P(d | o, b): P(o | b) from the counts pooled over ± `window_bins`;
+    P(d | o, b) = (n_bod + a · Q(d | o, b)) / (n_bo + a), those pooled counts n shrunk by the
+    pseudo-count a = `prior_count` towards Q, the destinations of o pooled over ± `prior_bins`
+    (a = 0: the pooled counts' own shares)."""
+    pooled = _pooled(counts, window_bins)
+    if prior_count > 0:
+        wide = _pooled(counts, prior_bins)
+        wide_rows = wide.sum(axis=2, keepdims=True)
+        prior = np.divide(wide, wide_rows, out=np.zeros_like(wide), where=wide_rows > 0)
+        rows = pooled.sum(axis=2, keepdims=True)
+        pooled = (pooled + prior_count * prior) * (rows / (rows + prior_count))
     totals = pooled.sum(axis=(1, 2))
     out = np.zeros_like(counts)
     ok = totals > 0
