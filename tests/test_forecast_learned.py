@@ -213,6 +213,10 @@ def test_bad_parameters_name_the_field():
         ({"origin_pseudo_count": -1.0}, "origin_pseudo_count"),
         ({"observe_s": 0.0}, "observe_s"),
         ({"observe_s": 600.0}, "observe_s"),
+        ({"destination_pseudo_count": -1.0}, "destination_pseudo_count"),
+        ({"destination_window_bins": -1}, "destination_window_bins"),
+        ({"destination_window_bins": 4, "window_bins": 8}, "destination_window_bins"),
+        ({"level_decay_s": 0.0}, "level_decay_s"),
     ]:
         with pytest.raises(ValueError, match=field):
             LearnedForecast([HISTORY], FZ, **kwargs)
@@ -261,3 +265,67 @@ def test_only_the_part_of_a_window_before_the_days_start_is_read_off_the_history
     # [-30 min, 30 min): the history's 23:30-24:00 (2 bins of 6), not its 00:00-00:30
     np.testing.assert_allclose(every_bin.before_day_start(1800.0, 3600.0), [[0, 8.0], [4.0, 0]])
     np.testing.assert_allclose(every_bin.before_day_start(900.0, 900.0), np.zeros((2, 2)))
+
+
+def test_destinations_given_an_origin_are_shrunk_towards_a_wider_window():
+    # zone 0 sends 3 requests to zone 1 in bin 30 and 6 to itself in bin 31
+    hist = day({30: [(0, 2)] * 3, 31: [(0, 1)] * 6})
+
+    def first_bins(a: float) -> np.ndarray:
+        f = LearnedForecast(
+            [hist],
+            FZ,
+            volume_bins=0,
+            window_bins=0,
+            destination_window_bins=1,
+            destination_pseudo_count=a,
+        )
+        return f.rates(30 * BIN, horizon_s=1800.0, bin_s=BIN, recent_requests=[])
+
+    # the wider window (weights 1, 1/2): bin 30's destinations of zone 0 are 3 and 3, bin 31's
+    # 6 and 1.5; (n_bod + a Q(d | o)) / (n_bo + a) with a = 3, times each bin's volume
+    np.testing.assert_allclose(first_bins(3.0), [[[0.75, 2.25], [0, 0]], [[5.6, 0.4], [0, 0]]])
+    # a = 0: the bin's own destinations; a very large: the wider window's
+    np.testing.assert_allclose(first_bins(0.0), [[[0, 3.0], [0, 0]], [[6.0, 0], [0, 0]]])
+    np.testing.assert_allclose(
+        first_bins(1e12), [[[1.5, 1.5], [0, 0]], [[4.8, 1.2], [0, 0]]], rtol=1e-9
+    )
+
+
+def test_the_destination_shrinkage_keeps_each_bins_volume_and_origin_shares():
+    r = np.random.default_rng(11)
+    for seed in range(5):
+        g = np.random.default_rng(seed)
+        n = int(g.integers(20, 300))
+        nodes = g.integers(0, 4, size=(n, 2))
+        times = g.uniform(5 * 3600.0, 86_400.0, size=n)
+        hist = [
+            req(i, float(t), int(o), int(d))
+            for i, (t, (o, d)) in enumerate(zip(times, nodes, strict=True))
+        ]
+        window = int(r.integers(0, 6))
+        raw = LearnedForecast([hist], FZ, window_bins=window, destination_pseudo_count=0.0)
+        shrunk = LearnedForecast(
+            [hist],
+            FZ,
+            window_bins=window,
+            destination_window_bins=window + int(r.integers(0, 30)),
+            destination_pseudo_count=float(r.uniform(0.1, 3000.0)),
+        )
+        a, b = raw.profile.counts, shrunk.profile.counts
+        assert (b >= 0).all()
+        np.testing.assert_allclose(b.sum(axis=2), a.sum(axis=2), atol=1e-9)  # per (bin, origin)
+        np.testing.assert_allclose(b.sum(axis=(1, 2)), raw.volume, atol=1e-9)
+
+
+def test_the_level_reverts_towards_one_over_the_horizon_with_a_decay_time():
+    seen = recent(8, 4)  # twice the history's volume
+    f = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, observe_s=BIN, level_decay_s=BIN)
+    assert f.level(NOW, seen) == pytest.approx(2.0)
+    got = f.rates(NOW, horizon_s=2700.0, bin_s=BIN, recent_requests=seen)
+    want = 2.0 ** np.exp(-np.array([0.5, 1.5, 2.5]))  # L ** exp(-t / tau), t the bin's middle
+    np.testing.assert_allclose(got.sum(axis=(1, 2)), 6.0 * want)
+    assert 2.0 > want[0] > want[1] > want[2] > 1.0
+    # by default the level holds over the whole horizon
+    flat = LearnedForecast([HISTORY], FZ, pseudo_count=1e-9, observe_s=BIN)
+    np.testing.assert_allclose(flat.horizon_levels(NOW, 3, BIN, seen), [2.0] * 3)
