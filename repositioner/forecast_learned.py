@@ -8,13 +8,21 @@ Model (per aligned bin b of `bin_s`, origin zone o, destination zone d):
   of b (a triangular kernel over the bins the history sees). One day has ~200 requests a bin at
   its busiest, so a single bin's count is off by ~7 % (Poisson); read raw, that noise enters the
   forecast twice (in V_b ahead and in the V_b behind that L divides by);
-- S_bod: the share of zone pair (o, d) in bin b, from the history days' counts summed over the
-  bins within `window_bins` of b (a triangular kernel): one history day has ~0.01 requests per
-  zone pair and bin, too few to read a pair's profile bin by bin (the historical forecast does,
-  and its error per pair is mostly noise); pooling neighbouring bins keeps the shape of the day;
+- S_bod = P(o | b) · P(d | o, b), the share of zone pair (o, d) in bin b, from the history
+  days' counts n summed over the bins within `window_bins` of b (a triangular kernel): one
+  history day has ~0.01 requests per zone pair and bin, too few to read a pair's profile bin by
+  bin (the historical forecast does, and its error per pair is mostly noise); pooling
+  neighbouring bins keeps the shape of the day. Even pooled, an origin's row is thin over 104
+  destinations (2022-05-16, ± 2 h: a median row holds 2.6 kernel-weighted requests, the row of
+  a median request 130), so P(d | o, b) = (n_bod + a · Q(d | o, b)) / (n_bo + a) is shrunk
+  towards Q, the destinations of o pooled over ± `destination_window_bins` (± 6 h), by the
+  pseudo-count a = `destination_pseudo_count` (at a = 1000, Q has ~90 % of the weight even in a
+  median request's row); P(o | b) = n_bo / n_b is not shrunk;
 - L: today's level against the history's, from the requests of the last hour (`observe_s`; the
   snapshot's `recent_requests` reach back that far): (observed + k) / (expected + k), shrunk
-  towards 1 by the pseudo-count k = `pseudo_count` and clipped to [1/4, 4];
+  towards 1 by the pseudo-count k = `pseudo_count` and clipped to [1/4, 4]; held over the
+  horizon, or reverting towards 1 as L ** exp(-t / `level_decay_s`) at t after now (off by
+  default: infinite);
 - C_o: today's level of origin zone o against today's overall level, from the same hour:
   (observed_o + k_o · L) / (expected_o + k_o) / L, an empirical-Bayes ratio shrunk towards 1
   (the overall level) by the pseudo-count k_o = `origin_pseudo_count`. A zone busier than the
@@ -39,15 +47,18 @@ Model (per aligned bin b of `bin_s`, origin zone o, destination zone d):
   00:00 the night's first bins are the history's 23:45 volume spread as its 23:00-24:00 pairs;
   from 01:00 on, today alone speaks. No parameter.
 
-Parameters, none fitted on the day the case study scores (2022-05-17):
+Parameters, none fitted on the day the case study scores (2022-05-17; docs/FORECAST.md,
+`benchmarks/forecast_mae.py --split` and `--reverse`, `repositioner.forecast_validation`):
 - `volume_bins` = 4 (± 1 h) and `window_bins` = 8 (± 2 h): fitted on 2022-05-16 alone, by a
   Poisson split of its requests (each request to half A or B at random, seed 20220516; fitted
-  on A, scored on B and back; MAE per bin and origin zone, 05:00-24:00, see docs/FORECAST.md);
-- k = 10 and k_o = 10: fixed a priori (ten requests' worth of history before today's count
-  outweighs it); one history day cannot show how much days differ, so a split of that day
-  cannot fit them;
-- `observe_s` = 3600 s: the issue's "level observed in the last hour", fixed a priori for the
-  same reason.
+  on A, scored on B and back; MAE per bin and origin zone, 05:00-24:00);
+- `destination_window_bins` = 24 and a = `destination_pseudo_count` = 1000: on the split and on
+  the reverse direction (fitted on 2022-05-17, scored on 2022-05-16 from 06:00), by the squared
+  error per zone pair (the absolute error per pair rewards forecasting no request at all);
+- k = `pseudo_count` = 100 and k_o = `origin_pseudo_count` = 30, no level decay: on the reverse
+  direction (two different days; a split of one day has one level, so on it the best correction
+  is none), by the total and origin errors;
+- `observe_s` = 3600 s: the issue's "level observed in the last hour", fixed a priori.
 """
 
 from __future__ import annotations
@@ -202,9 +213,10 @@ class LearnedForecast:
         before = base.sum(axis=(1, 2))
         after = corrected.sum(axis=(1, 2))
         scale = np.divide(before, after, out=np.zeros_like(before), where=after > 0)
-        learned = corrected * (scale * self.horizon_levels(now_s, n, bin_s, recent_requests))[
-            :, None, None
-        ]
+        learned = (
+            corrected
+            * (scale * self.horizon_levels(now_s, n, bin_s, recent_requests))[:, None, None]
+        )
         learned[self._blind_bins(now_s, n, bin_s)] = self.today_alone(
             now_s, bin_s=bin_s, recent_requests=recent_requests
         )
