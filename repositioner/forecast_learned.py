@@ -101,7 +101,7 @@ class LearnedForecast:
         window_bins: int = 8,
         volume_bins: int = 4,
         destination_window_bins: int = 24,
-        destination_pseudo_count: float = 1000.0,
+        destination_pseudo_count: float = 0.0,
         pseudo_count: float = 100.0,
         origin_pseudo_count: float = 30.0,
         level_decay_s: float = float("inf"),
