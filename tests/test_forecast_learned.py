@@ -215,7 +215,10 @@ def test_bad_parameters_name_the_field():
         ({"observe_s": 600.0}, "observe_s"),
         ({"destination_pseudo_count": -1.0}, "destination_pseudo_count"),
         ({"destination_window_bins": -1}, "destination_window_bins"),
-        ({"destination_window_bins": 4, "window_bins": 8}, "destination_window_bins"),
+        (
+            {"destination_window_bins": 4, "window_bins": 8, "destination_pseudo_count": 1.0},
+            "destination_window_bins",
+        ),
         ({"level_decay_s": 0.0}, "level_decay_s"),
     ]:
         with pytest.raises(ValueError, match=field):
