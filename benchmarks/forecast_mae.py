@@ -7,7 +7,9 @@ Every 900 s tick of the day asks each forecast for the next 2,700 s in 900 s bin
 sampling repositioner does, with the snapshot's recent requests: the last hour) and compares
 each bin with the day's requests per zone pair (`pair`), per origin zone (`origin`) and in
 total (`total`): mean absolute errors, and mean squared ones (`pair_mse`, `origin_mse`;
-`repositioner.forecast_validation`). `zero` (a forecast of no request) is a reference.
+`repositioner.forecast_validation`). `zero` (a forecast of no request) is a reference; the
+learned forecast's two validated candidates (`CANDIDATE_1`, `CANDIDATE_2`, not its defaults)
+are scored beside it.
 
 The two validations of the learned forecast's parameters (`CANDIDATES`; neither scores `--day`
 with a forecast fitted on `--history`):
@@ -39,26 +41,31 @@ from services.zones import Zoning
 SPLIT_SEED = 20220516
 SPLIT_START_S = 5 * 3600.0
 REVERSE_START_S = 6 * 3600.0
-PREVIOUS: dict[str, Any] = {
-    "destination_pseudo_count": 0.0,
-    "pseudo_count": 10.0,
-    "origin_pseudo_count": 10.0,
+CANDIDATE_1: dict[str, Any] = {
+    "destination_window_bins": 24,
+    "destination_pseudo_count": 1000.0,
+    "pseudo_count": 100.0,
+    "origin_pseudo_count": 30.0,
 }
-"""The version before the validated shrinkage (5802b82): its defaults."""
+"""The validations' choice: destinations shrunk towards ± 6 h, k = 100, k_o = 30."""
+CANDIDATE_2: dict[str, Any] = {"pseudo_count": 100.0, "origin_pseudo_count": 30.0}
+"""The reverse direction's level pseudo-counts alone."""
 CANDIDATES: list[dict[str, Any]] = [
-    *(PREVIOUS | {"volume_bins": v, "window_bins": w} for v in (0, 1, 2, 4, 6) for w in (4, 8, 12)),
+    *({"volume_bins": v, "window_bins": w} for v in (0, 1, 2, 4, 6) for w in (4, 8, 12)),
     *(
-        PREVIOUS | {"destination_window_bins": w, "destination_pseudo_count": a}
+        {"destination_window_bins": w, "destination_pseudo_count": a}
         for w in (12, 16, 24, 36)
         for a in (100.0, 300.0, 1000.0, 3000.0)
     ),
-    *(PREVIOUS | {"origin_pseudo_count": k} for k in (3.0, 20.0, 30.0, 50.0, 100.0, 1e9)),
-    *(PREVIOUS | {"pseudo_count": k} for k in (3.0, 30.0, 100.0, 300.0, 1000.0)),
-    *(PREVIOUS | {"level_decay_s": tau} for tau in (1800.0, 3600.0, 7200.0)),
-    PREVIOUS | {"pseudo_count": 100.0, "origin_pseudo_count": 30.0},
-    PREVIOUS | {"pseudo_count": 100.0, "origin_pseudo_count": 30.0, "level_decay_s": 7200.0},
-    {},  # this version's defaults
+    *({"origin_pseudo_count": k} for k in (3.0, 20.0, 30.0, 50.0, 100.0, 1e9)),
+    *({"pseudo_count": k} for k in (3.0, 30.0, 100.0, 300.0, 1000.0)),
+    *({"level_decay_s": tau} for tau in (1800.0, 3600.0, 7200.0)),
+    CANDIDATE_2,
+    CANDIDATE_2 | {"level_decay_s": 7200.0},
+    CANDIDATE_1,
 ]
+"""LearnedForecast keyword arguments over its defaults (volume_bins 4, window_bins 8, no
+destination shrinkage, k = k_o = 10, no level decay): each one row of `--split` / `--reverse`."""
 
 
 class ZeroForecast:
@@ -117,8 +124,9 @@ def main() -> None:
     for name in ("perfect", "myopic", "historical", "learned"):
         f = make_forecast(name, zoning=sc.zoning, requests=sc.requests, other_days=[history])
         out[name] = forecast_errors(f, sc.requests, sc.zoning)
-    previous = LearnedForecast([history], sc.zoning, **PREVIOUS)
-    out["learned, previous"] = forecast_errors(previous, sc.requests, sc.zoning)
+    for name, params in (("candidate 1", CANDIDATE_1), ("candidate 2", CANDIDATE_2)):
+        f = LearnedForecast([history], sc.zoning, **params)
+        out[f"learned, {name}"] = forecast_errors(f, sc.requests, sc.zoning)
     print(json.dumps(out, indent=2))
 
 
