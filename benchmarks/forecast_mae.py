@@ -30,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from repositioner.forecast_error import forecast_errors
 from repositioner.forecast_learned import LearnedForecast
-from repositioner.forecast_validation import forecast_errors, poisson_halves
+from repositioner.forecast_validation import poisson_halves
 from repositioner.forecasts import bin_count, make_forecast
 from services.domain import Request
 from services.scenario_build import ScenarioConfig, build_scenario, data_dir, make_requests

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from services.zones import Zoning
 
 
-def forecast_mae(
+def forecast_errors(
     forecast: Forecast,
     day: Sequence[Request],
     zoning: Zoning,
@@ -33,10 +33,17 @@ def forecast_mae(
     horizon_s: float = 2700.0,
     bin_s: float = 900.0,
 ) -> dict[str, float]:
-    """{pair: MAE per (tick, bin, o, d), origin: per (tick, bin, o), total: per (tick, bin)}."""
+    """Mean absolute (`pair`, `origin`, `total`) and squared (`pair_mse`, `origin_mse`) error
+    per (tick, bin, o, d), per (tick, bin, o) and per (tick, bin).
+
+    The squared error is the score a forecast of rates (means) minimises; the absolute error per
+    zone pair is minimised by the median, which is 0 for a Poisson count of mean below ln 2
+    (nearly every pair and bin: ~0.01 requests each), so it rewards concentrating the forecast
+    on few pairs, whatever the rates are."""
     requests = sorted(day, key=lambda r: r.time_s)
     times = np.array([r.time_s for r in requests])
-    pair, origin, total = [], [], []
+    errors: dict[str, list[float]] = {k: [] for k in ("pair", "origin", "total")}
+    errors |= {"pair_mse": [], "origin_mse": []}
     for t in np.arange(start_s, end_s, interval_s):
         lo, hi = np.searchsorted(times, [recent_since_s(float(t), interval_s), t])
         got = np.asarray(
@@ -46,12 +53,18 @@ def forecast_mae(
         )
         for k in range(got.shape[0]):
             a, b = np.searchsorted(times, [t + k * bin_s, t + (k + 1) * bin_s])
-            actual = zone_pair_totals(requests[a:b], zoning)
-            pair.append(np.abs(got[k] - actual).mean())
-            origin.append(np.abs(got[k].sum(axis=1) - actual.sum(axis=1)).mean())
-            total.append(abs(got[k].sum() - actual.sum()))
-    return {
-        "pair": float(np.mean(pair)),
-        "origin": float(np.mean(origin)),
-        "total": float(np.mean(total)),
-    }
+            error = got[k] - zone_pair_totals(requests[a:b], zoning)
+            per_origin = error.sum(axis=1)
+            errors["pair"].append(float(np.abs(error).mean()))
+            errors["origin"].append(float(np.abs(per_origin).mean()))
+            errors["total"].append(abs(float(error.sum())))
+            errors["pair_mse"].append(float((error**2).mean()))
+            errors["origin_mse"].append(float((per_origin**2).mean()))
+    return {key: float(np.mean(values)) for key, values in errors.items()}
+
+
+def forecast_mae(forecast: Forecast, day: Sequence[Request], zoning: Zoning, **window: float):
+    """{pair: MAE per (tick, bin, o, d), origin: per (tick, bin, o), total: per (tick, bin)};
+    `window` as `forecast_errors`'."""
+    errors = forecast_errors(forecast, day, zoning, **window)
+    return {key: errors[key] for key in ("pair", "origin", "total")}

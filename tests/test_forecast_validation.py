@@ -7,9 +7,9 @@ import numpy as np
 from test_forecast_learned import HISTORY, day
 from test_repositioning_simple import FZ
 
-from repositioner.forecast_error import forecast_mae
+from repositioner.forecast_error import forecast_errors, forecast_mae
 from repositioner.forecast_learned import LearnedForecast
-from repositioner.forecast_validation import forecast_errors, poisson_halves
+from repositioner.forecast_validation import poisson_halves
 from repositioner.forecasts import MyopicForecast, PerfectForecast
 
 
@@ -22,14 +22,11 @@ def test_the_halves_split_the_day_into_two_disjoint_parts_drawn_from_the_seed():
     assert poisson_halves(HISTORY, 6) != (a, b)
 
 
-def test_the_absolute_errors_are_forecast_maes_and_the_squared_ones_square_each_error():
+def test_the_errors_of_a_hand_worked_case_absolute_and_squared():
     # zone 0 -> 1 twice, zone 1 -> 0 and zone 0 -> 0 once a bin
     today = day({b: [(0, 2)] * 2 + [(2, 0), (0, 1)] for b in range(24, 40)})
-    for f in (LearnedForecast([HISTORY], FZ), MyopicForecast(FZ)):
-        got = forecast_errors(f, today, FZ, start_s=6 * 3600.0)
-        want = forecast_mae(f, today, FZ, start_s=6 * 3600.0)
-        for key in ("pair", "origin", "total"):
-            assert got[key] == want[key]
+    maes = forecast_mae(MyopicForecast(FZ), today, FZ, start_s=6 * 3600.0)
+    assert sorted(maes) == ["origin", "pair", "total"] and maes["pair"] > 0
     assert forecast_errors(PerfectForecast(today, FZ), today, FZ)["pair_mse"] == 0.0
     # the history's [[0, 4], [2, 0]] a bin against today's [[1, 2], [1, 0]]: pair errors -1, 2,
     # 1, 0 (absolute 1, squared 1.5), origin errors 1 and 1, total 2; in 06:00-09:15, where both
