@@ -15,6 +15,10 @@ it as the last safety net. Hitting either is reported. A solve that ends with no
 (infeasible, invalid, no solution within the limit) is an ordinary result: every vehicle keeps its
 current bundle.
 
+The model is written straight into CP-SAT's `CpModelProto` (`build_model`: index lists, the
+variables as one parsed text block), not one `new_bool_var` / `add_hint` call per variable; it is
+the same proto, variable for variable and constraint for constraint (tests/test_ilp_model.py).
+
 This is the only module of the dispatcher that imports OR-Tools.
 """
 
@@ -58,6 +62,78 @@ def current_choice(per_vehicle: Iterable[VehicleBundles]) -> dict[VehicleId, int
     return out
 
 
+@dataclass(frozen=True, slots=True)
+class AssignmentModel:
+    """The CP-SAT model of one batch and what its variables stand for."""
+
+    model: cp_model.CpModel
+    vehicle_of: list[VehicleId]
+    """Variable index → its vehicle."""
+    bundle_of: list[int]
+    """Variable index → index of its bundle in the vehicle's `bundles`."""
+
+
+def build_model(
+    per_vehicle: Sequence[VehicleBundles],
+    *,
+    new_requests: Sequence[RequestId],
+    assigned_requests: Sequence[RequestId],
+) -> AssignmentModel:
+    """Eq. 6–10 as one CP-SAT model, written straight into its `CpModelProto`.
+
+    Variable z_vm (named `z_<vehicle>_<m>`, domain {0, 1}) for every bundle, vehicle by vehicle
+    in `per_vehicle`'s order, bundles in their order; then the constraints: one per vehicle
+    (exactly one of its z if it has mandatory requests, else at most one), one per new request
+    held by some bundle (sorted ids; at most one of the z holding it) and one per
+    already-assigned request (sorted ids; exactly one of the z holding it, none: infeasible);
+    the objective Σ round(ρ · `OBJECTIVE_SCALE`) z over the non-zero costs, in variable order;
+    the hint: every vehicle's current bundle 1, all else 0. This is the proto that one
+    `new_bool_var` / `add_hint` / `add_at_most_one` / `add_exactly_one` / `minimize(sum(...))`
+    call at a time would build, without a Python object per variable."""
+    hint = current_choice(per_vehicle)
+    vehicle_of: list[VehicleId] = []
+    bundle_of: list[int] = []
+    names: list[str] = []
+    costs: list[int] = []
+    hints: list[int] = []
+    spans: list[tuple[int, int, bool]] = []
+    by_request: dict[RequestId, list[int]] = {}
+    for vb in per_vehicle:
+        v, first, n = vb.vehicle_id, len(names), len(vb.bundles)
+        current = hint.get(v)
+        vehicle_of += [v] * n
+        bundle_of += range(n)
+        names += [f"z_{v}_{m}" for m in range(n)]
+        hints += [int(m == current) for m in range(n)]
+        for k, b in enumerate(vb.bundles, first):
+            costs.append(round(b.objective_s * OBJECTIVE_SCALE))
+            for rid in b.request_ids:
+                by_request.setdefault(rid, []).append(k)
+        spans.append((first, first + n, bool(vb.mandatory_ids)))
+    model = cp_model.CpModel()
+    proto = model.proto
+    # The proto's Python wrapper adds sub-messages one call at a time; one text block parsed in
+    # C++ is the cheapest way to add a thousand named variables.
+    text = "".join([f'variables{{name:"{name}" domain:0 domain:1}}' for name in names])
+    if not proto.merge_text_format(text):
+        raise RuntimeError("CP-SAT did not parse the assignment model's variables")
+    add_constraint = proto.constraints.add
+    for first, end, mandatory in spans:
+        ct = add_constraint()
+        (ct.exactly_one if mandatory else ct.at_most_one).literals.extend(range(first, end))
+    for rid in sorted(set(new_requests)):
+        if rid in by_request:
+            add_constraint().at_most_one.literals.extend(by_request[rid])
+    for rid in sorted(set(assigned_requests)):
+        add_constraint().exactly_one.literals.extend(by_request.get(rid, ()))
+    proto.objective.scaling_factor = 1.0
+    proto.objective.vars.extend([k for k, c in enumerate(costs) if c])
+    proto.objective.coeffs.extend([c for c in costs if c])
+    proto.solution_hint.vars.extend(range(len(names)))
+    proto.solution_hint.values.extend(hints)
+    return AssignmentModel(model, vehicle_of, bundle_of)
+
+
 def solve_assignment(
     per_vehicle: Sequence[VehicleBundles],
     *,
@@ -67,31 +143,8 @@ def solve_assignment(
     seed: int = 0,
 ) -> IlpSolution:
     """Choose at most one bundle per vehicle (eq. 6–10); `per_vehicle` sorted by vehicle id."""
-    model = cp_model.CpModel()
-    by_request: dict[RequestId, list[cp_model.IntVar]] = {}
-    variables: list[tuple[VehicleId, int, cp_model.IntVar, int]] = []
-    hint = current_choice(per_vehicle)
-    for vb in per_vehicle:
-        zs = []
-        for m, b in enumerate(vb.bundles):
-            z = model.new_bool_var(f"z_{vb.vehicle_id}_{m}")
-            cost = round(b.objective_s * OBJECTIVE_SCALE)
-            variables.append((vb.vehicle_id, m, z, cost))
-            zs.append(z)
-            for rid in b.request_ids:
-                by_request.setdefault(rid, []).append(z)
-            model.add_hint(z, hint.get(vb.vehicle_id) == m)
-        if vb.mandatory_ids:
-            model.add_exactly_one(zs)
-        else:
-            model.add_at_most_one(zs)
-    for rid in sorted(set(new_requests)):
-        if rid in by_request:
-            model.add_at_most_one(by_request[rid])
-    for rid in sorted(set(assigned_requests)):
-        model.add_exactly_one(by_request.get(rid, []))
-    model.minimize(sum(cost * z for _, _, z, cost in variables))
-
+    built = build_model(per_vehicle, new_requests=new_requests, assigned_requests=assigned_requests)
+    model = built.model
     status, solver = _solve(model, time_limit_s, seed)
     if status == cp_model.UNKNOWN:
         # No solution within the budget (the hint included): once more, without the hint.
@@ -100,14 +153,15 @@ def solve_assignment(
     name = solver.status_name(status)
     hit_limit = status in (cp_model.FEASIBLE, cp_model.UNKNOWN)
     if status in (cp_model.OPTIMAL, cp_model.FEASIBLE):
-        chosen = {v: m for v, m, z, _ in variables if solver.boolean_value(z)}
+        values = solver.response_proto.solution
+        chosen = {built.vehicle_of[k]: built.bundle_of[k] for k, x in enumerate(values) if x}
     else:
         name = f"FALLBACK:{name}"
-        chosen = hint
+        chosen = current_choice(per_vehicle)
     objective = sum(
         vb.bundles[chosen[v]].objective_s for vb in per_vehicle if (v := vb.vehicle_id) in chosen
     )
-    return IlpSolution(chosen, name, hit_limit, objective, len(variables))
+    return IlpSolution(chosen, name, hit_limit, objective, len(built.vehicle_of))
 
 
 def _solve(
@@ -128,8 +182,10 @@ def _solve(
 
 __all__ = [
     "OBJECTIVE_SCALE",
+    "AssignmentModel",
     "WALL_LIMIT_FACTOR",
     "IlpSolution",
+    "build_model",
     "current_choice",
     "solve_assignment",
 ]
