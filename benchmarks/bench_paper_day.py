@@ -13,7 +13,8 @@ and after, the step-time statistics) and the deterministic KPIs that differ betw
 
 `--clock cpu` times the steps in CPU seconds of the process (`time.process_time` in place of
 `time.perf_counter`): on a shared, overloaded machine the wall-clock step times mostly measure
-the other sessions. Use it with `--workers 1` (a worker's CPU is not the parent's).
+the other sessions. Use it with `--workers 1 --old-workers 1` (a worker's CPU is not the
+parent's).
 """
 
 from __future__ import annotations
@@ -106,6 +107,12 @@ def main() -> None:
     ap.add_argument("--fleet", type=int, default=460)
     ap.add_argument("--repositioning", default="sampling")
     ap.add_argument("--workers", default=None, help="--workers of the new code (default: its own)")
+    ap.add_argument(
+        "--old-workers",
+        default=None,
+        help="--workers of the old checkout (default: none passed, its own default; a checkout "
+        "from before the option would reject it)",
+    )
     ap.add_argument("--out", type=Path, default=Path("/tmp/paper-day"))
     ap.add_argument("--new-only", action="store_true", help="skip the old checkout")
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="step timer")
@@ -114,7 +121,7 @@ def main() -> None:
     trips = stacked_trips(args.out)
     results = {}
     if not args.new_only:
-        old_args = argparse.Namespace(**{**vars(args), "workers": None})
+        old_args = argparse.Namespace(**{**vars(args), "workers": args.old_workers})
         results["old"] = run(args.old, trips, args.out / "old", old_args)
     results["new"] = run(HERE, trips, args.out / "new", args)
     report = {k: {x: y for x, y in v.items() if x != "kpis"} for k, v in results.items()}
