@@ -129,8 +129,9 @@ def build_model(
     proto.objective.scaling_factor = 1.0
     proto.objective.vars.extend([k for k, c in enumerate(costs) if c])
     proto.objective.coeffs.extend([c for c in costs if c])
-    proto.solution_hint.vars.extend(range(len(names)))
-    proto.solution_hint.values.extend(hints)
+    if names:  # (touching the hint of an empty model would set an empty one)
+        proto.solution_hint.vars.extend(range(len(names)))
+        proto.solution_hint.values.extend(hints)
     return AssignmentModel(model, vehicle_of, bundle_of)
 
 

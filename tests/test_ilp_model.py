@@ -3,9 +3,10 @@
 `build_model` must produce exactly the `CpModelProto` that the plain `CpModel` API builds one
 call at a time (`reference_model` below: the variables, constraints, objective and hint of eq.
 6–10, in the same order), so that CP-SAT sees the same model and returns the same answer.
-Compared on random bundle sets (made here, with the corner cases: mandatory requests, zero and
-negative costs, costs on a rounding tie, requests no bundle holds) and on random grid batches
-enumerated by `fleet_bundles` (`test_bundle_kernel.random_batch`), with and without reassignment.
+Compared on an empty batch, on random bundle sets (made here, with the corner cases: mandatory
+requests, the current bundle anywhere or absent, zero and negative costs, costs on a rounding
+tie, requests no bundle holds) and on random grid batches enumerated by `fleet_bundles`
+(`test_bundle_kernel.random_batch`), with and without reassignment.
 """
 
 from __future__ import annotations
@@ -90,12 +91,16 @@ def grid_batch(seed: int, reassign: bool):
     return per_vehicle, new, assigned
 
 
-CASES = [("made-up", seed, False) for seed in range(40)] + [
-    ("grid", seed, reassign) for seed in range(8) for reassign in (False, True)
-]
+CASES = (
+    [("empty", 0, False)]
+    + [("made-up", seed, False) for seed in range(40)]
+    + [("grid", seed, reassign) for seed in range(8) for reassign in (False, True)]
+)
 
 
 def case(kind: str, seed: int, reassign: bool):
+    if kind == "empty":
+        return [], [0, 1], []
     return random_bundles(seed) if kind == "made-up" else grid_batch(seed, reassign)
 
 
