@@ -98,9 +98,9 @@ def test_a_fleet_enumerated_at_once_equals_each_vehicle_alone(seed: int, reassig
     assert share_fleet.shareable_pairs == share_one.shareable_pairs
 
 
-@pytest.mark.parametrize("reassign", [False, True])
-@pytest.mark.parametrize("seed", range(6))
-def test_every_kept_schedule_is_feasible_distinct_and_ranked(seed: int, reassign: bool):
+def grid_bundles(seed: int, reassign: bool):
+    """`random_batch`'s fleet on the grid city, enumerated: (timing, vehicles, requests, bundles
+    per vehicle)."""
     tm = grid(SIDE)
     vehicles, candidates, requests = random_batch(seed, tm, reassign=reassign)
     share = Shareability(tm, capacity_seats=4)
@@ -108,6 +108,13 @@ def test_every_kept_schedule_is_feasible_distinct_and_ranked(seed: int, reassign
         vehicles, candidates, requests=requests, timing=tm, params=P, shareability=share,
         reassign_unpicked=reassign,
     )  # fmt: skip
+    return tm, vehicles, requests, per_vehicle
+
+
+@pytest.mark.parametrize("reassign", [False, True])
+@pytest.mark.parametrize("seed", range(6))
+def test_every_kept_schedule_is_feasible_distinct_and_ranked(seed: int, reassign: bool):
+    tm, vehicles, requests, per_vehicle = grid_bundles(seed, reassign)
     grown = 0
     for v, vb in zip(vehicles, per_vehicle, strict=True):
         assert vb.bundles[0].is_current and v.schedule in vb.bundles[0].schedules

@@ -15,10 +15,9 @@ import random
 
 import pytest
 from ortools.sat.python import cp_model
-from test_bundle_kernel import SIDE, P, random_batch
-from test_dispatcher import grid
+from test_bundle_kernel import grid_bundles
 
-from dispatcher.bundles import Bundle, Shareability, VehicleBundles, fleet_bundles
+from dispatcher.bundles import Bundle, VehicleBundles
 from dispatcher.ilp import OBJECTIVE_SCALE, _solve, build_model, current_choice, solve_assignment
 from services.ids import RequestId, VehicleId
 
@@ -79,13 +78,7 @@ def random_bundles(seed: int):
 
 
 def grid_batch(seed: int, reassign: bool):
-    tm = grid(SIDE)
-    vehicles, candidates, requests = random_batch(seed, tm, reassign=reassign)
-    share = Shareability(tm, capacity_seats=4)
-    per_vehicle = fleet_bundles(
-        vehicles, candidates, requests=requests, timing=tm, params=P, shareability=share,
-        reassign_unpicked=reassign,
-    )  # fmt: skip
+    _tm, vehicles, requests, per_vehicle = grid_bundles(seed, reassign)
     assigned = sorted(s.request_id for v in vehicles for s in v.schedule if s.is_pickup)
     new = sorted(rid for rid in requests if rid < 100)  # random_batch: new ids 0..7
     return per_vehicle, new, assigned
