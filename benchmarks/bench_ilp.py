@@ -3,6 +3,7 @@
     python benchmarks/bench_ilp.py capture --out /tmp/ilp.pkl simulate --trips <csv> --fleet 460
         --start 16h --end 17h --repositioning sampling --forecast perfect --workers 1 --out /tmp/x
     python benchmarks/bench_ilp.py compare --old /tmp/old-checkout --batches /tmp/ilp.pkl [--reps 3]
+    python benchmarks/bench_ilp.py lp --batches /tmp/ilp.pkl
 
 `capture` runs `ridepool simulate` with the given arguments in this process and saves every
 `solve_assignment` call's input (the bundles without their schedule tables, which the ILP does
@@ -11,6 +12,18 @@ not read) and answer. `compare` loads the other checkout's `dispatcher/ilp.py` a
 alternating which goes first; it fails if the two answers differ (chosen bundles, status,
 objective, variable count, limit flag) or differ from the captured answer, and prints CPU seconds
 (`time.process_time`) per call: median, p95, sum, for old and new.
+
+`lp` (a measurement of "the LP relaxation first, CP-SAT only if it is fractional"; the dispatcher
+does not do this) solves every saved batch twice: with this checkout's `solve_assignment`
+(CP-SAT) and as the LP relaxation of the very model `build_model` writes (its variables in
+[0, 1], its at-most-one / exactly-one rows, its scaled integer objective), loaded in bulk into an
+MPModelProto (`model_builder_helper.fill_model_from_sparse_data`, as
+`repositioner.sampling_ilp` does) and solved by GLOP. Per batch: CPU of each side (the LP's is
+`build_model` + reading its proto + loading + GLOP), whether GLOP's optimum is integral (every
+value within `LP_INTEGRAL_TOL` of 0 or 1) and exactly feasible, whether its scaled objective
+equals CP-SAT's (and its Σ ρ in seconds, unrounded), whether it chooses the same bundles; the
+CPU of "LP first" (the LP, plus CP-SAT where the LP is not integral). Prints a table and a JSON
+summary.
 """
 
 from __future__ import annotations
@@ -18,12 +31,16 @@ from __future__ import annotations
 import argparse
 import atexit
 import importlib.util
+import json
 import pickle
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
+from ortools.linear_solver import pywraplp
+from ortools.linear_solver.python import model_builder_helper as mbh
 
 import dispatcher.batch as batch
 import dispatcher.ilp as new_ilp
@@ -93,6 +110,135 @@ def compare(old_checkout: Path, batches: Path, reps: int) -> int:
     return 0
 
 
+LP_INTEGRAL_TOL = 1e-9
+"""An LP value counts as integral within this distance of 0 or 1."""
+
+
+def lp_arrays(proto) -> tuple[np.ndarray, np.ndarray, np.ndarray, sp.csr_matrix]:
+    """The LP relaxation of an assignment `CpModelProto`: scaled integer costs, row bounds and
+    the 0/1 row matrix (rows in the proto's order). Only the constraint kinds `build_model`
+    writes (at-most-one, exactly-one over plain literals) are read; any other fails."""
+    n = len(proto.variables)
+    cost = np.zeros(n, np.float64)
+    cost[list(proto.objective.vars)] = list(proto.objective.coeffs)
+    rows: list[list[int]] = []
+    lo: list[float] = []
+    for ct in proto.constraints:
+        if ct.has_at_most_one():
+            rows.append(list(ct.at_most_one.literals))
+            lo.append(-np.inf)
+        elif ct.has_exactly_one():
+            rows.append(list(ct.exactly_one.literals))
+            lo.append(1.0)
+        else:
+            raise ValueError("not an assignment model: a constraint other than at/exactly one")
+    indptr = np.zeros(len(rows) + 1, np.int64)
+    np.cumsum([len(r) for r in rows], out=indptr[1:])
+    indices = np.fromiter((k for r in rows for k in r), np.int64, int(indptr[-1]))
+    if indices.size and indices.min() < 0:
+        raise ValueError("not an assignment model: a negated literal")
+    matrix = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(len(rows), n))
+    return cost, np.array(lo, np.float64), np.ones(len(rows), np.float64), matrix
+
+
+def solve_lp(per_vehicle, *, new_requests, assigned_requests, time_limit_s: float, **_) -> dict:
+    """GLOP on the LP relaxation of `build_model`'s model; its values, status and arrays."""
+    built = new_ilp.build_model(
+        per_vehicle, new_requests=new_requests, assigned_requests=assigned_requests
+    )
+    cost, lo, hi, matrix = lp_arrays(built.model.proto)
+    n = cost.size
+    helper = mbh.ModelBuilderHelper()
+    helper.fill_model_from_sparse_data(np.zeros(n), np.ones(n), cost, lo, hi, matrix)
+    solver = pywraplp.Solver.CreateSolver("GLOP")
+    error = solver.LoadModelFromProto(mbh.to_mpmodel_proto(helper))
+    if error:
+        raise RuntimeError(f"assignment LP: OR-Tools did not load the model: {error}")
+    solver.SetTimeLimit(int(max(0.0, time_limit_s) * new_ilp.WALL_LIMIT_FACTOR * 1000))
+    status = solver.Solve()
+    x = np.array([v.solution_value() for v in solver.variables()], np.float64)
+    return {"status": status, "x": x, "cost": cost, "lo": lo, "hi": hi, "matrix": matrix,
+            "built": built, "objective": solver.Objective().Value() if n else 0.0}  # fmt: skip
+
+
+def lp_first(batches: Path, out_json: Path | None) -> int:
+    saved = pickle.loads(batches.read_bytes())
+    rows: list[dict] = []
+    for i, (per_vehicle, kw, sol) in enumerate(saved):
+        t0 = time.process_time()
+        cp = new_ilp.solve_assignment(per_vehicle, **kw)
+        cp_s = time.process_time() - t0
+        t0 = time.process_time()
+        lp = solve_lp(per_vehicle, **kw)
+        lp_s = time.process_time() - t0
+        x, cost, built = lp["x"], lp["cost"], lp["built"]
+        optimal = lp["status"] == pywraplp.Solver.OPTIMAL
+        rounded = np.rint(x)
+        deviation = float(np.abs(x - rounded).max()) if x.size else 0.0
+        integral = optimal and deviation <= LP_INTEGRAL_TOL
+        z = rounded.astype(np.int64)
+        sums = lp["matrix"] @ z
+        feasible = integral and bool(np.all(sums >= lp["lo"]) and np.all(sums <= lp["hi"]))
+        cp_z = np.zeros(cost.size, np.int64)
+        pairs = zip(built.vehicle_of, built.bundle_of, strict=True)
+        index = {(v, m): k for k, (v, m) in enumerate(pairs)}
+        for v, m in cp.chosen.items():
+            cp_z[index[v, m]] = 1
+        cp_scaled = int(cost.astype(np.int64) @ cp_z)
+        lp_chosen = {built.vehicle_of[k]: built.bundle_of[k] for k in np.flatnonzero(z == 1)}
+        by_vehicle = {vb.vehicle_id: vb for vb in per_vehicle}
+        lp_objective_s = sum(by_vehicle[v].bundles[m].objective_s for v, m in lp_chosen.items())
+        rows.append({
+            "batch": i, "variables": int(cost.size), "rows": int(lp["lo"].size),
+            "cp_status": cp.status, "cp_same_as_captured": answer(cp) == answer(sol),
+            "cp_cpu_s": cp_s, "lp_cpu_s": lp_s, "lp_optimal": optimal,
+            "lp_max_deviation": deviation, "lp_fractional_values": int(
+                np.count_nonzero(np.abs(x - rounded) > LP_INTEGRAL_TOL)),
+            "integral": integral, "integral_feasible": feasible,
+            "cp_objective_scaled": cp_scaled, "lp_objective_scaled": float(lp["objective"]),
+            "same_objective": feasible and int(cost.astype(np.int64) @ z) == cp_scaled,
+            "same_choice": feasible and lp_chosen == cp.chosen,
+            "same_objective_s": feasible and abs(lp_objective_s - cp.objective_s) <= 1e-6,
+        })  # fmt: skip
+    print(f"{'batch':>5} {'vars':>5} {'CP-SAT ms':>9} {'LP ms':>7} {'integral':>8} "
+          f"{'frac':>4} {'same obj':>8} {'same choice':>11} {'LP bound gap':>12}")  # fmt: skip
+    for r in rows:
+        gap = r["cp_objective_scaled"] - r["lp_objective_scaled"]
+        print(f"{r['batch']:>5} {r['variables']:>5} {r['cp_cpu_s'] * 1e3:>9.1f} "
+              f"{r['lp_cpu_s'] * 1e3:>7.1f} {r['integral']!s:>8} {r['lp_fractional_values']:>4} "
+              f"{r['same_objective']!s:>8} {r['same_choice']!s:>11} {gap:>12.3f}")  # fmt: skip
+    cp_cpu = np.array([r["cp_cpu_s"] for r in rows])
+    lp_cpu = np.array([r["lp_cpu_s"] for r in rows])
+    # "LP first": the LP everywhere, CP-SAT where it is not integral (or not feasible).
+    first_cpu = lp_cpu + np.array([0.0 if r["integral_feasible"] else r["cp_cpu_s"] for r in rows])
+
+    def stats(v: np.ndarray) -> dict:
+        return {"median_s": float(np.median(v)), "p95_s": float(np.percentile(v, 95)),
+                "sum_s": float(v.sum())}  # fmt: skip
+
+    summary = {
+        "batches": len(rows),
+        "variables_median": float(np.median([r["variables"] for r in rows])),
+        "cp_status": {s: sum(r["cp_status"] == s for r in rows) for s in
+                      sorted({r["cp_status"] for r in rows})},  # fmt: skip
+        "cp_same_as_captured": sum(r["cp_same_as_captured"] for r in rows),
+        "lp_optimal": sum(r["lp_optimal"] for r in rows),
+        "integral": sum(r["integral"] for r in rows),
+        "integral_feasible": sum(r["integral_feasible"] for r in rows),
+        "same_objective": sum(r["same_objective"] for r in rows),
+        "same_choice": sum(r["same_choice"] for r in rows),
+        "same_objective_s": sum(r["same_objective_s"] for r in rows),
+        "lp_bound_equals_optimum": sum(
+            abs(r["cp_objective_scaled"] - r["lp_objective_scaled"]) < 1e-6 for r in rows),
+        "cpu": {"cp_sat": stats(cp_cpu), "lp": stats(lp_cpu), "lp_first": stats(first_cpu)},
+        "ratio_of_sums_cp_sat_over_lp_first": float(cp_cpu.sum() / first_cpu.sum()),
+    }  # fmt: skip
+    print(json.dumps(summary, indent=2))
+    if out_json is not None:
+        out_json.write_text(json.dumps({"summary": summary, "batches": rows}, indent=1))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -103,9 +249,14 @@ def main() -> int:
     cmp.add_argument("--old", type=Path, required=True, help="the other checkout")
     cmp.add_argument("--batches", type=Path, required=True, help="a file `capture` wrote")
     cmp.add_argument("--reps", type=int, default=1, help="passes over the batches")
+    lp = sub.add_parser("lp", help="CP-SAT vs the LP relaxation (GLOP) on saved batches")
+    lp.add_argument("--batches", type=Path, required=True, help="a file `capture` wrote")
+    lp.add_argument("--json", type=Path, default=None, help="also write every batch's row here")
     args = ap.parse_args()
     if args.command == "capture":
         return capture(args.out, args.args)
+    if args.command == "lp":
+        return lp_first(args.batches, args.json)
     return compare(args.old, args.batches, args.reps)
 
 
