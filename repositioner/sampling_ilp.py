@@ -19,7 +19,7 @@ solver solved, gives no moves, not an exception.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from ortools.linear_solver import linear_solver_pb2, pywraplp
@@ -109,7 +109,8 @@ def _solve_lp(lm: LinearModel, time_limit_s: float) -> tuple[list[float] | None,
 
 def _lp_proto(lm: LinearModel) -> linear_solver_pb2.MPModelProto:
     """The LP relaxation, minimised, loaded in bulk (rows and their terms in model order)."""
-    helper = mbh.ModelBuilderHelper()
+    # Any: the helper's bundled stub types its arrays as `ndarray[float64, ...]` (malformed)
+    helper: Any = mbh.ModelBuilderHelper()
     lo, hi = lm.row_bounds()
     helper.fill_model_from_sparse_data(
         np.asarray(lm.lb, np.float64),

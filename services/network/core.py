@@ -107,8 +107,8 @@ class RoadNetwork:
                 self.time_s = self.time_cache(self.raw_time_s, self.time_factor, self.tables_key)
             else:
                 self.time_s = (self.raw_time_s * np.float32(self.time_factor)).astype(np.float32)
-        self.tt_flat = memoryview(np.ascontiguousarray(self.time_s)).cast("B").cast("f")
-        self.dist_flat = memoryview(np.ascontiguousarray(self.distance_m)).cast("B").cast("f")
+        self.tt_flat = np.ascontiguousarray(self.time_s).data.cast("B").cast("f")
+        self.dist_flat = np.ascontiguousarray(self.distance_m).data.cast("B").cast("f")
         self._index_of = {int(x): i for i, x in enumerate(self.external_ids)}
 
     @property
@@ -202,7 +202,9 @@ class RoadNetwork:
             self.rows.ensure_one(int(a))
         # a memoryview's items are Python ints; indexing a memory-mapped row item by item goes
         # through np.memmap.__getitem__ (Python code) for every step of the path
-        row = memoryview(np.asarray(self.predecessor[a]))
+        predecessor = self.predecessor
+        assert predecessor is not None  # dense, or the on-demand rows' table (set in __post_init__)
+        row = np.asarray(predecessor[a]).data
         nodes = [b]
         node = int(b)
         while node != a:

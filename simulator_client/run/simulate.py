@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from services.ids import NodeId
+
 if TYPE_CHECKING:
     from simulator_client.run.kpis import RunResult
 
@@ -109,6 +111,7 @@ def _run_one(
     repositioner = make_repositioner_for(seeded)
     forecast = make_forecast_for(seeded, scenario)
     placement = rules_of(args)["fleet_placement"]
+    start_nodes: list[int] | None
     if args.initial_positions is not None:
         start_nodes = read_positions(args.initial_positions, scenario.network, args.fleet, seed)
     else:
@@ -126,7 +129,7 @@ def _run_one(
         repositioning_name=args.repositioning,
         repositioning_params=repositioning_params(seeded),
         forecast_name=args.forecast if forecast is not None else None,
-        start_nodes=start_nodes,
+        start_nodes=None if start_nodes is None else [NodeId(n) for n in start_nodes],
         rules_profile=args.rules,
         initial_positions=args.initial_positions,
         fleet_placement=placement,
