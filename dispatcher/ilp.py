@@ -71,6 +71,9 @@ class AssignmentModel:
     """Variable index → its vehicle."""
     bundle_of: list[int]
     """Variable index → index of its bundle in the vehicle's `bundles`."""
+    current: dict[VehicleId, int]
+    """Each vehicle's current bundle (`current_choice`): the hint, and the answer of a failed
+    solve."""
 
 
 def build_model(
@@ -132,7 +135,7 @@ def build_model(
     if names:  # (touching the hint of an empty model would set an empty one)
         proto.solution_hint.vars.extend(range(len(names)))
         proto.solution_hint.values.extend(hints)
-    return AssignmentModel(model, vehicle_of, bundle_of)
+    return AssignmentModel(model, vehicle_of, bundle_of, hint)
 
 
 def solve_assignment(
@@ -158,7 +161,7 @@ def solve_assignment(
         chosen = {built.vehicle_of[k]: built.bundle_of[k] for k, x in enumerate(values) if x}
     else:
         name = f"FALLBACK:{name}"
-        chosen = current_choice(per_vehicle)
+        chosen = built.current
     objective = sum(
         vb.bundles[chosen[v]].objective_s for vb in per_vehicle if (v := vb.vehicle_id) in chosen
     )
