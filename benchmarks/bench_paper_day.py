@@ -99,6 +99,13 @@ def run(checkout: Path, trips: Path, out: Path, args: argparse.Namespace) -> dic
     }
 
 
+def differing_kpis(a: dict, b: dict, *, ignore: tuple[str, ...] = ()) -> dict[str, list]:
+    """The kpis.json keys whose values differ between `a` and `b`, timing keys and `ignore`
+    left out: {key: [a's, b's]}."""
+    keys = (set(a) | set(b)) - set(TIMING) - set(ignore)
+    return {k: [a.get(k), b.get(k)] for k in sorted(keys) if a.get(k) != b.get(k)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--old", type=Path, required=True, help="the other checkout (with .venv)")
@@ -126,11 +133,9 @@ def main() -> None:
     results["new"] = run(HERE, trips, args.out / "new", args)
     report = {k: {x: y for x, y in v.items() if x != "kpis"} for k, v in results.items()}
     if "old" in results:
-        a, b = results["old"]["kpis"], results["new"]["kpis"]
-        keys = (set(a) | set(b)) - set(TIMING) - {"routing"}
-        report["differing_kpis"] = {
-            k: [a.get(k), b.get(k)] for k in sorted(keys) if a.get(k) != b.get(k)
-        }
+        report["differing_kpis"] = differing_kpis(
+            results["old"]["kpis"], results["new"]["kpis"], ignore=("routing",)
+        )
         report["wall_ratio"] = results["old"]["wall_s"] / results["new"]["wall_s"]
         report["cpu_ratio"] = results["old"]["cpu_s"] / results["new"]["cpu_s"]
     print(json.dumps(report, indent=2, sort_keys=True))

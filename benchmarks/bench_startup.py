@@ -26,8 +26,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parents[1]
-TIMING = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_paper_day import HERE, differing_kpis  # noqa: E402
+
 FLEETPY = [
     "simulate",
     "--scenario",
@@ -73,11 +74,6 @@ def timed(checkout: Path, argv: list[str]) -> dict:
     }
 
 
-def deterministic(kpis_path: Path) -> dict:
-    kpis = json.loads(kpis_path.read_text())
-    return {k: v for k, v in kpis.items() if k not in TIMING}
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--old", type=Path, required=True, help="old checkout (with its .venv)")
@@ -113,15 +109,9 @@ def main() -> int:
         summary[command] = med
     differing = {}
     for rep in range(args.reps):
-        old = deterministic(args.out / f"old-{rep}" / "kpis.json")
-        new = deterministic(args.out / f"new-{rep}" / "kpis.json")
-        differing.update(
-            {
-                k: (old.get(k), new.get(k))
-                for k in old.keys() | new.keys()
-                if old.get(k) != new.get(k)
-            }
-        )
+        old = json.loads((args.out / f"old-{rep}" / "kpis.json").read_text())
+        new = json.loads((args.out / f"new-{rep}" / "kpis.json").read_text())
+        differing.update(differing_kpis(old, new))
     summary["fleetpy_differing_kpis"] = differing
     print(json.dumps(summary, indent=2))
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
