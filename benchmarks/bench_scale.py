@@ -89,8 +89,8 @@ def resampled_trips(base: Path, factor: int, out: Path, *, seed: int = 0) -> Pat
 def calibrated_factor(trips: Path) -> float:
     """The travel-time factor `ridepool simulate --trips trips` would calibrate."""
     from services.calibration import calibration_factor
+    from services.data_paths import data_dir
     from services.network.tntp import load_tntp_chicago
-    from services.scenario_build import data_dir
     from services.trips import load_trips
 
     chicago = data_dir() / "chicago"

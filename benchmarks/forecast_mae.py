@@ -34,8 +34,9 @@ from repositioner.forecast_error import forecast_errors
 from repositioner.forecast_learned import LearnedForecast
 from repositioner.forecast_validation import poisson_halves
 from repositioner.forecasts import bin_count, make_forecast
+from services.data_paths import data_dir
 from services.domain import Request
-from services.scenario_build import ScenarioConfig, build_scenario, data_dir, make_requests
+from services.scenario_build import ScenarioConfig, build_scenario, make_requests
 from services.trips import load_trips
 from services.zones import Zoning
 

@@ -9,8 +9,9 @@ from typing import Any
 from repositioner.base import Forecast, Repositioner
 from repositioner.forecasts import make_forecast
 from repositioner.registry import make_repositioner
+from services.data_paths import data_dir
 from services.scenario import Scenario
-from services.scenario_build import DEFAULT_TRIPS, data_dir, make_requests
+from services.scenario_build import DEFAULT_TRIPS, make_requests
 from services.trips import load_trips
 
 OTHER_TAXI_DAY = "taxi_trips_2022-05-17.csv"

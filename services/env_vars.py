@@ -31,7 +31,8 @@ ENVIRONMENT: tuple[EnvVar, ...] = (
     EnvVar(
         "RIDEPOOL_DATA_DIR",
         "every command",
-        "the data folder holding chicago/ and fleetpy/ (default data/ beside the packages)",
+        "the data folder holding chicago/ and fleetpy_example/ (default: data/ of the source "
+        "checkout, else the copy an installed wheel carries under <prefix>/share/ridepool/data)",
     ),
     EnvVar(
         "RIDEPOOL_REDIS_URL",

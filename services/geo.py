@@ -19,7 +19,8 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-DATA_DIR = Path(__file__).resolve().parents[1] / "data" / "chicago"
+from services.data_paths import chicago_dir
+
 TRACTS_FILE = "census_tracts_2010.geojson"
 AREAS_FILE = "community_areas.geojson"
 CITY_FILE = "city_boundary.geojson"
@@ -133,9 +134,10 @@ def load_city_boundary(path: Path) -> BaseGeometry:
     return city
 
 
-def load_geography(folder: Path = DATA_DIR) -> Geography:
-    """Tracts (`geoid10`, `commarea_n`), community areas (`area_numbe`) and city limits."""
-    folder = Path(folder)
+def load_geography(folder: Path | None = None) -> Geography:
+    """Tracts (`geoid10`, `commarea_n`), community areas (`area_numbe`) and city limits, from
+    `folder` (default: the data folder's `chicago/`, `services.data_paths`)."""
+    folder = chicago_dir() if folder is None else Path(folder)
     tracts, tract_area = load_layer(folder / TRACTS_FILE, key="geoid10", extra="commarea_n")
     areas, _ = load_layer(folder / AREAS_FILE, key="area_numbe", name="community")
     return Geography(
@@ -146,15 +148,23 @@ def load_geography(folder: Path = DATA_DIR) -> Geography:
     )
 
 
-@lru_cache(maxsize=4)
-def default_geography(folder: Path = DATA_DIR) -> Geography:
+def default_geography(folder: Path | None = None) -> Geography:
     """`load_geography` loaded once per folder (the files are read-only data)."""
+    return _cached_geography(chicago_dir() if folder is None else Path(folder))
+
+
+@lru_cache(maxsize=4)
+def _cached_geography(folder: Path) -> Geography:
     return load_geography(folder)
 
 
-@lru_cache(maxsize=1)
 def _default_city() -> BaseGeometry:
-    return load_city_boundary(DATA_DIR / CITY_FILE)
+    return _cached_city(chicago_dir() / CITY_FILE)
+
+
+@lru_cache(maxsize=2)
+def _cached_city(path: Path) -> BaseGeometry:
+    return load_city_boundary(path)
 
 
 def inside_city(

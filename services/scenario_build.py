@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from services.data_paths import data_dir
 from services.domain import Request, ServiceParams
 from services.ids import NodeId, RequestId
 from services.network.core import RoadNetwork, parse_routing
@@ -29,12 +29,6 @@ DEFAULT_TRIPS = "taxi_trips_2022-05-16.csv"
 FLEETPY_DEMANDS = ("example_100", "example_200", "example_400", "example_x3_1200")
 
 Progress = Callable[[str], None]
-
-
-def data_dir() -> Path:
-    """The project's data folder ($RIDEPOOL_DATA_DIR, else `data/` beside the packages)."""
-    root = os.environ.get("RIDEPOOL_DATA_DIR")
-    return Path(root) if root else Path(__file__).resolve().parents[1] / "data"
 
 
 @dataclass(frozen=True)

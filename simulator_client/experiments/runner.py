@@ -178,7 +178,7 @@ def progress_line(name: str, kpis: Mapping[str, Any], wall_s: float) -> str:
 
 def simulate_namespace(spec: RunSpec, out_dir: Path) -> argparse.Namespace:
     """The arguments `ridepool simulate` would get for `spec` (its own parser and defaults)."""
-    from services.scenario_build import data_dir
+    from services.data_paths import data_dir
     from simulator_client.run.simulate import add_simulate_parser
 
     parser = argparse.ArgumentParser(prog="ridepool")

@@ -54,7 +54,7 @@ def plot_unserved_map(
     outlines: Path | None = None,
 ) -> Path | None:
     if outlines is None:
-        from services.scenario_build import data_dir
+        from services.data_paths import data_dir
 
         outlines = data_dir() / "chicago" / "community_areas.geojson"
     panels = []

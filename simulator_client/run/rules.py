@@ -217,8 +217,8 @@ def placed_start_nodes(
 
     network = scenario.network
     if scenario.name == "fleetpy-example":
+        from services.data_paths import data_dir
         from services.network.fleetpy import stop_only_ids
-        from services.scenario_build import data_dir
 
         candidates = stop_only_ids(data_dir() / "fleetpy_example" / "network")
         if candidates.size == 0:
