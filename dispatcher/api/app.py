@@ -32,11 +32,12 @@ from dispatcher.api import (
     routes_stream,
     routes_vehicles,
 )
-from dispatcher.api.auth import install_auth
+from dispatcher.api.auth import OPEN, install_auth
 from dispatcher.api.convert import Wire
 from dispatcher.api.errors import install_error_handlers
 from dispatcher.api.geojson import NetworkGeo
 from dispatcher.api.limits import BodyLimit
+from dispatcher.api.openapi_errors import document_errors
 from dispatcher.api.settings import DispatcherSettings
 from dispatcher.service import DispatcherCore
 from services.state.run_settings import RunMismatch, claim_or_refuse, seconds
@@ -172,8 +173,9 @@ def create_app(
 
 
 def _tag_operations(app: FastAPI) -> None:
-    """Show /healthz and /metrics under their own tag (their router is the clock's): the
-    generated schema is edited ("extending OpenAPI" in FastAPI's docs), the routes are not."""
+    """Show /healthz and /metrics under their own tag (their router is the clock's), and every
+    operation's error answers (`openapi_errors`): the generated schema is edited ("extending
+    OpenAPI" in FastAPI's docs), the routes are not."""
     generate = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -181,6 +183,7 @@ def _tag_operations(app: FastAPI) -> None:
         for path in OPERATIONS_PATHS:
             for operation in schema["paths"].get(path, {}).values():
                 operation["tags"] = ["operations"]
+        document_errors(schema, auth=app.state.auth, open_operations=OPEN)
         return schema
 
     app.openapi = openapi  # type: ignore[method-assign]
