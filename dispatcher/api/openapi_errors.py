@@ -54,12 +54,12 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                 "type": "string",
                 "title": "Value",
                 "description": "the value given, as JSON, shortened",
-            },  # fmt: skip
+            },
             "message": {
                 "type": "string",
                 "title": "Message",
                 "description": "<field>=<value>: <why>",
-            },  # fmt: skip
+            },
         },
     },
     ERROR_SCHEMA: {
@@ -71,7 +71,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                 "type": "string",
                 "title": "Detail",
                 "description": "one line: <field>=<value>: <why>",
-            },  # fmt: skip
+            },
             "errors": {
                 "type": "array",
                 "title": "Errors",
