@@ -7,8 +7,11 @@ Runs `ridepool simulate` with the given arguments in this process and times (CPU
 process, `time.process_time`; the run's own step times too) each call of: the candidate table
 (`capped_candidate_lists`), the V2RB enumeration (`fleet_bundles`), the assignment ILP
 (`solve_assignment`), the whole batch (`assign_batch`), the forward simulations (`run_samples`)
-and the sampling ILP (`solve_sampling_ilp`). Prints one line per part to stderr: calls, sum,
-median, p95, max. Use `--workers 1` (a worker's CPU is not this process's).
+and the sampling ILP (`solve_sampling_ilp`); inside those, the enumeration's compiled call
+(`bundle_kernel`), the ILP's model building (`build_model`) and CP-SAT's solve (`cp_sat`), and per
+batch `batch_python`: the batch minus its compiled enumeration and CP-SAT solve (the Python side).
+Prints one line per part to stderr: calls, sum, median, p95, max. Use `--workers 1` (a worker's
+CPU is not this process's).
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from typing import Any
 import numpy as np
 
 import dispatcher.batch as batch
+import dispatcher.bundles as bundles
+import dispatcher.ilp as ilp
 import repositioner.sampling as sampling
 
 TIMES: dict[str, list[float]] = {}
@@ -34,6 +39,23 @@ def timed(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
             return fn(*args, **kwargs)
         finally:
             TIMES.setdefault(name, []).append(time.process_time() - t0)
+
+    return wrapper
+
+
+def batch_python(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """`fn` (the batch) timed, less the compiled enumeration and CP-SAT within it."""
+
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        inner = [len(TIMES.get(name, ())) for name in ("bundle_kernel", "cp_sat")]
+        t0 = time.process_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            total = time.process_time() - t0
+            for name, n in zip(("bundle_kernel", "cp_sat"), inner, strict=True):
+                total -= sum(TIMES.get(name, [])[n:])
+            TIMES.setdefault("batch_python", []).append(total)
 
     return wrapper
 
@@ -51,7 +73,10 @@ def main() -> int:
     batch.capped_candidate_lists = timed("candidates", batch.capped_candidate_lists)
     batch.fleet_bundles = timed("fleet_bundles", batch.fleet_bundles)
     batch.solve_assignment = timed("solve_assignment", batch.solve_assignment)
-    batch.assign_batch = timed("assign_batch", batch.assign_batch)
+    batch.assign_batch = batch_python(timed("assign_batch", batch.assign_batch))
+    bundles.enumerate_bundles_kernel = timed("bundle_kernel", bundles.enumerate_bundles_kernel)
+    ilp.build_model = timed("build_model", ilp.build_model)
+    ilp._solve = timed("cp_sat", ilp._solve)
     sampling.run_samples = timed("run_samples", sampling.run_samples)
     sampling.solve_sampling_ilp = timed("sampling_ilp", sampling.solve_sampling_ilp)
     time.perf_counter = time.process_time  # the run's step times in CPU seconds too
