@@ -3,7 +3,9 @@
 For each vehicle, the requests of the pool whose pick-up it can begin by their latest pick-up
 (driving straight from its planning position, `bundles.reach_s`), the `limit` nearest by that
 time (ties by id), plus the vehicle's `always` requests; sorted by id. One (vehicles × pool)
-table per batch instead of a Python loop over every pair.
+table per batch instead of a Python loop over every pair, and the nearest ones of every vehicle
+picked with one sort of that table (a vehicle's rank of each request; no loop over vehicles but
+for building the lists).
 """
 
 from __future__ import annotations
@@ -41,10 +43,12 @@ def capped_candidate_lists(
         always = [()] * len(vehicles)
     if not pool or not vehicles:
         return [tuple(sorted(a, key=lambda r: r.id)) for a in always], [False] * len(always)
+    n_v, n_p = len(vehicles), len(pool)
+    by_id = sorted(range(n_p), key=lambda i: pool[i].id)  # columns in id order (stable)
+    pool = [pool[i] for i in by_id]
     origin = np.array([r.origin for r in pool], dtype=np.int64)
     time_s = np.array([r.time_s for r in pool], dtype=np.float64)
     latest_s = np.array([r.latest_pickup_s for r in pool], dtype=np.float64) + TIME_EPS_S
-    ids = np.array([r.id for r in pool], dtype=np.int64)
     v_node = np.array([v.node for v in vehicles], dtype=np.int64)
     v_time = np.array([v.time_s for v in vehicles], dtype=np.float64)
     timing.need(v_node)
@@ -52,22 +56,32 @@ def capped_candidate_lists(
     arrival = v_time[:, None] + tt.astype(np.float64)  # float64 sums, as `reach_s`
     reach = np.where(arrival >= time_s[None, :], arrival, time_s[None, :])
     ok = reach <= latest_s[None, :]
-    counts = ok.sum(axis=1)
+    # a vehicle's `always` requests are kept anyway: they take room, not a nearest place
+    keeps = [{r.id: r for r in extra} for extra in always]
+    room = np.array([max(0, limit - len(keep)) for keep in keeps], dtype=np.int64)
+    if any(keeps):
+        column = {r.id: j for j, r in enumerate(pool)}
+        at = [(k, column[rid]) for k, keep in enumerate(keeps) for rid in keep if rid in column]
+        if at:
+            rows_cols = np.array(at, dtype=np.int64)
+            ok[rows_cols[:, 0], rows_cols[:, 1]] = False
+    left_out = ok.sum(axis=1) > room
+    # each vehicle's reachable requests ranked by arrival, ties by id (the column order): the
+    # first `room` are kept
+    order = np.argsort(np.where(ok, reach, np.inf), axis=1, kind="stable")
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.broadcast_to(np.arange(n_p), (n_v, n_p)), axis=1)
+    rows, cols = np.nonzero(ok & (rank < room[:, None]))  # row by row, each in id order
+    picked = [pool[i] for i in cols.tolist()]
+    ends = np.searchsorted(rows, np.arange(1, n_v + 1)).tolist()
     out: list[tuple[Request, ...]] = []
-    bound: list[bool] = []
-    for k, extra in enumerate(always):
-        keep = {r.id: r for r in extra}
-        room = max(0, limit - len(keep))
-        left_out = False
-        if counts[k]:
-            idx = np.flatnonzero(ok[k])
-            if keep:
-                idx = idx[~np.isin(ids[idx], list(keep))]
-            left_out = len(idx) > room
-            if room:
-                order = idx[np.lexsort((ids[idx], reach[k, idx]))][:room]
-                for i in order.tolist():
-                    keep[pool[i].id] = pool[i]
-        out.append(tuple(keep[rid] for rid in sorted(keep)))
-        bound.append(left_out)
-    return out, bound
+    lo = 0
+    for k, keep in enumerate(keeps):
+        hi = ends[k]
+        if keep:
+            keep.update((r.id, r) for r in picked[lo:hi])
+            out.append(tuple(keep[rid] for rid in sorted(keep)))
+        else:
+            out.append(tuple(picked[lo:hi]))
+        lo = hi
+    return out, left_out.tolist()
