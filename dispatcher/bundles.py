@@ -110,7 +110,8 @@ class VehicleBundles:
 
 def unpicked_ids(vehicle: VehiclePlan) -> tuple[RequestId, ...]:
     """Requests assigned to the vehicle and not yet picked up (pick-ups in its schedule), sorted."""
-    return tuple(sorted(s.request_id for s in vehicle.schedule if s.is_pickup))
+    pickup = StopKind.PICKUP
+    return tuple(sorted([s.request_id for s in vehicle.schedule if s.kind is pickup]))
 
 
 def reach_s(vehicle: VehiclePlan, request: Request, timing: Timing) -> float:
@@ -256,25 +257,28 @@ def fleet_bundles(
     pool_ids = sorted(pool_by_id)
     at = {rid: k for k, rid in enumerate(pool_ids)}
     n_v = len(vehicles)
-    width = max([1, *(len(c) for c in candidates)])
+    n_cand = [len(c) for c in candidates]
+    width = max([1, *n_cand])
     if width > MAX_CANDIDATES:
         raise ValueError(
             f"candidates: a vehicle has {width} candidate requests, at most {MAX_CANDIDATES}"
         )
     cand = np.zeros((n_v, width), dtype=np.int64)
-    veh_i = np.zeros((n_v, 4), dtype=np.int64)
-    veh_t = np.zeros(n_v, dtype=np.float64)
+    flat = [at[r.id] for cands in candidates for r in cands]
+    if flat:
+        row = np.repeat(np.arange(n_v), n_cand)
+        cand[row, np.arange(len(flat)) - np.repeat(np.cumsum(n_cand) - n_cand, n_cand)] = flat
+    rows_i = [(v.node, len(v.onboard), v.capacity_seats, n)
+              for v, n in zip(vehicles, n_cand, strict=True)]  # fmt: skip
+    veh_i = np.array(rows_i, dtype=np.int64).reshape(n_v, 4)
+    veh_t = np.array([v.time_s for v in vehicles], dtype=np.float64)
     cur_mask = np.zeros(n_v, dtype=np.int64)
     stacked = _Stacked()
     mandatory: list[tuple[RequestId, ...]] = []
-    cur_keys: list[Key] = []
     for k, (v, cands) in enumerate(zip(vehicles, candidates, strict=True)):
-        ids = [r.id for r in cands]
-        cand[k, : len(ids)] = [at[rid] for rid in ids]
-        veh_i[k] = (v.node, len(v.onboard), v.capacity_seats, len(ids))
-        veh_t[k] = v.time_s
         unpicked = unpicked_ids(v)
         if reassign_unpicked and unpicked:
+            ids = [r.id for r in cands]
             missing = sorted(set(unpicked) - set(ids))
             if missing:
                 raise ValueError(f"candidates: vehicle {v.id} misses its unpicked {missing}")
@@ -285,12 +289,10 @@ def fleet_bundles(
             pos = {rid: q for q, rid in enumerate(ids)}
             cur_mask[k] = sum(1 << pos[rid] for rid in unpicked)
             mandatory.append(tuple(v.onboard))
-            cur_keys.append(unpicked)
         else:
             stacked.add(v, v.schedule, requests)
             stacked.repeat()
-            mandatory.append(tuple(sorted(set(v.onboard) | set(unpicked))))
-            cur_keys.append(())
+            mandatory.append(tuple(sorted({*v.onboard, *unpicked})))
     if timing.rows is not None:  # on-demand routing: every row the enumeration may read
         timing.need(np.concatenate([
             veh_i[:, 0], stacked.nodes,
@@ -349,8 +351,10 @@ class _Stacked:
         self.lens: list[int] = []
 
     def add(self, vehicle: VehiclePlan, schedule: Schedule, requests: Mapping) -> None:
-        stop_rows(vehicle, schedule, requests, self.nodes, self.pick_of, self.floats)
-        self.codes += [2 * s.request_id + (1 if s.is_pickup else 0) for s in schedule]
+        if schedule:
+            stop_rows(vehicle, schedule, requests, self.nodes, self.pick_of, self.floats)
+            pickup = StopKind.PICKUP
+            self.codes += [2 * s.request_id + (s.kind is pickup) for s in schedule]
         self.lens.append(len(schedule))
 
     def repeat(self) -> None:
