@@ -19,8 +19,9 @@ implementation, on `services.schedule_kernel`'s insertion); a bundle's schedules
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import overload
 
 import numpy as np
 
@@ -53,6 +54,8 @@ class BundleTable:
     def schedule(self, bundle: int, k: int) -> Schedule:
         s = self._first[bundle] + k
         lo, hi = self._offsets[s], self._offsets[s + 1]
+        if lo == hi:
+            return ()
         pickup, dropoff = StopKind.PICKUP, StopKind.DROPOFF
         return tuple(
             Stop(NodeId(node), RequestId(code >> 1), pickup if code & 1 else dropoff)
@@ -99,9 +102,10 @@ class Bundle:
 @dataclass(frozen=True, slots=True)
 class VehicleBundles:
     vehicle_id: VehicleId
-    bundles: tuple[Bundle, ...]
+    bundles: Sequence[Bundle]
     """The current bundle first, then (with reassignment) the on-board-only bundle, then by grade
-    and sorted optional ids."""
+    and sorted optional ids. From `fleet_bundles` a `BundleList` (each `Bundle` made when read;
+    the ILP reads their columns, `ilp_columns`), else any sequence (a tuple)."""
     mandatory_ids: tuple[RequestId, ...]
     """Requests in every bundle; if any, the vehicle must be assigned one of its bundles."""
     cap_hit: bool = False
@@ -316,28 +320,151 @@ def fleet_bundles(
     bits = (o_mask[:, None] >> np.arange(width)) & 1
     rows, cols = np.nonzero(bits)
     cand_ids = pool_i[cand, 2] if len(pool) else cand  # no pool: no bits set
-    key_ids = cand_ids[owner[rows], cols].tolist()
+    key_ids = cand_ids[owner[rows], cols].astype(np.int64)
     key_off = np.zeros(len(o_mask) + 1, dtype=np.int64)
     np.cumsum(bits.sum(axis=1), out=key_off[1:])
     served = key_off[1:] - key_off[:-1] + np.array([len(m) for m in mandatory])[owner]
     reward = timing.objective.reward_per_request(params.assignment_reward_s)
     if timing.objective.is_system_time:  # eq. 5: duration − π per request (`bundle_value`)
-        values = ((o_end - veh_t[owner]) - reward * served).tolist()
+        values = (o_end - veh_t[owner]) - reward * served
     else:
-        values = (o_value - reward * served).tolist()
-    ends, offs = o_end.tolist(), key_off.tolist()
+        values = o_value - reward * served
+    columns = FleetColumns(table, key_ids, key_off, o_end, values)
     out: list[VehicleBundles] = []
-    b = 0
+    first = 0
     for k, v in enumerate(vehicles):
-        must = mandatory[k]
-        bundles = []
-        for q in range(int(v_count[k])):
-            key = tuple(key_ids[offs[b] : offs[b + 1]])
-            all_ids = tuple(sorted(must + key)) if must else key
-            bundles.append(Bundle(v.id, all_ids, key, ends[b], values[b], q == 0, table, b))
-            b += 1
-        out.append(VehicleBundles(v.id, tuple(bundles), must, bool(v_cap[k])))
+        n = int(v_count[k])
+        bundles = BundleList(columns, v.id, mandatory[k], first, n)
+        out.append(VehicleBundles(v.id, bundles, mandatory[k], bool(v_cap[k])))
+        first += n
     return out
+
+
+class FleetColumns:
+    """Every bundle of one enumeration as columns, global index b in the kernel's order: its
+    optional ids `key_ids[key_off[b]:key_off[b + 1]]`, `ends[b]`, `values[b]` (the objective);
+    its schedules in `table`. A `Bundle` is made from them only when asked for (`BundleList`)."""
+
+    __slots__ = ("ends", "key_ids", "key_ids_array", "key_off", "key_off_array", "table",
+                 "values", "values_array")  # fmt: skip
+
+    def __init__(self, table: BundleTable, key_ids: np.ndarray, key_off: np.ndarray,
+                 ends: np.ndarray, values: np.ndarray) -> None:  # fmt: skip
+        self.table = table
+        self.key_ids_array, self.key_off_array, self.values_array = key_ids, key_off, values
+        self.key_ids: list[int] = key_ids.tolist()
+        self.key_off: list[int] = key_off.tolist()
+        self.ends: list[float] = ends.tolist()
+        self.values: list[float] = values.tolist()
+
+
+class BundleList(Sequence[Bundle]):
+    """One vehicle's bundles of a `FleetColumns` (its `count` from global index `first`; the
+    first is the current one), each `Bundle` made on first access and kept."""
+
+    __slots__ = ("_made", "columns", "count", "first", "mandatory_ids", "vehicle_id")
+
+    def __init__(self, columns: FleetColumns, vehicle_id: VehicleId,
+                 mandatory_ids: tuple[RequestId, ...], first: int, count: int) -> None:  # fmt: skip
+        self.columns = columns
+        self.vehicle_id = vehicle_id
+        self.mandatory_ids = mandatory_ids
+        self.first = first
+        self.count = count
+        self._made: list[Bundle | None] = [None] * count
+
+    def __len__(self) -> int:
+        return self.count
+
+    @overload
+    def __getitem__(self, m: int) -> Bundle: ...
+    @overload
+    def __getitem__(self, m: slice) -> tuple[Bundle, ...]: ...
+    def __getitem__(self, m: int | slice) -> Bundle | tuple[Bundle, ...]:
+        if isinstance(m, slice):
+            return tuple(self[q] for q in range(*m.indices(self.count)))
+        q = m + self.count if m < 0 else m
+        if not 0 <= q < self.count:
+            raise IndexError(f"bundle {m} of {self.count}")
+        got = self._made[q]
+        if got is None:
+            c, b, must = self.columns, self.first + q, self.mandatory_ids
+            key = tuple(c.key_ids[c.key_off[b] : c.key_off[b + 1]])
+            all_ids = tuple(sorted(must + key)) if must else key
+            got = Bundle(self.vehicle_id, all_ids, key, c.ends[b], c.values[b], q == 0, c.table, b)
+            self._made[q] = got
+        return got
+
+    def __iter__(self) -> Iterator[Bundle]:
+        return (self[q] for q in range(self.count))
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, BundleList | tuple | list):
+            return tuple(self) == tuple(other)
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(tuple(self))
+
+    def __repr__(self) -> str:
+        return repr(tuple(self))
+
+
+def ilp_columns(
+    per_vehicle: Sequence[VehicleBundles],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the ILP reads of `per_vehicle`'s bundles, variable k being the k-th bundle (vehicle
+    by vehicle, bundles in order): every bundle's `objective_s` (float64 (K,)) and every
+    (request id, k) of a bundle's `request_ids`, sorted by request id then k (two int64 arrays).
+    The bundles of a `BundleList` are read from its columns, without making them."""
+    starts = np.cumsum([0, *(len(vb.bundles) for vb in per_vehicle)]).tolist()
+    objective_s = np.zeros(starts[-1], dtype=np.float64)
+    rid_parts: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
+    var_parts: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
+    lazy: dict[int, tuple[FleetColumns, list[int]]] = {}
+    for i, vb in enumerate(per_vehicle):
+        bl = vb.bundles
+        if isinstance(bl, BundleList):
+            lazy.setdefault(id(bl.columns), (bl.columns, []))[1].append(i)
+            continue
+        k0 = starts[i]
+        objective_s[k0 : k0 + len(bl)] = [b.objective_s for b in bl]
+        rid_parts.append(np.array([r for b in bl for r in b.request_ids], dtype=np.int64))
+        n_ids = np.array([len(b.request_ids) for b in bl], dtype=np.int64)
+        var_parts.append(np.repeat(np.arange(k0, k0 + len(bl), dtype=np.int64), n_ids))
+    for columns, which in lazy.values():
+        lists = [per_vehicle[i].bundles for i in which]
+        assert all(isinstance(bl, BundleList) for bl in lists)
+        count = np.array([bl.count for bl in lists], dtype=np.int64)  # type: ignore[union-attr]
+        k0 = np.array([starts[i] for i in which], dtype=np.int64)
+        first = np.array([bl.first for bl in lists], dtype=np.int64)  # type: ignore[union-attr]
+        var, g = _ranges(k0, count), _ranges(first, count)  # variable, its global bundle
+        objective_s[var] = columns.values_array[g]
+        off = columns.key_off_array
+        n_key = off[g + 1] - off[g]  # optional ids of each bundle
+        rid_parts.append(columns.key_ids_array[_ranges(off[g], n_key)])
+        var_parts.append(np.repeat(var, n_key))
+        # the mandatory ids of a vehicle on each of its variables
+        must = [bl.mandatory_ids for bl in lists]  # type: ignore[union-attr]
+        n_must = np.array([len(m) for m in must], dtype=np.int64)
+        pairs = n_must * count
+        if pairs.sum():
+            must_ids = np.array([r for m in must for r in m], dtype=np.int64)
+            p = _ranges(np.zeros(len(pairs), dtype=np.int64), pairs)
+            per_count = np.repeat(count, pairs)
+            must_first = np.cumsum(n_must) - n_must
+            rid_parts.append(must_ids[np.repeat(must_first, pairs) + p // per_count])
+            var_parts.append(np.repeat(k0, pairs) + p % per_count)
+    rids, ks = np.concatenate(rid_parts), np.concatenate(var_parts)
+    order = np.lexsort((ks, rids))
+    return objective_s, rids[order], ks[order]
+
+
+def _ranges(start: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """start[i], start[i] + 1, …, start[i] + count[i] − 1 for each i, one after the other."""
+    total = int(count.sum())
+    shift = np.repeat(start - (np.cumsum(count) - count), count)
+    return (np.arange(total, dtype=np.int64) + shift).astype(np.int64)
 
 
 class _Stacked:
@@ -385,11 +512,14 @@ class _Stacked:
 
 __all__ = [
     "Bundle",
+    "BundleList",
+    "FleetColumns",
     "Shareability",
     "VehicleBundles",
     "BundleTable",
     "candidate_requests",
     "fleet_bundles",
+    "ilp_columns",
     "reach_s",
     "shareable",
     "unpicked_ids",

@@ -27,9 +27,10 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 from ortools.sat.python import cp_model
 
-from dispatcher.bundles import VehicleBundles
+from dispatcher.bundles import BundleList, VehicleBundles, ilp_columns
 from services.ids import RequestId, VehicleId
 
 OBJECTIVE_SCALE = 10
@@ -55,6 +56,10 @@ def current_choice(per_vehicle: Iterable[VehicleBundles]) -> dict[VehicleId, int
     """Every vehicle keeps its current bundle (index of the bundle flagged `is_current`)."""
     out: dict[VehicleId, int] = {}
     for vb in per_vehicle:
+        if isinstance(vb.bundles, BundleList):  # `fleet_bundles`' order: the current one first
+            if len(vb.bundles):
+                out[vb.vehicle_id] = 0
+            continue
         for m, b in enumerate(vb.bundles):
             if b.is_current:
                 out[vb.vehicle_id] = m
@@ -97,22 +102,28 @@ def build_model(
     vehicle_of: list[VehicleId] = []
     bundle_of: list[int] = []
     names: list[str] = []
-    costs: list[int] = []
     hints: list[int] = []
     spans: list[tuple[int, int, bool]] = []
-    by_request: dict[RequestId, list[int]] = {}
     for vb in per_vehicle:
         v, first, n = vb.vehicle_id, len(names), len(vb.bundles)
-        current = hint.get(v)
         vehicle_of += [v] * n
         bundle_of += range(n)
         names += [f"z_{v}_{m}" for m in range(n)]
-        hints += [int(m == current) for m in range(n)]
-        for k, b in enumerate(vb.bundles, first):
-            costs.append(round(b.objective_s * OBJECTIVE_SCALE))
-            for rid in b.request_ids:
-                by_request.setdefault(rid, []).append(k)
+        hints += [0] * n
+        if (current := hint.get(v)) is not None:
+            hints[first + current] = 1
         spans.append((first, first + n, bool(vb.mandatory_ids)))
+    objective_s, pair_rid, pair_var = ilp_columns(per_vehicle)
+    # round(ρ · scale) of each bundle: rint rounds half to even on the same float64, as round()
+    costs = np.rint(objective_s * OBJECTIVE_SCALE).astype(np.int64)
+    # the variables holding each request, in variable order (pairs sorted by request, variable)
+    cut = (np.flatnonzero(np.diff(pair_rid)) + 1).tolist()
+    lows, highs = [0, *cut], [*cut, len(pair_rid)]
+    holding = pair_var.tolist()
+    by_request: dict[RequestId, tuple[int, int]] = {}
+    if len(pair_rid):
+        spans_of = zip(lows, highs, strict=True)
+        by_request = dict(zip(pair_rid[lows].tolist(), spans_of, strict=True))
     model = cp_model.CpModel()
     proto = model.proto
     # The proto's Python wrapper adds sub-messages one call at a time; one text block parsed in
@@ -126,12 +137,14 @@ def build_model(
         (ct.exactly_one if mandatory else ct.at_most_one).literals.extend(range(first, end))
     for rid in sorted(set(new_requests)):
         if rid in by_request:
-            add_constraint().at_most_one.literals.extend(by_request[rid])
+            lo, hi = by_request[rid]
+            add_constraint().at_most_one.literals.extend(holding[lo:hi])
     for rid in sorted(set(assigned_requests)):
-        add_constraint().exactly_one.literals.extend(by_request.get(rid, ()))
+        lo, hi = by_request.get(rid, (0, 0))
+        add_constraint().exactly_one.literals.extend(holding[lo:hi])
     proto.objective.scaling_factor = 1.0
-    proto.objective.vars.extend([k for k, c in enumerate(costs) if c])
-    proto.objective.coeffs.extend([c for c in costs if c])
+    proto.objective.vars.extend(np.flatnonzero(costs).tolist())
+    proto.objective.coeffs.extend(costs[costs != 0].tolist())
     if names:  # (touching the hint of an empty model would set an empty one)
         proto.solution_hint.vars.extend(range(len(names)))
         proto.solution_hint.values.extend(hints)

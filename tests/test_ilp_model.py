@@ -12,12 +12,13 @@ tie, requests no bundle holds) and on random grid batches enumerated by `fleet_b
 from __future__ import annotations
 
 import random
+from dataclasses import replace
 
 import pytest
 from ortools.sat.python import cp_model
 from test_bundle_kernel import grid_bundles
 
-from dispatcher.bundles import Bundle, VehicleBundles
+from dispatcher.bundles import Bundle, BundleList, VehicleBundles
 from dispatcher.ilp import OBJECTIVE_SCALE, _solve, build_model, current_choice, solve_assignment
 from services.ids import RequestId, VehicleId
 
@@ -25,7 +26,11 @@ from services.ids import RequestId, VehicleId
 def reference_model(per_vehicle, *, new_requests, assigned_requests) -> cp_model.CpModel:
     """Eq. 6–10 built with the ordinary `CpModel` calls, one variable at a time."""
     model = cp_model.CpModel()
-    hint = current_choice(per_vehicle)
+    hint = {}  # each vehicle's first bundle flagged current (`current_choice`, written out)
+    for vb in per_vehicle:
+        flagged = [m for m, b in enumerate(vb.bundles) if b.is_current]
+        if flagged:
+            hint[vb.vehicle_id] = flagged[0]
     by_request: dict[RequestId, list[cp_model.IntVar]] = {}
     terms = []
     for vb in per_vehicle:
@@ -122,3 +127,17 @@ def test_solve_assignment_answers_what_the_reference_model_answers(kind, seed, r
     else:
         assert status == cp_model.INFEASIBLE and sol.status == "FALLBACK:INFEASIBLE"
         assert sol.chosen == current_choice(per_vehicle)
+
+
+@pytest.mark.parametrize(("seed", "reassign"), [(s, r) for s in range(8) for r in (False, True)])
+def test_fleet_bundles_lists_build_what_their_bundles_build(seed: int, reassign: bool):
+    """`fleet_bundles`' lazy lists (read as columns) and tuples of the same bundles: one model."""
+    per_vehicle, new, assigned = grid_batch(seed, reassign)
+    assert all(isinstance(vb.bundles, BundleList) for vb in per_vehicle)
+    as_tuples = [replace(vb, bundles=tuple(vb.bundles)) for vb in per_vehicle]
+    fresh, _, _ = grid_batch(seed, reassign)  # no bundle made yet
+    built = build_model(fresh, new_requests=new, assigned_requests=assigned)
+    plain = build_model(as_tuples, new_requests=new, assigned_requests=assigned)
+    assert str(built.model.proto) == str(plain.model.proto)
+    assert current_choice(fresh) == current_choice(as_tuples) == built.current
+    assert fresh == as_tuples
