@@ -13,8 +13,10 @@ the distance-and-user-times objective: the cheapest ones, `services.objective`).
 
 All work is capped by counts and done in sorted id order, so the result is deterministic. The
 enumeration of a whole batch is one compiled call (`dispatcher.bundle_kernel`, the one
-implementation, on `services.schedule_kernel`'s insertion); a bundle's schedules are built as
-`Schedule`s only when asked for (`Bundle.schedule`).
+implementation, on `services.schedule_kernel`'s insertion); its output stays columns
+(`FleetColumns`): a `Bundle` is made only when read (`BundleList`), the ILP reads the columns
+(`ilp_columns`), and a bundle's schedules are built as `Schedule`s only when asked for
+(`Bundle.schedule`).
 """
 
 from __future__ import annotations
