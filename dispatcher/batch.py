@@ -113,8 +113,10 @@ def _assign_v2rb(
     for v, vb in zip(vehicles, per_vehicle, strict=True):
         m = chosen.get(v.id)
         bundle = None if m is None else vb.bundles[m]
-        schedule: Schedule = () if bundle is None else bundle.schedule
-        if schedule != v.schedule:
+        if bundle is None:
+            if v.schedule:
+                schedules[v.id] = ()
+        elif not bundle.unchanged and (schedule := bundle.schedule) != v.schedule:
             schedules[v.id] = schedule
         for rid in () if bundle is None else bundle.request_ids:
             if rid in new_ids:

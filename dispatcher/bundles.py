@@ -85,6 +85,9 @@ class Bundle:
     table: BundleTable | None = field(default=None, repr=False, compare=False)
     index: int = field(default=0, repr=False, compare=False)
     """Where its kept schedules are in `table`."""
+    unchanged: bool = field(default=False, repr=False, compare=False)
+    """Its `schedule` is the vehicle's schedule as `fleet_bundles` was given it (known from the
+    kernel's arrays: a batch need not build it to see that the vehicle keeps its plan)."""
 
     @property
     def schedule(self) -> Schedule:
@@ -332,11 +335,13 @@ def fleet_bundles(
     else:
         values = o_value - reward * served
     columns = FleetColumns(table, key_ids, key_off, o_end, values)
+    first_of = (np.cumsum(v_count) - v_count).astype(np.int64)  # each vehicle's current bundle
+    kept = _same_schedules(o_first[first_of], s_off, f_code, f_node, stacked).tolist()
     out: list[VehicleBundles] = []
     first = 0
     for k, v in enumerate(vehicles):
         n = int(v_count[k])
-        bundles = BundleList(columns, v.id, mandatory[k], first, n)
+        bundles = BundleList(columns, v.id, mandatory[k], first, n, kept[k])
         out.append(VehicleBundles(v.id, bundles, mandatory[k], bool(v_cap[k])))
         first += n
     return out
@@ -364,11 +369,14 @@ class BundleList(Sequence[Bundle]):
     """One vehicle's bundles of a `FleetColumns` (its `count` from global index `first`; the
     first is the current one), each `Bundle` made on first access and kept."""
 
-    __slots__ = ("_made", "columns", "count", "first", "mandatory_ids", "vehicle_id")
+    __slots__ = ("_made", "columns", "count", "current_unchanged", "first", "mandatory_ids",
+                 "vehicle_id")  # fmt: skip
 
     def __init__(self, columns: FleetColumns, vehicle_id: VehicleId,
-                 mandatory_ids: tuple[RequestId, ...], first: int, count: int) -> None:  # fmt: skip
+                 mandatory_ids: tuple[RequestId, ...], first: int, count: int,
+                 current_unchanged: bool = False) -> None:  # fmt: skip
         self.columns = columns
+        self.current_unchanged = current_unchanged
         self.vehicle_id = vehicle_id
         self.mandatory_ids = mandatory_ids
         self.first = first
@@ -393,7 +401,8 @@ class BundleList(Sequence[Bundle]):
             c, b, must = self.columns, self.first + q, self.mandatory_ids
             key = tuple(c.key_ids[c.key_off[b] : c.key_off[b + 1]])
             all_ids = tuple(sorted(must + key)) if must else key
-            got = Bundle(self.vehicle_id, all_ids, key, c.ends[b], c.values[b], q == 0, c.table, b)
+            got = Bundle(self.vehicle_id, all_ids, key, c.ends[b], c.values[b], q == 0, c.table, b,
+                         q == 0 and self.current_unchanged)  # fmt: skip
             self._made[q] = got
         return got
 
@@ -460,6 +469,33 @@ def ilp_columns(
     rids, ks = np.concatenate(rid_parts), np.concatenate(var_parts)
     order = np.lexsort((ks, rids))
     return objective_s, rids[order], ks[order]
+
+
+def _same_schedules(
+    schedule: np.ndarray,
+    s_off: np.ndarray,
+    f_code: np.ndarray,
+    f_node: np.ndarray,
+    stacked: _Stacked,
+) -> np.ndarray:
+    """For each vehicle k: is kept schedule `schedule[k]` (the kernel's output) stop for stop its
+    current schedule (input row 2k + 1 of `stacked`)?"""
+    lens = np.array(stacked.lens, dtype=np.int64)
+    row_len = lens[1::2]
+    row_start = (np.cumsum(lens) - lens)[1::2]
+    out_len = s_off[schedule + 1] - s_off[schedule]
+    same = out_len == row_len
+    check = np.flatnonzero(same & (row_len > 0))
+    if len(check):
+        n = row_len[check]
+        at_out = _ranges(s_off[schedule[check]], n)
+        at_in = _ranges(row_start[check], n)
+        codes = np.array(stacked.codes, dtype=np.int64)
+        nodes = np.array(stacked.nodes, dtype=np.int64)
+        differ = (f_code[at_out] != codes[at_in]) | (f_node[at_out] != nodes[at_in])
+        bad = np.bincount(np.repeat(np.arange(len(check)), n), weights=differ, minlength=len(check))
+        same[check] = bad == 0
+    return same
 
 
 def _ranges(start: np.ndarray, count: np.ndarray) -> np.ndarray:

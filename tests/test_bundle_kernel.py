@@ -9,12 +9,19 @@ from __future__ import annotations
 import random
 
 import pytest
-from test_dispatcher import grid, req
+from test_dispatcher import grid, line, req
 
 from dispatcher.bundles import Shareability, candidate_requests, fleet_bundles, vehicle_bundles
 from services.domain import Request, ServiceParams, VehiclePlan
 from services.ids import NodeId, RequestId, VehicleId
-from services.schedules import Timing, best_insertion, check, dropoff_stop, end_time_s
+from services.schedules import (
+    Timing,
+    best_insertion,
+    check,
+    dropoff_stop,
+    end_time_s,
+    pickup_stop,
+)
 
 P = ServiceParams()
 SIDE = 5
@@ -130,3 +137,29 @@ def test_every_kept_schedule_is_feasible_distinct_and_ranked(seed: int, reassign
                 assert {x.request_id for x in s} | set(v.onboard) == set(b.request_ids)
             grown += len(b.optional_ids) > 1
     assert grown > 0  # the instances do pool requests
+
+
+def test_unchanged_says_whether_a_bundles_schedule_is_the_vehicles():
+    """`Bundle.unchanged` (from the kernel's arrays) is `schedule == vehicle.schedule`."""
+    seen = set()
+    for seed in range(8):
+        for reassign in (False, True):
+            _tm, vehicles, _requests, per_vehicle = grid_bundles(seed, reassign)
+            for v, vb in zip(vehicles, per_vehicle, strict=True):
+                for b in vb.bundles:
+                    assert b.unchanged == (b.schedule == v.schedule)
+                seen.add((bool(v.schedule), vb.bundles[0].unchanged))
+    assert seen == {(False, True), (True, True)}
+    # a current schedule in a poor order: with reassignment the current bundle's best schedule
+    # is another one (changed), without it the schedule as given
+    tm = line(12, link_s=10.0)
+    far, near = req(1, 0.0, 5, 6, tm), req(2, 0.0, 1, 2, tm)
+    poor = (pickup_stop(far), dropoff_stop(far), pickup_stop(near), dropoff_stop(near))
+    v = VehiclePlan(VehicleId(1), NodeId(0), 0.0, 4, schedule=poor)
+    assert check(v, poor, {1: far, 2: near}, tm) is None
+    for reassign, candidates in ((True, [near, far]), (False, [])):
+        (vb,) = fleet_bundles(
+            [v], [candidates], requests={1: far, 2: near}, timing=tm, params=P,
+            shareability=Shareability(tm, capacity_seats=4), reassign_unpicked=reassign,
+        )  # fmt: skip
+        assert vb.bundles[0].unchanged == (vb.bundles[0].schedule == poor) == (not reassign)
