@@ -31,7 +31,8 @@ def assign_batch(
     _check_config(config)
     vehicles = sorted(inp.vehicles, key=lambda v: v.id)
     new = sorted(inp.new_requests, key=lambda r: r.id)
-    owner = _owners(vehicles)
+    unpicked = {v.id: unpicked_ids(v) for v in vehicles}
+    owner = _owners(vehicles, unpicked)
     _check_new(new, owner)
     requests: Mapping[RequestId, Request] = inp.requests
     missing = sorted(rid for rid in owner if rid not in requests)
@@ -43,20 +44,20 @@ def assign_batch(
         schedules, assigned = assign_by_insertion(vehicles, new, requests, timing, params)
         rejected = tuple(r.id for r in new if r.id not in assigned)
         return BatchResult(schedules, assigned, rejected)
-    return _assign_v2rb(vehicles, new, owner, requests, timing, params, config)
+    return _assign_v2rb(vehicles, new, owner, unpicked, requests, timing, params, config)
 
 
 def _assign_v2rb(
     vehicles: Sequence[VehiclePlan],
     new: Sequence[Request],
     owner: Mapping[RequestId, VehicleId],
+    unpicked: Mapping[VehicleId, tuple[RequestId, ...]],
     requests: Mapping[RequestId, Request],
     timing: Timing,
     params: ServiceParams,
     config: AssignmentConfig,
 ) -> BatchResult:
     reassign = config.reassign_unpicked
-    unpicked = {v.id: unpicked_ids(v) for v in vehicles}
     pool = list(new)
     known: list[tuple[RequestId, RequestId]] = []
     if reassign:
@@ -139,15 +140,18 @@ def _assign_v2rb(
     )
 
 
-def _owners(vehicles: Sequence[VehiclePlan]) -> dict[RequestId, VehicleId]:
-    """Request -> vehicle for every request on board or assigned; rejects inconsistent input."""
+def _owners(
+    vehicles: Sequence[VehiclePlan], unpicked: Mapping[VehicleId, tuple[RequestId, ...]]
+) -> dict[RequestId, VehicleId]:
+    """Request -> vehicle for every request on board or assigned (`unpicked`: each vehicle's
+    `unpicked_ids`); rejects inconsistent input."""
     owner: dict[RequestId, VehicleId] = {}
     previous: VehicleId | None = None
     for v in vehicles:
         if previous is not None and v.id == previous:
             raise ValueError(f"vehicles: vehicle id {v.id} appears twice")
         previous = v.id
-        for rid in (*v.onboard, *unpicked_ids(v)):
+        for rid in (*v.onboard, *unpicked[v.id]):
             if rid in owner:
                 raise ValueError(
                     f"vehicles: request {rid} is held by vehicles {owner[rid]} and {v.id}"

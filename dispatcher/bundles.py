@@ -211,8 +211,11 @@ class Shareability:
 
     def absorb(self, ids: Sequence[RequestId], matrix: np.ndarray) -> None:
         """Remember the pairs `matrix` (from `matrix(ids)`) knows."""
-        for i, j in np.argwhere(np.triu(matrix >= 0, 1)).tolist():
-            self._memo.setdefault((ids[i], ids[j]), bool(matrix[i, j]))
+        i, j = np.nonzero(np.triu(matrix >= 0, 1))
+        at = np.asarray(ids, dtype=np.int64)
+        pairs = zip(at[i].tolist(), at[j].tolist(), strict=True)
+        found = dict(zip(pairs, (matrix[i, j] != 0).tolist(), strict=True))
+        self._memo = {**found, **self._memo}  # a pair known before keeps its answer
 
     @property
     def shareable_pairs(self) -> int:
