@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from ortools.sat.python import cp_model
 
-from dispatcher.bundles import BundleList, VehicleBundles, ilp_columns
+from dispatcher.bundle_columns import BundleList, VehicleBundles, ilp_columns
 from services.ids import RequestId, VehicleId
 
 OBJECTIVE_SCALE = 10
