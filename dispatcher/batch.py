@@ -84,7 +84,7 @@ def _assign_v2rb(
     )
     # A vehicle whose only bundle is its current one, holding only its mandatory requests, has no
     # choice: it keeps that bundle and stays out of the ILP.
-    in_model = [vb for vb in per_vehicle if len(vb.bundles) > 1 or vb.bundles[0].optional_ids]
+    in_model = [vb for vb in per_vehicle if vb.has_choice()]
     chosen = current_choice(per_vehicle)
     status, hit_limit, objective, n_vars = "SKIPPED", False, 0.0, 0
     if in_model:
@@ -113,13 +113,16 @@ def _assign_v2rb(
     reassigned: dict[RequestId, VehicleId] = {}
     for v, vb in zip(vehicles, per_vehicle, strict=True):
         m = chosen.get(v.id)
-        bundle = None if m is None else vb.bundles[m]
-        if bundle is None:
+        if m is None:
             if v.schedule:
                 schedules[v.id] = ()
-        elif not bundle.unchanged and (schedule := bundle.schedule) != v.schedule:
+            continue
+        if vb.unchanged(m):  # its own plan: its own requests, nothing new or moved
+            continue
+        bundle = vb.bundles[m]
+        if (schedule := bundle.schedule) != v.schedule:
             schedules[v.id] = schedule
-        for rid in () if bundle is None else bundle.request_ids:
+        for rid in bundle.request_ids:
             if rid in new_ids:
                 assigned[rid] = v.id
             elif owner.get(rid) != v.id:

@@ -98,6 +98,20 @@ class VehicleBundles:
     cap_hit: bool = False
     """True if the enumeration reached `max_bundles_per_vehicle` (later bundles may be cut)."""
 
+    def has_choice(self) -> bool:
+        """More than one bundle, or one holding optional requests (the vehicle is in the ILP)."""
+        b = self.bundles
+        if isinstance(b, BundleList):  # (without making the bundle)
+            return len(b) > 1 or b.optional_count(0) > 0
+        return len(b) > 1 or bool(b[0].optional_ids)
+
+    def unchanged(self, m: int) -> bool:
+        """`bundles[m].unchanged`: its schedule is the vehicle's own."""
+        b = self.bundles
+        if isinstance(b, BundleList):  # (without making the bundle: only the current one can be)
+            return m == 0 and b.current_unchanged
+        return b[m].unchanged
+
 
 class FleetColumns:
     """Every bundle of one enumeration as columns, global index b in the kernel's order: its
@@ -160,6 +174,11 @@ class BundleList(Sequence[Bundle]):
 
     def __iter__(self) -> Iterator[Bundle]:
         return (self[q] for q in range(self.size))
+
+    def optional_count(self, q: int) -> int:
+        """`len(self[q].optional_ids)`."""
+        b = self.first + q
+        return self.columns.key_off[b + 1] - self.columns.key_off[b]
 
     def __eq__(self, other: object) -> bool:
         if isinstance(other, BundleList | tuple | list):

@@ -7,6 +7,7 @@ assigned, unpicked request, vehicles with a request on board; both reassignment 
 from __future__ import annotations
 
 import random
+from dataclasses import replace
 
 import pytest
 from test_dispatcher import grid, line, req
@@ -140,12 +141,23 @@ def test_every_kept_schedule_is_feasible_distinct_and_ranked(seed: int, reassign
 
 
 def test_unchanged_says_whether_a_bundles_schedule_is_the_vehicles():
-    """`Bundle.unchanged` (from the kernel's arrays) is `schedule == vehicle.schedule`."""
+    """`Bundle.unchanged` (from the kernel's arrays) is `schedule == vehicle.schedule`, and the
+    columns answer `VehicleBundles.unchanged` / `has_choice` as the bundles do."""
     seen = set()
     for seed in range(8):
         for reassign in (False, True):
             _tm, vehicles, _requests, per_vehicle = grid_bundles(seed, reassign)
             for v, vb in zip(vehicles, per_vehicle, strict=True):
+                # read from the columns before any bundle is made, then from the bundles
+                lazy = [vb.unchanged(m) for m in range(len(vb.bundles))], vb.has_choice()
+                counts = [vb.bundles.optional_count(q) for q in range(len(vb.bundles))]
+                assert counts == [len(b.optional_ids) for b in vb.bundles]
+                made = replace(vb, bundles=tuple(vb.bundles))
+                assert lazy == ([made.unchanged(m) for m in range(len(vb.bundles))],
+                                made.has_choice())  # fmt: skip
+                assert made.has_choice() == (
+                    len(vb.bundles) > 1 or bool(vb.bundles[0].optional_ids)
+                )
                 for b in vb.bundles:
                     assert b.unchanged == (b.schedule == v.schedule)
                 seen.add((bool(v.schedule), vb.bundles[0].unchanged))
