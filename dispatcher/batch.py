@@ -31,7 +31,8 @@ def assign_batch(
     _check_config(config)
     vehicles = sorted(inp.vehicles, key=lambda v: v.id)
     new = sorted(inp.new_requests, key=lambda r: r.id)
-    owner = _owners(vehicles)
+    unpicked = {v.id: unpicked_ids(v) for v in vehicles}
+    owner = _owners(vehicles, unpicked)
     _check_new(new, owner)
     requests: Mapping[RequestId, Request] = inp.requests
     missing = sorted(rid for rid in owner if rid not in requests)
@@ -43,20 +44,20 @@ def assign_batch(
         schedules, assigned = assign_by_insertion(vehicles, new, requests, timing, params)
         rejected = tuple(r.id for r in new if r.id not in assigned)
         return BatchResult(schedules, assigned, rejected)
-    return _assign_v2rb(vehicles, new, owner, requests, timing, params, config)
+    return _assign_v2rb(vehicles, new, owner, unpicked, requests, timing, params, config)
 
 
 def _assign_v2rb(
     vehicles: Sequence[VehiclePlan],
     new: Sequence[Request],
     owner: Mapping[RequestId, VehicleId],
+    unpicked: Mapping[VehicleId, tuple[RequestId, ...]],
     requests: Mapping[RequestId, Request],
     timing: Timing,
     params: ServiceParams,
     config: AssignmentConfig,
 ) -> BatchResult:
     reassign = config.reassign_unpicked
-    unpicked = {v.id: unpicked_ids(v) for v in vehicles}
     pool = list(new)
     known: list[tuple[RequestId, RequestId]] = []
     if reassign:
@@ -83,7 +84,7 @@ def _assign_v2rb(
     )
     # A vehicle whose only bundle is its current one, holding only its mandatory requests, has no
     # choice: it keeps that bundle and stays out of the ILP.
-    in_model = [vb for vb in per_vehicle if len(vb.bundles) > 1 or vb.bundles[0].optional_ids]
+    in_model = [vb for vb in per_vehicle if vb.has_choice()]
     chosen = current_choice(per_vehicle)
     status, hit_limit, objective, n_vars = "SKIPPED", False, 0.0, 0
     if in_model:
@@ -112,11 +113,16 @@ def _assign_v2rb(
     reassigned: dict[RequestId, VehicleId] = {}
     for v, vb in zip(vehicles, per_vehicle, strict=True):
         m = chosen.get(v.id)
-        bundle = None if m is None else vb.bundles[m]
-        schedule: Schedule = () if bundle is None else bundle.schedule
-        if schedule != v.schedule:
+        if m is None:
+            if v.schedule:
+                schedules[v.id] = ()
+            continue
+        if vb.unchanged(m):  # its own plan: its own requests, nothing new or moved
+            continue
+        bundle = vb.bundles[m]
+        if (schedule := bundle.schedule) != v.schedule:
             schedules[v.id] = schedule
-        for rid in () if bundle is None else bundle.request_ids:
+        for rid in bundle.request_ids:
             if rid in new_ids:
                 assigned[rid] = v.id
             elif owner.get(rid) != v.id:
@@ -137,15 +143,18 @@ def _assign_v2rb(
     )
 
 
-def _owners(vehicles: Sequence[VehiclePlan]) -> dict[RequestId, VehicleId]:
-    """Request -> vehicle for every request on board or assigned; rejects inconsistent input."""
+def _owners(
+    vehicles: Sequence[VehiclePlan], unpicked: Mapping[VehicleId, tuple[RequestId, ...]]
+) -> dict[RequestId, VehicleId]:
+    """Request -> vehicle for every request on board or assigned (`unpicked`: each vehicle's
+    `unpicked_ids`); rejects inconsistent input."""
     owner: dict[RequestId, VehicleId] = {}
     previous: VehicleId | None = None
     for v in vehicles:
         if previous is not None and v.id == previous:
             raise ValueError(f"vehicles: vehicle id {v.id} appears twice")
         previous = v.id
-        for rid in (*v.onboard, *unpicked_ids(v)):
+        for rid in (*v.onboard, *unpicked[v.id]):
             if rid in owner:
                 raise ValueError(
                     f"vehicles: request {rid} is held by vehicles {owner[rid]} and {v.id}"

@@ -13,104 +13,39 @@ the distance-and-user-times objective: the cheapest ones, `services.objective`).
 
 All work is capped by counts and done in sorted id order, so the result is deterministic. The
 enumeration of a whole batch is one compiled call (`dispatcher.bundle_kernel`, the one
-implementation, on `services.schedule_kernel`'s insertion); a bundle's schedules are built as
-`Schedule`s only when asked for (`Bundle.schedule`).
+implementation, on `services.schedule_kernel`'s insertion); its output stays columns
+(`FleetColumns`): a `Bundle` is made only when read (`BundleList`), the ILP reads the columns
+(`ilp_columns`), and a bundle's schedules are built as `Schedule`s only when asked for
+(`Bundle.schedule`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from dispatcher.bundle_columns import (
+    Bundle,
+    BundleList,
+    BundleTable,
+    FleetColumns,
+    VehicleBundles,
+    ilp_columns,
+    ranges,
+)
 from dispatcher.bundle_kernel import MAX_CANDIDATES, enumerate_bundles_kernel, shareable_kernel
 from dispatcher.candidates import candidate_lists
-from services.domain import Request, Schedule, ServiceParams, Stop, StopKind, VehiclePlan
-from services.ids import NodeId, RequestId, VehicleId
+from services.domain import Request, Schedule, ServiceParams, StopKind, VehiclePlan
+from services.ids import RequestId
 from services.schedule_arrays import stop_rows
 from services.schedules import Timing
-
-Key = tuple[RequestId, ...]
-"""Sorted ids of a bundle's optional requests."""
-
-
-class BundleTable:
-    """The kept schedules of one enumeration's bundles, as the kernel's flat arrays."""
-
-    __slots__ = ("_codes", "_first", "_nodes", "_offsets")
-
-    def __init__(self, first: np.ndarray, offsets: np.ndarray, codes: np.ndarray,
-                 nodes: np.ndarray) -> None:  # fmt: skip
-        self._first = first.tolist()
-        self._offsets = offsets.tolist()
-        self._codes = codes
-        self._nodes = nodes
-
-    def count(self, bundle: int) -> int:
-        return self._first[bundle + 1] - self._first[bundle]
-
-    def schedule(self, bundle: int, k: int) -> Schedule:
-        s = self._first[bundle] + k
-        lo, hi = self._offsets[s], self._offsets[s + 1]
-        pickup, dropoff = StopKind.PICKUP, StopKind.DROPOFF
-        return tuple(
-            Stop(NodeId(node), RequestId(code >> 1), pickup if code & 1 else dropoff)
-            for node, code in zip(
-                self._nodes[lo:hi].tolist(), self._codes[lo:hi].tolist(), strict=True
-            )  # fmt: skip
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class Bundle:
-    vehicle_id: VehicleId
-    request_ids: tuple[RequestId, ...]
-    """Every request the bundle serves (mandatory and optional), sorted."""
-    optional_ids: Key
-    """Its optional requests, sorted: the ones the bundle adds to the mandatory set."""
-    end_s: float
-    """When the vehicle is free after the representative schedule."""
-    objective_s: float
-    """Eq. 5: (end − vehicle planning time) − π · len(request_ids); under the
-    distance-and-user-times objective its value − its reward per request (`services.objective`),
-    in cents despite the name."""
-    is_current: bool = False
-    """The vehicle's current bundle (what it is doing now)."""
-    table: BundleTable | None = field(default=None, repr=False, compare=False)
-    index: int = field(default=0, repr=False, compare=False)
-    """Where its kept schedules are in `table`."""
-
-    @property
-    def schedule(self) -> Schedule:
-        """The representative (best) schedule."""
-        assert self.table is not None
-        return self.table.schedule(self.index, 0)
-
-    @property
-    def schedules(self) -> tuple[Schedule, ...]:
-        """The kept schedules, best first (`schedule` is the first)."""
-        assert self.table is not None
-        return tuple(
-            self.table.schedule(self.index, k) for k in range(self.table.count(self.index))
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleBundles:
-    vehicle_id: VehicleId
-    bundles: tuple[Bundle, ...]
-    """The current bundle first, then (with reassignment) the on-board-only bundle, then by grade
-    and sorted optional ids."""
-    mandatory_ids: tuple[RequestId, ...]
-    """Requests in every bundle; if any, the vehicle must be assigned one of its bundles."""
-    cap_hit: bool = False
-    """True if the enumeration reached `max_bundles_per_vehicle` (later bundles may be cut)."""
 
 
 def unpicked_ids(vehicle: VehiclePlan) -> tuple[RequestId, ...]:
     """Requests assigned to the vehicle and not yet picked up (pick-ups in its schedule), sorted."""
-    return tuple(sorted(s.request_id for s in vehicle.schedule if s.is_pickup))
+    pickup = StopKind.PICKUP
+    return tuple(sorted([s.request_id for s in vehicle.schedule if s.kind is pickup]))
 
 
 def reach_s(vehicle: VehiclePlan, request: Request, timing: Timing) -> float:
@@ -201,8 +136,11 @@ class Shareability:
 
     def absorb(self, ids: Sequence[RequestId], matrix: np.ndarray) -> None:
         """Remember the pairs `matrix` (from `matrix(ids)`) knows."""
-        for i, j in np.argwhere(np.triu(matrix >= 0, 1)).tolist():
-            self._memo.setdefault((ids[i], ids[j]), bool(matrix[i, j]))
+        i, j = np.nonzero(np.triu(matrix >= 0, 1))
+        at = np.asarray(ids, dtype=np.int64)
+        pairs = zip(at[i].tolist(), at[j].tolist(), strict=True)
+        found = dict(zip(pairs, (matrix[i, j] != 0).tolist(), strict=True))
+        self._memo = {**found, **self._memo}  # a pair known before keeps its answer
 
     @property
     def shareable_pairs(self) -> int:
@@ -256,25 +194,28 @@ def fleet_bundles(
     pool_ids = sorted(pool_by_id)
     at = {rid: k for k, rid in enumerate(pool_ids)}
     n_v = len(vehicles)
-    width = max([1, *(len(c) for c in candidates)])
+    n_cand = [len(c) for c in candidates]
+    width = max([1, *n_cand])
     if width > MAX_CANDIDATES:
         raise ValueError(
             f"candidates: a vehicle has {width} candidate requests, at most {MAX_CANDIDATES}"
         )
     cand = np.zeros((n_v, width), dtype=np.int64)
-    veh_i = np.zeros((n_v, 4), dtype=np.int64)
-    veh_t = np.zeros(n_v, dtype=np.float64)
+    flat = [at[r.id] for cands in candidates for r in cands]
+    if flat:
+        row = np.repeat(np.arange(n_v), n_cand)
+        cand[row, np.arange(len(flat)) - np.repeat(np.cumsum(n_cand) - n_cand, n_cand)] = flat
+    rows_i = [(v.node, len(v.onboard), v.capacity_seats, n)
+              for v, n in zip(vehicles, n_cand, strict=True)]  # fmt: skip
+    veh_i = np.array(rows_i, dtype=np.int64).reshape(n_v, 4)
+    veh_t = np.array([v.time_s for v in vehicles], dtype=np.float64)
     cur_mask = np.zeros(n_v, dtype=np.int64)
     stacked = _Stacked()
     mandatory: list[tuple[RequestId, ...]] = []
-    cur_keys: list[Key] = []
     for k, (v, cands) in enumerate(zip(vehicles, candidates, strict=True)):
-        ids = [r.id for r in cands]
-        cand[k, : len(ids)] = [at[rid] for rid in ids]
-        veh_i[k] = (v.node, len(v.onboard), v.capacity_seats, len(ids))
-        veh_t[k] = v.time_s
         unpicked = unpicked_ids(v)
         if reassign_unpicked and unpicked:
+            ids = [r.id for r in cands]
             missing = sorted(set(unpicked) - set(ids))
             if missing:
                 raise ValueError(f"candidates: vehicle {v.id} misses its unpicked {missing}")
@@ -285,12 +226,10 @@ def fleet_bundles(
             pos = {rid: q for q, rid in enumerate(ids)}
             cur_mask[k] = sum(1 << pos[rid] for rid in unpicked)
             mandatory.append(tuple(v.onboard))
-            cur_keys.append(unpicked)
         else:
             stacked.add(v, v.schedule, requests)
             stacked.repeat()
-            mandatory.append(tuple(sorted(set(v.onboard) | set(unpicked))))
-            cur_keys.append(())
+            mandatory.append(tuple(sorted({*v.onboard, *unpicked})))
     if timing.rows is not None:  # on-demand routing: every row the enumeration may read
         timing.need(np.concatenate([
             veh_i[:, 0], stacked.nodes,
@@ -314,28 +253,53 @@ def fleet_bundles(
     bits = (o_mask[:, None] >> np.arange(width)) & 1
     rows, cols = np.nonzero(bits)
     cand_ids = pool_i[cand, 2] if len(pool) else cand  # no pool: no bits set
-    key_ids = cand_ids[owner[rows], cols].tolist()
+    key_ids = cand_ids[owner[rows], cols].astype(np.int64)
     key_off = np.zeros(len(o_mask) + 1, dtype=np.int64)
     np.cumsum(bits.sum(axis=1), out=key_off[1:])
     served = key_off[1:] - key_off[:-1] + np.array([len(m) for m in mandatory])[owner]
     reward = timing.objective.reward_per_request(params.assignment_reward_s)
     if timing.objective.is_system_time:  # eq. 5: duration − π per request (`bundle_value`)
-        values = ((o_end - veh_t[owner]) - reward * served).tolist()
+        values = (o_end - veh_t[owner]) - reward * served
     else:
-        values = (o_value - reward * served).tolist()
-    ends, offs = o_end.tolist(), key_off.tolist()
+        values = o_value - reward * served
+    columns = FleetColumns(table, key_ids, key_off, o_end, values)
+    first_of = (np.cumsum(v_count) - v_count).astype(np.int64)  # each vehicle's current bundle
+    kept = _same_schedules(o_first[first_of], s_off, f_code, f_node, stacked).tolist()
     out: list[VehicleBundles] = []
-    b = 0
+    first = 0
     for k, v in enumerate(vehicles):
-        must = mandatory[k]
-        bundles = []
-        for q in range(int(v_count[k])):
-            key = tuple(key_ids[offs[b] : offs[b + 1]])
-            all_ids = tuple(sorted(must + key)) if must else key
-            bundles.append(Bundle(v.id, all_ids, key, ends[b], values[b], q == 0, table, b))
-            b += 1
-        out.append(VehicleBundles(v.id, tuple(bundles), must, bool(v_cap[k])))
+        n = int(v_count[k])
+        bundles = BundleList(columns, v.id, mandatory[k], first, n, kept[k])
+        out.append(VehicleBundles(v.id, bundles, mandatory[k], bool(v_cap[k])))
+        first += n
     return out
+
+
+def _same_schedules(
+    schedule: np.ndarray,
+    s_off: np.ndarray,
+    f_code: np.ndarray,
+    f_node: np.ndarray,
+    stacked: _Stacked,
+) -> np.ndarray:
+    """For each vehicle k: is kept schedule `schedule[k]` (the kernel's output) stop for stop its
+    current schedule (input row 2k + 1 of `stacked`)?"""
+    lens = np.array(stacked.lens, dtype=np.int64)
+    row_len = lens[1::2]
+    row_start = (np.cumsum(lens) - lens)[1::2]
+    out_len = s_off[schedule + 1] - s_off[schedule]
+    same = out_len == row_len
+    check = np.flatnonzero(same & (row_len > 0))
+    if len(check):
+        n = row_len[check]
+        at_out = ranges(s_off[schedule[check]], n)
+        at_in = ranges(row_start[check], n)
+        codes = np.array(stacked.codes, dtype=np.int64)
+        nodes = np.array(stacked.nodes, dtype=np.int64)
+        differ = (f_code[at_out] != codes[at_in]) | (f_node[at_out] != nodes[at_in])
+        bad = np.bincount(np.repeat(np.arange(len(check)), n), weights=differ, minlength=len(check))
+        same[check] = bad == 0
+    return same
 
 
 class _Stacked:
@@ -349,8 +313,10 @@ class _Stacked:
         self.lens: list[int] = []
 
     def add(self, vehicle: VehiclePlan, schedule: Schedule, requests: Mapping) -> None:
-        stop_rows(vehicle, schedule, requests, self.nodes, self.pick_of, self.floats)
-        self.codes += [2 * s.request_id + (1 if s.is_pickup else 0) for s in schedule]
+        if schedule:
+            stop_rows(vehicle, schedule, requests, self.nodes, self.pick_of, self.floats)
+            pickup = StopKind.PICKUP
+            self.codes += [2 * s.request_id + (s.kind is pickup) for s in schedule]
         self.lens.append(len(schedule))
 
     def repeat(self) -> None:
@@ -381,11 +347,14 @@ class _Stacked:
 
 __all__ = [
     "Bundle",
+    "BundleList",
+    "FleetColumns",
     "Shareability",
     "VehicleBundles",
     "BundleTable",
     "candidate_requests",
     "fleet_bundles",
+    "ilp_columns",
     "reach_s",
     "shareable",
     "unpicked_ids",
