@@ -345,3 +345,19 @@ def test_the_compared_runs_move_an_assigned_request(sc) -> None:
     """Eq. 9 is the default: the embedded run the services' runs are compared with moves a
     request assigned earlier to another vehicle, so that path is compared too."""
     assert sum(e.kind == "reassigned" for e in embedded(sc).events) >= 1
+
+
+def test_a_repeated_step_does_not_take_back_a_later_report(store: FleetStore) -> None:
+    """A client that resumes repeats the step last answered with its reports; what it reported
+    since (the replay's last report, after the drain) stands."""
+    sc = _one_request_scenario()
+    core = core_for(store, sc, repositioning=False)
+    _setup(core, sc)
+    core.advance_clock(0.0)
+    step = [(VehicleId(0), [PositionReport(NodeId(1), 70.0)])]
+    first = core.advance_clock(60.0, reports=step)
+    core.apply_events([(VehicleId(0), [PositionReport(NodeId(3), 200.0)])])
+    again = core.advance_clock(60.0, reports=step)
+    assert again == first
+    plan = store.get_vehicle(VehicleId(0)).plan
+    assert (plan.node, plan.time_s) == (3, 200.0)

@@ -107,3 +107,29 @@ def test_ids_that_do_not_fit_64_bits_are_a_4xx(api, big) -> None:
     assert node.status_code == 422, node.text
     for path in (f"/vehicles/{big}", f"/requests/{big}"):
         assert 400 <= api.get(path).status_code < 500, path
+
+
+def test_a_repositioning_end_leaves_the_vehicle_where_it_ended_and_a_repeat_changes_nothing():
+    """The end moves the planning position to the leg's end (a later position in the same report
+    wins); the same report again, alone or after a later position, changes nothing."""
+    from dispatcher.service.vehicle_events import (
+        PositionReport,
+        RepositioningEndReport,
+        apply_events,
+    )
+    from services.domain import VehiclePlan
+    from services.ids import NodeId
+    from services.state.records import VehicleRecord
+
+    moving = VehicleRecord(
+        VehiclePlan(VehicleId(0), NodeId(2), 100.0, 4), repositioning=(NodeId(5), 400.0)
+    )
+    end = RepositioningEndReport(NodeId(5), 400.0)
+    ended, updates = apply_events(moving, [end], {})
+    assert (ended.plan.node, ended.plan.time_s, ended.repositioning) == (5, 400.0, None)
+    assert updates == []
+    assert apply_events(ended, [end], {})[0] == ended  # a repeat
+    later, _ = apply_events(moving, [end, PositionReport(NodeId(5), 460.0)], {})
+    assert (later.plan.node, later.plan.time_s) == (5, 460.0)
+    moved_on, _ = apply_events(ended, [PositionReport(NodeId(4), 500.0)], {})
+    assert apply_events(moved_on, [end], {})[0] == moved_on  # an old end after a later position

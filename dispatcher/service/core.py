@@ -189,9 +189,10 @@ class DispatcherCore(VehicleCalls):
         `reports` (as `apply_events` takes them) are applied first, in their own atomic write;
         the batch then plans on the fleet that write left (when it read the whole fleet: more
         than one vehicle reported), not reading it again (its commit checks the revision of
-        every vehicle it writes). A repeat of the last call gets its answer again (the reports
-        are safe to repeat). `AckTimeout` if the repositioner does not acknowledge a tick in
-        time: the next call waits again and answers for both calls.
+        every vehicle it writes). A repeat of the last call answered gets its answer again, and
+        its reports are not applied again (they were when it ran; a report since stands).
+        `AckTimeout` if the repositioner does not acknowledge a tick in time: the next call waits
+        again and answers for both calls.
         """
         return self.step(now_s, reports=reports)[0]
 
@@ -224,7 +225,12 @@ class DispatcherCore(VehicleCalls):
             raise Busy("now_s: another POST /clock is still running; retry", retry_after_s=1.0)
         try:
             with self._lock:
-                fleet = None if reports is None else self._apply_events_locked(reports)[1]
+                # a repeat of the step last answered: its reports were applied when it ran, and
+                # applying them again would take back what was reported since (a position)
+                again = self.lockstep.answered(now)
+                fleet = None
+                if reports is not None and not again:
+                    fleet = self._apply_events_locked(reports)[1]
                 outcomes = self.intake.add(requests) if requests else []
                 answer = self.lockstep.advance(now, fleet=fleet)
         finally:

@@ -193,6 +193,10 @@ class Lockstep:
             return None
         return self.answers.one(k, self.batch_time(k))
 
+    def answered(self, now_s: float) -> bool:
+        """Is `now_s` the step last answered (its batches ran, its answer is stored)?"""
+        return self._last_step is not None and self._last_step[1] == now_s
+
     def check_forward(self, now_s: float) -> None:
         """`BadInput` if `now_s` is behind the clock (it only goes on)."""
         current = self.start_s if self.clock_s is None else self.clock_s

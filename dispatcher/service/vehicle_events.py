@@ -3,8 +3,10 @@
 The dispatcher keeps each vehicle's `VehiclePlan` as `World.plans()` gives it (docs/SERVICES.md):
 the planning position from `position` reports; on-board requests with their ride deadline
 (pick-up departure + max ride time, the float operation `SimVehicle` does); the schedule minus
-the stops reported served. Every report is safe to repeat: a pick-up or drop-off already applied,
-or a repositioning end of a vehicle already resting where that end left it, changes nothing.
+the stops reported served; a repositioning end leaves the vehicle resting at the end's node and
+time (unless the record already knows a later position). Every report is safe to repeat: a
+pick-up or drop-off already applied, or a repositioning end of a vehicle no longer repositioning
+that rests where that end left it or has been heard of since, changes nothing.
 
 What the stored state contradicts is refused (`Conflict`, naming vehicle, request and times): a
 pick-up of a request the vehicle was not given or before the request was made, a drop-off of a
@@ -110,14 +112,11 @@ def apply_events(
             continue
         if isinstance(e, RepositioningEndReport):
             last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
-            if repositioning is None:
-                if e.node == node:
-                    continue  # reported before: the vehicle rests where that end left it
-                raise Conflict(
-                    f"{field}: vehicle {vid} is not repositioning (repositioning_ended at "
-                    f"time_s={e.time_s!r}, elsewhere than where it rests since {time_s!r})"
-                )
-            repositioning = None
+            if repositioning is not None:
+                repositioning = None
+                node, time_s = _rest_after(e, node, time_s)
+            else:
+                _check_ended_before(e, node, time_s, field, vid)
         elif isinstance(e, PickupReport):
             stored = requests[e.request_id]
             if e.request_id in confirmed or _served_by(stored, vid, RequestStatus.PICKED_UP):
@@ -182,6 +181,24 @@ def apply_events(
         schedule=schedule,
     )
     return replace(record, plan=new_plan, repositioning=repositioning), updates
+
+
+def _rest_after(e: RepositioningEndReport, node: NodeId, time_s: float) -> tuple[NodeId, float]:
+    """The planning position after the leg's end: where it ended, unless a later one is known."""
+    return (e.node, float(e.time_s)) if float(e.time_s) >= time_s else (node, time_s)
+
+
+def _check_ended_before(
+    e: RepositioningEndReport, node: NodeId, time_s: float, field: str, vid: int
+) -> None:
+    """An end of a vehicle no longer repositioning: a repeat (it rests where that end left it, or
+    was heard of later), else `Conflict`."""
+    if e.node == node or float(e.time_s) <= time_s:
+        return
+    raise Conflict(
+        f"{field}: vehicle {vid} is not repositioning (repositioning_ended at "
+        f"time_s={e.time_s!r}, elsewhere than where it rests since {time_s!r})"
+    )
 
 
 def _not_before(
