@@ -341,7 +341,32 @@ def test_a_store_that_lost_the_run_answers_503_run_lost_not_unknown(sc) -> None:
             api.get("/clock"),
             api.post("/clock", json={"now_s": 60.0}),
             api.post("/requests", json=trip()),
+            api.get("/vehicles"),
+            api.get("/run"),  # read only: it does not start the run again
+            api.post("/requests", json=trip()),
+            api.get("/healthz"),
         ):
             assert response.status_code == 503, response.text
             assert response.json() == {"detail": lost, "error": "run_lost"}
         assert store.vehicles() == [] and store.get_clock() is None  # nothing written again
+
+
+@pytest.mark.redis
+def test_a_run_deleted_under_the_dispatcher_is_not_made_again_by_a_read(
+    sc, redis_client, prefix
+) -> None:
+    """`ridepool runs delete` (or a Redis restart) while the dispatcher serves: the tokens
+    outlive the run's keys, so the calls reach their routes. `GET /run` and `GET /vehicles` answer
+    503 `run_lost` too, and none of them writes the run again (no new incarnation, no key)."""
+    from conftest import delete_prefix
+
+    from services.state.redis_store import RedisFleetStore
+
+    store = RedisFleetStore(redis_client, prefix=prefix)
+    with sync_client(app_for(store, sc)) as api:
+        ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
+        delete_prefix(redis_client, prefix)
+        for response in (api.get("/run"), api.get("/vehicles"), api.post("/requests", json=trip())):
+            assert response.status_code == 503, response.text
+            assert response.json()["error"] == "run_lost"
+        assert list(redis_client.scan_iter(match=f"{prefix}*")) == []

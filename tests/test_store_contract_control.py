@@ -399,11 +399,14 @@ def test_a_lost_run_is_refused_and_nothing_is_created_again(case: StoreCase) -> 
         lambda: store.push_orders(0, [], ack="repositioner"),
         lambda: store.heartbeat("repositioner", ttl_s=5.0),
         store.check_run,
+        store.run_settings,
     ]
     for write in writes:
         with pytest.raises(RunLost, match=lost):
             write()
     fresh = case.reopen()  # a process that never joined the run sees an empty store
+    if case.kind == "redis":  # (memory: the same object, which joined the run: RunLost)
+        assert fresh.run_settings() == {} and fresh.run_settings() == {}  # reading makes none
     assert fresh.vehicles() == [] and fresh.get_clock() is None
     assert fresh.acked_tick("repositioner") is None and not fresh.alive("repositioner")
     fresh.claim_run(RUN)  # the run started again, from zero: nothing above wrote the counter

@@ -13,7 +13,7 @@ router = APIRouter(tags=["clock"])
 
 @router.get("/run")
 def read_run(core: CoreDep, request: Request) -> RunPublic:
-    """The run's settings: what the dispatcher and the worker claimed (operator only)."""
-    # claiming our own settings again adds nothing and answers every stored one, the worker's too
-    stored = core.store.claim_run(request.app.state.run_settings)
+    """The run's settings: what the dispatcher and the worker claimed (operator only); 503
+    `run_lost` if the store lost the run (read only: a lost run is not made again)."""
+    stored = core.store.run_settings()
     return RunPublic(run=request.app.state.run_name, settings=stored)

@@ -355,6 +355,11 @@ class MemoryFleetStore:
             self._incarnation = self._run.get(rules.INCARNATION)
             return dict(self._run)
 
+    def run_settings(self) -> dict[str, str]:
+        with self._lock:
+            self._check()
+            return dict(self._run or {})
+
     # -- health ----------------------------------------------------------------------------------
 
     def heartbeat(self, process: str, *, ttl_s: float) -> None:

@@ -375,6 +375,11 @@ class FleetStore(Protocol):
         before a `claim_run` (a store that joined no run checks nothing)."""
         ...
 
+    def run_settings(self) -> dict[str, str]:
+        """The run's stored settings, `incarnation` included ({} if none), read only: unlike
+        `claim_run` it neither creates a run nor joins one. `RunLost` as `check_run`."""
+        ...
+
     # -- health ----------------------------------------------------------------------------------
 
     def heartbeat(self, process: str, *, ttl_s: float) -> None:

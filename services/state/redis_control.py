@@ -206,6 +206,13 @@ class RedisControl:
         if self._tx.incarnation is not None:
             self._tx.check_run(self._r.hget(self.keys.run, rules.INCARNATION))
 
+    @backend
+    def run_settings(self) -> dict[str, str]:
+        stored = {text(k): text(v) for k, v in self._r.hgetall(self.keys.run).items()}
+        if self._tx.incarnation is not None:
+            self._tx.check_run(stored.get(rules.INCARNATION))
+        return stored
+
     # -- health ----------------------------------------------------------------------------------
 
     @backend
