@@ -58,8 +58,9 @@ def add_repositioning_options(p: argparse.ArgumentParser) -> None:
         "--workers",
         type=workers_arg,
         default="auto",
-        help="sampling: processes for the samples, a count or 'auto': one per sample up to the "
-        "cores free at each step (default auto; results do not depend on it)",
+        help="sampling: processes for the samples, a count or 'auto': at each step the first "
+        "sample runs in this process, the others on one process each (up to the cores free) "
+        "only if it took 0.25 s of CPU or more (default auto; results do not depend on it)",
     )
 
 

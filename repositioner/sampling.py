@@ -6,7 +6,8 @@ Stages (each a pure function, so a benchmark can time them apart):
      `np.random.default_rng([seed, s])` with `seed` drawn once from the caller's generator, so the
      result does not depend on how many worker processes run the samples ('fork' workers that
      inherit the world; serial where 'fork' is not available). `workers="auto"` (the default)
-     takes one worker per sample up to the cores that are free at each step (`auto_workers`).
+     runs the first sample in this process and the others, if it was slow (`PARALLEL_AFTER_S`),
+     on one worker each up to the cores that are free at that step (`auto_workers`).
   3. `solve_sampling_ilp` (`repositioner.sampling_ilp`): the first-stage moves θ_od.
   4. `orders_from_moves`: for each o -> d move, the idle vehicles of zone o nearest (by travel
      time) to d's centroid go, ties by vehicle id; the target is d's centroid. The centroid, not a
@@ -18,6 +19,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import time
 from collections import defaultdict
 from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor
@@ -52,7 +54,8 @@ class SamplingRepositioner:
     gamma: float = 0.5
     step_s: float = 60.0
     workers: int | str = "auto"
-    """Processes for the samples: a count, or "auto" (`auto_workers`, at each step)."""
+    """Processes for the samples: a count, or "auto" (`run_samples`: at each step, workers only
+    when the samples are slow enough to pay for them)."""
     ilp_time_limit_s: float = 60.0
     """Safety net only (`IlpResult.hit_time_limit`); the solver is deterministic."""
 
@@ -99,8 +102,7 @@ class SamplingRepositioner:
         )
         seed = int(rng.integers(0, 2**63 - 1))
         workers = parse_workers(self.workers)
-        count = auto_workers(self.samples) if isinstance(workers, str) else workers
-        outcomes = run_samples(world, seed=seed, samples=self.samples, workers=count)
+        outcomes = run_samples(world, seed=seed, samples=self.samples, workers=workers)
         idle_now = idle_per_zone(snapshot, world)
         ilp = solve_sampling_ilp(
             IlpInput(
@@ -203,19 +205,40 @@ def auto_workers(samples: int) -> int:
     return max(1, min(samples, cores - busy))
 
 
+PARALLEL_AFTER_S = 0.25
+"""`workers="auto"`: the other samples go to worker processes only if the first one, run here,
+took at least this much CPU. A step's pool of 'fork' workers costs about 0.1 s of wall time (the
+paper-scale day, 96 steps of 3 samples on 2 cores: 133 s wall with a pool at every step against
+109 s in one process, identical KPIs), more than it saves on samples of ~0.05 s."""
+
+
 def run_samples(
-    world: SampleWorld, *, seed: int, samples: int, workers: int = 1
+    world: SampleWorld, *, seed: int, samples: int, workers: int | str = 1
 ) -> tuple[SampleOutcome, ...]:
-    """Every sample's outcome, in sample order; identical for any number of workers."""
-    if workers <= 1 or samples <= 1 or "fork" not in mp.get_all_start_methods():
-        return tuple(_run(world, seed, s) for s in range(samples))
+    """Every sample's outcome, in sample order; identical for any number of workers. `workers`
+    "auto": the first sample here, then the others in `auto_workers` processes if it was slow
+    (`PARALLEL_AFTER_S`), else here too."""
+    if workers == "auto":
+        started_s = time.process_time()
+        first = _run(world, seed, 0)
+        slow = time.process_time() - started_s >= PARALLEL_AFTER_S
+        count = auto_workers(samples - 1) if slow and samples > 1 else 1
+        return (first, *_samples(world, seed, range(1, samples), count))
+    return _samples(world, seed, range(samples), int(workers))
+
+
+def _samples(
+    world: SampleWorld, seed: int, indices: range, workers: int
+) -> tuple[SampleOutcome, ...]:
+    if workers <= 1 or len(indices) <= 1 or "fork" not in mp.get_all_start_methods():
+        return tuple(_run(world, seed, s) for s in indices)
     with ProcessPoolExecutor(
-        max_workers=min(workers, samples),
+        max_workers=min(workers, len(indices)),
         mp_context=mp.get_context("fork"),
         initializer=_init_worker,
         initargs=(world,),  # inherited through fork, never pickled (the Timing holds a memoryview)
     ) as pool:
-        return tuple(pool.map(_run_in_worker, [seed] * samples, range(samples)))
+        return tuple(pool.map(_run_in_worker, [seed] * len(indices), indices))
 
 
 def _run(world: SampleWorld, seed: int, s: int) -> SampleOutcome:

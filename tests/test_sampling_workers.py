@@ -60,3 +60,31 @@ def test_workers_option_takes_a_count_or_auto():
             parse_workers(bad)
     assert 1 <= auto_workers(3) <= 3
     assert auto_workers(1) == 1
+
+
+def test_auto_runs_small_samples_here_and_slow_ones_on_workers(monkeypatch):
+    """`workers="auto"` starts worker processes only when the first sample was slow; either way
+    every sample's outcome is the one-process outcome."""
+    import repositioner.sampling as sampling
+    from test_sampling import _three_zone_case
+
+    from repositioner.sampling import build_world, run_samples
+
+    ctx, snap, forecast = _three_zone_case()
+    world = build_world(snap, forecast, ctx, horizon_s=2700.0, step_s=60.0)
+    serial = [o.tours for o in run_samples(world, seed=9, samples=3, workers=1)]
+    pools: list[int] = []
+    real_pool = sampling.ProcessPoolExecutor
+
+    def counted_pool(*args, **kwargs):
+        pools.append(kwargs["max_workers"])
+        return real_pool(*args, **kwargs)
+
+    monkeypatch.setattr(sampling, "ProcessPoolExecutor", counted_pool)
+    monkeypatch.setattr(sampling, "auto_workers", lambda samples: samples)  # cores "free"
+    monkeypatch.setattr(sampling, "PARALLEL_AFTER_S", float("inf"))  # every sample "fast"
+    assert [o.tours for o in run_samples(world, seed=9, samples=3, workers="auto")] == serial
+    assert pools == []
+    monkeypatch.setattr(sampling, "PARALLEL_AFTER_S", 0.0)  # every sample "slow"
+    assert [o.tours for o in run_samples(world, seed=9, samples=3, workers="auto")] == serial
+    assert pools == [2]  # samples 1 and 2; sample 0 ran here
