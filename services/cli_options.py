@@ -109,6 +109,32 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
     )
 
 
+# -- ports -------------------------------------------------------------------------------------
+
+MAX_PORT = 65535
+
+
+def tcp_port(text: str) -> int:
+    """argparse type of a --port a server listens on and others are told: 1 to 65535."""
+    return _port(text, lowest=1)
+
+
+def tcp_port_or_any(text: str) -> int:
+    """argparse type of a --port where 0 asks the system for any free port: 0 to 65535."""
+    return _port(text, lowest=0)
+
+
+def _port(text: str, *, lowest: int) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not lowest <= port <= MAX_PORT:
+        why = "0 to 65535 (0: any free port)" if lowest == 0 else f"{lowest} to 65535"
+        raise argparse.ArgumentTypeError(f"{text!r} is not a TCP port: {why}")
+    return port
+
+
 # -- times -------------------------------------------------------------------------------------
 
 DEFAULT_END_S = {"chicago": 86400.0, "fleetpy-example": 7200.0}

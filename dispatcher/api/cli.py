@@ -23,7 +23,7 @@ _SCENARIO_DESTS = ("scenario", "demand", "seed")
 
 
 def add_dispatcher_parser(sub: Any) -> None:
-    from services.cli_options import add_scenario_options, add_window_options
+    from services.cli_options import add_scenario_options, add_window_options, tcp_port
 
     p = sub.add_parser(
         "dispatcher",
@@ -39,7 +39,9 @@ def add_dispatcher_parser(sub: Any) -> None:
     p.set_defaults(**dict.fromkeys(_SCENARIO_DESTS))
     g = p.add_argument_group("dispatcher")
     g.add_argument("--host", default="127.0.0.1", help="bind address (default %(default)s)")
-    g.add_argument("--port", type=int, default=8000, help="TCP port (default %(default)s)")
+    g.add_argument(
+        "--port", type=tcp_port, default=8000, help="TCP port, 1 to 65535 (default %(default)s)"
+    )
     g.add_argument(
         "--redis-url",
         default=None,

@@ -28,6 +28,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from services.cli_options import tcp_port
 from services.state.redis_url import password_of, redacted
 from simulator_client.up.children import (
     REDIS_PERSISTENCE,
@@ -77,7 +78,10 @@ def add_up_parser(sub: Any) -> None:
         "--host", default="127.0.0.1", help="dispatcher bind address (default %(default)s)"
     )
     g.add_argument(
-        "--port", type=int, default=8000, help="dispatcher TCP port (default %(default)s)"
+        "--port",
+        type=tcp_port,
+        default=8000,
+        help="dispatcher TCP port, 1 to 65535 (default %(default)s)",
     )
     g.add_argument(
         "--assignment",
@@ -144,7 +148,7 @@ def add_down_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--port",
-        type=int,
+        type=tcp_port,
         default=8000,
         help="TCP port, as given to `ridepool up` (default %(default)s)",
     )

@@ -223,7 +223,7 @@ def create_view_app(run_dir: Path, scenario: Any) -> Any:
 
 
 def add_view_parser(sub: Any) -> None:
-    from services.cli_options import add_scenario_options
+    from services.cli_options import add_scenario_options, tcp_port_or_any
 
     p = sub.add_parser(
         "view",
@@ -241,7 +241,10 @@ def add_view_parser(sub: Any) -> None:
         help="loopback address to serve on (default 127.0.0.1; the view has no tokens)",
     )
     p.add_argument(
-        "--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; 0: any)"
+        "--port",
+        type=tcp_port_or_any,
+        default=DEFAULT_PORT,
+        help=f"TCP port, 0 to 65535 (default {DEFAULT_PORT}; 0: any free one)",
     )
     p.set_defaults(func=cmd_view)
 
