@@ -5,10 +5,10 @@ and help everywhere."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from repositioner.forecasts import FORECAST_NAMES
 from repositioner.registry import REPOSITIONER_NAMES
+from services.cli_options import input_file
 
 REPOSITIONING = REPOSITIONER_NAMES
 FORECASTS = FORECAST_NAMES
@@ -31,7 +31,7 @@ def add_repositioning_options(p: argparse.ArgumentParser) -> None:
     )
     r.add_argument(
         "--history-trips",
-        type=Path,
+        type=input_file,
         default=None,
         help="historical and learned forecasts: trips export of another day (default: the "
         "other taxi day in data/chicago)",

@@ -39,14 +39,14 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--trips",
-        type=Path,
+        type=input_file,
         default=None,
         help="chicago: another Chicago trips file: Data Portal CSV or API / BigQuery columns, "
         ".csv.gz or .zip (default the taxi day in data/chicago)",
     )
     g.add_argument(
         "--graphml",
-        type=Path,
+        type=input_file,
         default=None,
         help="chicago: an osmnx GraphML street graph (default: the clipped TNTP network)",
     )
@@ -107,6 +107,21 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
         time_factor=args.time_factor,
         routing=getattr(args, "routing", "auto"),
     )
+
+
+# -- input files -------------------------------------------------------------------------------
+
+
+def input_file(text: str) -> Path:
+    """argparse type of an option naming a file to read: refused at once if it is a folder or
+    cannot be read. A missing file is left to the command, which says so when it reads it (a
+    default may stand in, or the file is only read for some choices)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
+    if path.exists() and not os.access(path, os.R_OK):
+        raise argparse.ArgumentTypeError(f"{text!r} cannot be read (permission denied)")
+    return path
 
 
 # -- ports -------------------------------------------------------------------------------------

@@ -5,10 +5,11 @@ minutes or more."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pytest
 
-from simulator_client.cli.main import build_parser, main
+from simulator_client.cli.main import build_parser, main, path_error_line
 
 
 def port_options() -> list[tuple[list[str], argparse.Action]]:
@@ -58,3 +59,68 @@ def test_a_port_in_range_is_taken(words: list[str], action: argparse.Action) -> 
     else:
         with pytest.raises(argparse.ArgumentTypeError):
             action.type("0")
+
+
+# -- a folder where a file is expected ---------------------------------------------------------
+
+SIM = ["simulate", "--scenario", "fleetpy-example", "--fleet", "2", "--end", "10m"]
+FOLDER_AS_FILE = [
+    (["scenario", "show"], "--trips"),
+    (["scenario", "show"], "--graphml"),
+    ([*SIM, "--repositioning", "qt", "--forecast", "historical"], "--history-trips"),
+    (SIM, "--initial-positions"),
+    (["dispatcher"], "--trips"),
+    (["repositioner"], "--history-trips"),
+]
+
+
+@pytest.mark.parametrize(("words", "option"), FOLDER_AS_FILE)
+def test_a_folder_given_as_a_file_is_one_error_line(
+    words: list[str],
+    option: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    folder = tmp_path / "a-folder"
+    folder.mkdir()
+    out = tmp_path / "run"
+    argv = [*words, option, str(folder)]
+    if words[0] == "simulate":
+        argv += ["--out", str(out)]
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and option in errors[0] and str(folder) in errors[0], err
+    assert not out.exists()  # refused before any work
+
+
+@pytest.mark.parametrize(
+    ("variable", "says"),
+    [
+        ("RIDEPOOL_DATA_DIR", "a file stands where this path needs a folder"),
+        ("RIDEPOOL_CACHE_DIR", "a file stands where a folder is to be made"),
+    ],
+)
+def test_a_path_error_past_the_options_is_one_error_line(
+    variable: str,
+    says: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    monkeypatch.setenv(variable, str(blocker))
+    assert main(["scenario", "show", "--scenario", "fleetpy-example"]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("ridepool: error:")]
+    assert len(errors) == 1 and str(blocker) in errors[0] and says in errors[0], err
+
+
+def test_an_os_error_without_a_path_is_not_hidden() -> None:
+    assert path_error_line(PermissionError(1, "Operation not permitted")) is None
+    assert path_error_line(ConnectionResetError(104, "reset", "x")) is None
+    line = path_error_line(IsADirectoryError(21, "Is a directory", "/tmp"))
+    assert line == "ridepool: error: /tmp: is a folder where a file was expected"

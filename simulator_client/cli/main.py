@@ -165,6 +165,25 @@ def one_line(exc: BaseException) -> str:
     return "; ".join(parts)
 
 
+PATH_ERRORS = {
+    IsADirectoryError: "is a folder where a file was expected",
+    NotADirectoryError: "a file stands where this path needs a folder",
+    FileExistsError: "a file stands where a folder is to be made",
+    PermissionError: "permission denied",
+}
+"""What an OSError on a path the user gave (an option, RIDEPOOL_DATA_DIR, RIDEPOOL_CACHE_DIR) says
+in the error line, by its class."""
+
+
+def path_error_line(exc: OSError) -> str | None:
+    """The error line of an OSError on a named path (None: not one of `PATH_ERRORS`, or no
+    path: a traceback is then the honest report)."""
+    why = PATH_ERRORS.get(type(exc))
+    if why is None or exc.filename is None:
+        return None
+    return f"ridepool: error: {exc.filename}: {why}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     tune_gc()  # every command: long runs of many short-lived objects (services/runtime.py)
     parser = build_parser()
@@ -174,6 +193,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, KeyError, FileNotFoundError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else one_line(exc)
         stderr_line(f"ridepool: error: {message}")
+        return 2
+    except OSError as exc:
+        line = path_error_line(exc)
+        if line is None:
+            raise
+        stderr_line(line)
         return 2
 
 

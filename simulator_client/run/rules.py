@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from services.cli_options import input_file
 from services.fleet_placement import PLACEMENTS
 from services.objective_names import (
     FLEETPY_DISTANCE_COST_CT_PER_M,
@@ -103,7 +104,7 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--initial-positions",
-        type=Path,
+        type=input_file,
         default=None,
         help="CSV of the fleet's start nodes (column node_index, FleetPy node numbers): one row "
         "per vehicle, or with a probability column a distribution drawn from as FleetPy draws "
