@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from services.timefmt import parse_time_s
 from simulator_client.cli.main import build_parser, main, path_error_line
 
 
@@ -124,3 +125,42 @@ def test_an_os_error_without_a_path_is_not_hidden() -> None:
     assert path_error_line(ConnectionResetError(104, "reset", "x")) is None
     line = path_error_line(IsADirectoryError(21, "Is a directory", "/tmp"))
     assert line == "ridepool: error: /tmp: is a folder where a file was expected"
+
+
+# -- times -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "seconds"),
+    [("7h", 25200), ("7h30m", 27000), ("90m", 5400), ("90m30s", 5430), ("45s", 45),
+     ("7:30", 27000), ("7:30:15", 27015), ("0:59", 3540), ("7h59m59s", 28799), ("48h", 172800),
+     ("25200", 25200)],
+)  # fmt: skip
+def test_times_are_read(text: str, seconds: float) -> None:
+    assert parse_time_s(text) == seconds
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("7:75", "minutes 75 must be below 60"),
+        ("0:60", "minutes 60 must be below 60"),
+        ("7h75m", "minutes 75 must be below 60"),
+        ("7:30:60", "seconds 60 must be below 60"),
+        ("7m60s", "seconds 60 must be below 60"),
+        ("1h60s", "seconds 60 must be below 60"),
+        ("30m7h", "give h, m and s once each, in this order"),
+        ("7h7h", "give h, m and s once each, in this order"),
+        ("7:5", "cannot read time '7:5'"),
+    ],
+)
+def test_minutes_or_seconds_of_60_are_one_error_line(
+    text: str, says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    argv = ["simulate", "--scenario", "fleetpy-example", "--fleet", "2", "--start", text]
+    assert main([*argv, "--end", "47h", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("ridepool: error:")]
+    assert len(errors) == 1 and f"--start {text}: " in errors[0] and says in errors[0], err
+    assert not out.exists()
