@@ -5,9 +5,11 @@ minutes or more."""
 from __future__ import annotations
 
 import argparse
+import socket
 from pathlib import Path
 
 import pytest
+import redis
 
 from services.timefmt import parse_time_s
 from simulator_client.cli.main import build_parser, main, path_error_line
@@ -164,3 +166,25 @@ def test_minutes_or_seconds_of_60_are_one_error_line(
     errors = [line for line in err.splitlines() if line.startswith("ridepool: error:")]
     assert len(errors) == 1 and f"--start {text}: " in errors[0] and says in errors[0], err
     assert not out.exists()
+
+
+# -- a busy port -------------------------------------------------------------------------------
+
+
+@pytest.mark.redis
+def test_a_busy_port_is_one_error_line_and_claims_no_run(
+    redis_client: redis.Redis, redis_url: str, prefix: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = prefix.removeprefix("ridepool:")
+    with socket.socket() as other:  # someone else listens there
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        argv = ["dispatcher", "--scenario", "fleetpy-example", "--redis-url", redis_url]
+        assert main([*argv, "--run", run, "--port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert err.splitlines() == [
+        f"ridepool: error: --host 127.0.0.1 --port {port}: cannot listen there: the port is in "
+        "use (another dispatcher? `ridepool down`); choose another --port"
+    ]
+    assert list(redis_client.scan_iter(match=f"{prefix}:*")) == []  # the run was not claimed

@@ -9,7 +9,10 @@ scenario options are `ridepool simulate`'s.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import os
+import socket
 from typing import Any
 
 from services.state.redis_url import redacted
@@ -238,10 +241,30 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def bound_socket(host: str, port: int) -> socket.socket:
+    """A TCP socket bound to host:port (not yet listening: uvicorn listens on it); ValueError
+    naming --port if the port is in use or the address cannot be bound."""
+    address = host.strip("[]")
+    family = socket.AF_INET6 if ":" in address else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn: TIME_WAIT is free
+    try:
+        sock.bind((address, port))
+    except OSError as exc:
+        sock.close()
+        busy = exc.errno == errno.EADDRINUSE
+        why = "the port is in use (another dispatcher? `ridepool down`)" if busy else str(exc)
+        raise ValueError(
+            f"--host {host} --port {port}: cannot listen there: {why}; choose another --port"
+        ) from None
+    return sock
+
+
 def cmd_dispatcher(args: argparse.Namespace) -> int:
-    """Open the store, load the scenario and claim the run before uvicorn starts, so that a
-    start-up failure (Redis unreachable, `RunMismatch`) is one `ridepool: error:` line and
-    exit code 2 rather than a traceback from uvicorn's lifespan."""
+    """Bind the port, open the store, load the scenario and claim the run before uvicorn
+    starts, so that a start-up failure (port in use, Redis unreachable, `RunMismatch`) is one
+    `ridepool: error:` line and exit code 2 rather than a traceback from uvicorn's lifespan, and
+    a busy port leaves no claim behind. Exit code 1 if uvicorn does not start all the same."""
     import redis
     import uvicorn
 
@@ -255,6 +278,7 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
             f"--no-auth with --host {args.host}: serving without tokens is allowed only on a "
             "loopback address (127.0.0.1, ::1, localhost)"
         )
+    sock = bound_socket(args.host, args.port)  # before the claim: held until uvicorn listens
     store, client = open_redis_store(settings)
     try:
         try:
@@ -267,16 +291,20 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
         app = create_app(settings, store=store, scenario=scenario)  # RunMismatch: a ValueError
         app.state.run = settings.key_prefix
         app.state.on_finished = finished_hook(client, settings)
-        uvicorn.run(
+        config = uvicorn.Config(
             app,
             host=args.host,
             port=args.port,
             log_level=args.log_level,
             access_log=args.access_log,
         )
+        server = uvicorn.Server(config)
+        with contextlib.suppress(KeyboardInterrupt):  # as uvicorn.run: Ctrl-C is a clean stop
+            server.run(sockets=[sock])
     finally:
+        sock.close()
         client.close()
-    return 0
+    return 0 if server.started else 1
 
 
 class StartupError(ValueError):
