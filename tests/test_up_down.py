@@ -134,3 +134,46 @@ def test_services_dir_is_one_per_address() -> None:
     a = services_dir("http://127.0.0.1:8000")
     assert services_dir("http://localhost:8000/") == a == services_dir("http://0.0.0.0:8000")
     assert services_dir("http://127.0.0.1:8001") != a
+
+
+def up_tokens(url: str, run: str) -> list[str]:
+    """Ids of the operator tokens `ridepool up` made for `run` that Redis still holds."""
+    from services.state.tokens import RedisTokenStore
+
+    client = redis.Redis.from_url(url)
+    try:
+        records = RedisTokenStore(client).tokens()
+    finally:
+        client.close()
+    return [r.token_id for r in records if (r.label or "").endswith(f" run {run}")]
+
+
+@pytest.mark.parametrize("failure", ["a refused worker", "no time to start"])
+def test_a_failed_up_leaves_no_token(failure: str, secured: str, port: int) -> None:
+    from services.state.redis_store import RedisFleetStore
+
+    run = f"up-{uuid.uuid4().hex[:8]}"
+    up = ["up", *SLICE, "--redis-url", secured, "--run", run, "--port", str(port), "--no-redis",
+          "--repositioning", "qt"]  # fmt: skip
+    client = redis.Redis.from_url(secured)
+    try:
+        if failure == "a refused worker":  # the run was played with react before
+            RedisFleetStore(client, prefix=Keys.for_run(run).prefix).claim_run(
+                {"repositioning": "react"}
+            )
+        else:
+            up += ["--startup-timeout-s", "0"]
+        failed = ridepool(*up)
+        assert failed.returncode == 1, failed.stderr
+        (error,) = [x for x in failed.stderr.splitlines() if x.startswith("ridepool: error:")]
+        if failure == "a refused worker":  # the worker's own reason, not only its log's path
+            assert "repositioner exited with code 2" in error, error
+            assert "repositioning: this worker has qt, the run has react" in error, error
+        else:
+            assert "not healthy after 0 s" in error, error
+        assert up_tokens(secured, run) == []  # revoked
+        assert not token_path(f"http://127.0.0.1:{port}").exists()
+    finally:
+        for key in client.scan_iter(match=Keys.for_run(run).pattern):
+            client.delete(key)
+        client.close()

@@ -34,12 +34,15 @@ class Child:
     """Variables added to ours (a Redis URL with a password: not on the command line)."""
     log: Path | None = None
     proc: subprocess.Popen[bytes] | None = None
+    log_start: int = 0
+    """Where this start's output begins in `log` (it is appended to: earlier runs' lines stay)."""
     pump: threading.Thread | None = field(default=None, repr=False)
 
     def start(self, out: IO[str]) -> None:
         env = None if self.env is None else {**os.environ, **self.env}
         if self.log is not None:
             with open(self.log, "ab") as fh:
+                self.log_start = fh.seek(0, os.SEEK_END)
                 self.proc = subprocess.Popen(
                     self.argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                     env=env, start_new_session=True,
@@ -89,9 +92,10 @@ def wait_until(
         for c in children:
             code = c.exited()
             if code is not None:
+                reason = "" if c.log is None else f": {last_line(c.log, since=c.log_start)}"
                 where = "" if c.log is None else f" (its log: {c.log})"
                 raise RuntimeError(
-                    f"{c.name} exited with code {code} while waiting for {what}{where}"
+                    f"{c.name} exited with code {code} while waiting for {what}{reason}{where}"
                 )
         if healthy():
             return
@@ -99,6 +103,22 @@ def wait_until(
             raise RuntimeError(f"{what} not healthy after {timeout_s:.0f} s")
         stop.wait(poll_s)
     raise KeyboardInterrupt
+
+
+def last_line(log: Path, *, since: int = 0, tail_bytes: int = 8192) -> str:
+    """A detached child's last words: its last non-empty log line after byte `since` (its own
+    `ridepool: error:` line, or a traceback's exception line), without the `ridepool: error: `
+    prefix (ours says it)."""
+    try:
+        with open(log, "rb") as fh:
+            fh.seek(max(since, fh.seek(0, os.SEEK_END) - tail_bytes))
+            text = fh.read().decode(errors="replace")
+    except OSError:
+        return "(its log cannot be read)"
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    if not lines:
+        return "(its log is empty)"
+    return lines[-1].removeprefix("ridepool: error: ")
 
 
 def redis_answers(url: str) -> bool:

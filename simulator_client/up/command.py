@@ -256,10 +256,10 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[Child] = []
-    token_id: str | None = None
+    tokens: list[str] = []  # the run's operator token, once made: revoked unless `up` succeeds
     started = False
     try:
-        token_id = _start(args, url, folder, children, stop)
+        _start(args, url, folder, children, tokens, stop)
         started = True
         if not args.foreground:
             stderr_line(f"ridepool up: stop them with `ridepool down --host {args.host} --port "
@@ -287,7 +287,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             for c in reversed(children):  # the worker first, Redis last
                 c.stop()
             (folder / "redis.conf").unlink(missing_ok=True)  # it holds the password
-            if token_id is not None:
+            for token_id in tokens:
                 _forget_token(args.redis_url, url, token_id, folder)
             if children:
                 stderr_line("ridepool up: stopped " + ", ".join(c.name for c in reversed(children)))
@@ -300,10 +300,16 @@ class _NoRedis(Exception):
 
 
 def _start(
-    args: argparse.Namespace, url: str, folder: Path, children: list[Child], stop: threading.Event
-) -> str:
-    """Start every service (appended to `children`) and wait for their health; the id of the
-    run's operator token."""
+    args: argparse.Namespace,
+    url: str,
+    folder: Path,
+    children: list[Child],
+    tokens: list[str],
+    stop: threading.Event,
+) -> None:
+    """Start every service (appended to `children`), make the run's operator token (its id
+    appended to `tokens` as soon as it is stored, so that a failure after it can revoke it) and
+    wait for their health."""
     from services.cli_options import stderr_line
     from services.state.tokens import Role, new_token
     from simulator_client.up.tokenfile import write_token
@@ -337,6 +343,7 @@ def _start(
         from services.state.tokens import RedisTokenStore
 
         RedisTokenStore(client).add_token(record)
+        tokens.append(record.token_id)
     finally:
         client.close()
     token_file = write_token(url, token)
@@ -365,7 +372,6 @@ def _start(
         + f"; operator token {record.token_id} in {token_file} (`ridepool replay` reads it)"
         + f"; fleet map: {url}/map?access_token={token}"
     )
-    return record.token_id
 
 
 def _redis(url: str) -> Any:
