@@ -201,6 +201,30 @@ def test_experiment_refuses_a_folder_that_is_not_a_grid(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["other.txt"]
 
 
+@pytest.mark.parametrize("out", ["a-file", "a-folder"])
+def test_experiment_dry_run_checks_out_as_the_run_does(
+    out: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "a-file").write_text("x")
+    (tmp_path / "a-folder").mkdir()
+    (tmp_path / "a-folder" / "other.txt").write_text("x")
+    argv = ["experiment", "paper", "--quick", "--dry-run", "--out", str(tmp_path / out)]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert len(error_lines(captured.err)) == 1 and f"--out {tmp_path / out}: " in captured.err
+    assert captured.out == ""  # no commands printed
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a-file", "a-folder", "other.txt"]
+
+
+def test_experiment_dry_run_makes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "new" / "grid"
+    assert main(["experiment", "paper", "--quick", "--dry-run", "--out", str(out)]) == 0
+    assert f"--out {out}/runs/" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_report_refuses_a_non_empty_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = tmp_path / "run"
     run.mkdir()

@@ -173,7 +173,9 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
         "--keep-events", action="store_true", help="keep each run's events.parquet (large)"
     )
     p.add_argument(
-        "--dry-run", action="store_true", help="list the runs and their commands, run nothing"
+        "--dry-run",
+        action="store_true",
+        help="list the runs and their commands, run nothing (--out is checked, not made)",
     )
 
 
@@ -223,6 +225,8 @@ def _run(args: argparse.Namespace, specs: list[RunSpec], out: Path) -> int:
 
     if args.lock_assigned:
         specs = [replace(s, lock_assigned=True) for s in specs]
+    resume = (out / "runs").is_dir()  # a grid folder: its finished runs are kept
+    check_out(out, overwrite=args.overwrite or resume)  # --dry-run too; nothing is made here
     if args.dry_run:
         for spec in specs:
             print(f"{spec.name:<36} {spec.command(str(out / 'runs' / spec.name))}")  # noqa: T201
@@ -233,7 +237,6 @@ def _run(args: argparse.Namespace, specs: list[RunSpec], out: Path) -> int:
         else f"on the Dask scheduler {args.cluster}" if args.cluster
         else f"on a local Dask cluster of {args.workers} workers"
     )  # fmt: skip
-    resume = (out / "runs").is_dir()  # a grid folder: its finished runs are kept
     with out_folder(out, overwrite=args.overwrite or resume):
         stderr_line(f"{len(specs)} runs into {out}/runs/, {where}")
         report = run_grid(
