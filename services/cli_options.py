@@ -27,15 +27,17 @@ def stderr_line(msg: str) -> None:
     sys.stderr.flush()
 
 
-def add_scenario_options(p: argparse.ArgumentParser) -> None:
-    """The scenario options every command that builds a scenario takes (one group)."""
+def add_scenario_options(p: argparse.ArgumentParser, *, of_a_run: bool = False) -> None:
+    """The scenario options every command that builds a scenario takes (one group). `of_a_run`:
+    --scenario and --seed default to a finished run's own (`ridepool view`), not chicago and 0."""
     g = p.add_argument_group("scenario")
     g.add_argument(
         "--scenario",
         choices=SCENARIOS,
-        default="chicago",
-        help="chicago: taxi day 2022-05-16 on the clipped TNTP network (default); "
-        "fleetpy-example: FleetPy's example network and demand",
+        default=None if of_a_run else "chicago",
+        help="chicago: taxi day 2022-05-16 on the clipped TNTP network; fleetpy-example: "
+        "FleetPy's example network and demand "
+        + ("(default: the run's, from its kpis.json)" if of_a_run else "(default chicago)"),
     )
     g.add_argument(
         "--trips",
@@ -81,7 +83,11 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         "trips' reported durations)",
     )
     g.add_argument(
-        "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
+        "--seed",
+        type=int,
+        default=None if of_a_run else 0,
+        help="seed for placement and the fleet "
+        + ("(default: the run's, from its kpis.json)" if of_a_run else "(default 0)"),
     )
     g.add_argument(
         "--routing",

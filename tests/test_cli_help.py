@@ -153,3 +153,13 @@ def test_the_rule_catches_a_bare_help() -> None:
     assert got["--mode"] == ["x --mode: the help does not say its default: 'which mode'"]
     assert got["--quiet"] == ["x --quiet: no help"]
     assert got["--poll-s"] == []
+
+
+def test_view_help_says_its_scenario_and_seed_are_the_runs() -> None:
+    view = dict(commands())["ridepool view"]
+    helps = {a.dest: view._get_formatter()._expand_help(a) for a in view._actions if a.help}
+    for dest in ("scenario", "seed"):
+        assert "default: the run's, from its kpis.json" in helps[dest], helps[dest]
+        assert view.get_default(dest) is None  # read from kpis.json in cmd_view
+    simulate = dict(commands())["ridepool simulate"]
+    assert simulate.get_default("scenario") == "chicago" and simulate.get_default("seed") == 0

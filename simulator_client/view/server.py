@@ -233,8 +233,7 @@ def add_view_parser(sub: Any) -> None:
         "The scenario and seed default to the run's (kpis.json).",
     )
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a --out folder of a run")
-    add_scenario_options(p)
-    p.set_defaults(scenario=None, seed=None)  # the run's own, from kpis.json
+    add_scenario_options(p, of_a_run=True)  # --scenario, --seed: the run's own, from kpis.json
     p.add_argument(
         "--host",
         default="127.0.0.1",
