@@ -27,26 +27,28 @@ def stderr_line(msg: str) -> None:
     sys.stderr.flush()
 
 
-def add_scenario_options(p: argparse.ArgumentParser) -> None:
-    """The scenario options every command that builds a scenario takes (one group)."""
+def add_scenario_options(p: argparse.ArgumentParser, *, of_a_run: bool = False) -> None:
+    """The scenario options every command that builds a scenario takes (one group). `of_a_run`:
+    --scenario and --seed default to a finished run's own (`ridepool view`), not chicago and 0."""
     g = p.add_argument_group("scenario")
     g.add_argument(
         "--scenario",
         choices=SCENARIOS,
-        default="chicago",
-        help="chicago: taxi day 2022-05-16 on the clipped TNTP network (default); "
-        "fleetpy-example: FleetPy's example network and demand",
+        default=None if of_a_run else "chicago",
+        help="chicago: taxi day 2022-05-16 on the clipped TNTP network; fleetpy-example: "
+        "FleetPy's example network and demand "
+        + ("(default: the run's, from its kpis.json)" if of_a_run else "(default chicago)"),
     )
     g.add_argument(
         "--trips",
-        type=Path,
+        type=input_file,
         default=None,
         help="chicago: another Chicago trips file: Data Portal CSV or API / BigQuery columns, "
         ".csv.gz or .zip (default the taxi day in data/chicago)",
     )
     g.add_argument(
         "--graphml",
-        type=Path,
+        type=input_file,
         default=None,
         help="chicago: an osmnx GraphML street graph (default: the clipped TNTP network)",
     )
@@ -81,7 +83,11 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         "trips' reported durations)",
     )
     g.add_argument(
-        "--seed", type=int, default=0, help="seed for placement and the fleet (default 0)"
+        "--seed",
+        type=int,
+        default=None if of_a_run else 0,
+        help="seed for placement and the fleet "
+        + ("(default: the run's, from its kpis.json)" if of_a_run else "(default 0)"),
     )
     g.add_argument(
         "--routing",
@@ -107,6 +113,47 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
         time_factor=args.time_factor,
         routing=getattr(args, "routing", "auto"),
     )
+
+
+# -- input files -------------------------------------------------------------------------------
+
+
+def input_file(text: str) -> Path:
+    """argparse type of an option naming a file to read: refused at once if it is a folder or
+    cannot be read. A missing file is left to the command, which says so when it reads it (a
+    default may stand in, or the file is only read for some choices)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
+    if path.exists() and not os.access(path, os.R_OK):
+        raise argparse.ArgumentTypeError(f"{text!r} cannot be read (permission denied)")
+    return path
+
+
+# -- ports -------------------------------------------------------------------------------------
+
+MAX_PORT = 65535
+
+
+def tcp_port(text: str) -> int:
+    """argparse type of a --port a server listens on and others are told: 1 to 65535."""
+    return _port(text, lowest=1)
+
+
+def tcp_port_or_any(text: str) -> int:
+    """argparse type of a --port where 0 asks the system for any free port: 0 to 65535."""
+    return _port(text, lowest=0)
+
+
+def _port(text: str, *, lowest: int) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not lowest <= port <= MAX_PORT:
+        why = "0 to 65535 (0: any free port)" if lowest == 0 else f"{lowest} to 65535"
+        raise argparse.ArgumentTypeError(f"{text!r} is not a TCP port: {why}")
+    return port
 
 
 # -- times -------------------------------------------------------------------------------------

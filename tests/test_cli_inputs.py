@@ -1,0 +1,190 @@
+"""Bad input on the command line is one error line and exit status 2, never a traceback (README,
+Command-line conventions): ports out of range, a folder where a file is expected, times with 60
+minutes or more."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+from pathlib import Path
+
+import pytest
+import redis
+
+from services.timefmt import parse_time_s
+from simulator_client.cli.main import build_parser, main, path_error_line
+
+
+def port_options() -> list[tuple[list[str], argparse.Action]]:
+    """(command words, action) of every --port option of every `ridepool` command."""
+    found = []
+
+    def walk(words: list[str], parser: argparse.ArgumentParser) -> None:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, child in dict(action.choices).items():
+                    walk([*words, name], child)
+            elif "--port" in action.option_strings:
+                found.append((words, action))
+
+    walk([], build_parser())
+    return found
+
+
+PORTS = port_options()
+
+
+def test_every_port_option_is_found() -> None:
+    commands = {" ".join(words) for words, _ in PORTS}
+    assert {"dispatcher", "up", "down", "view"} <= commands
+
+
+@pytest.mark.parametrize("bad", ["99999", "65536", "-1", "8o00"])
+@pytest.mark.parametrize(("words", "action"), PORTS, ids=[" ".join(w) for w, _ in PORTS])
+def test_a_port_out_of_range_is_one_error_line(
+    words: list[str], action: argparse.Action, bad: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main([*words, "--port", bad])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "--port" in errors[0] and repr(bad) in errors[0], err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("words", "action"), PORTS, ids=[" ".join(w) for w, _ in PORTS])
+def test_a_port_in_range_is_taken(words: list[str], action: argparse.Action) -> None:
+    assert callable(action.type)
+    assert action.type("65535") == 65535 and action.type("1") == 1
+    if words == ["view"]:  # the view may listen on any free port; the services are told theirs
+        assert action.type("0") == 0
+    else:
+        with pytest.raises(argparse.ArgumentTypeError):
+            action.type("0")
+
+
+# -- a folder where a file is expected ---------------------------------------------------------
+
+SIM = ["simulate", "--scenario", "fleetpy-example", "--fleet", "2", "--end", "10m"]
+FOLDER_AS_FILE = [
+    (["scenario", "show"], "--trips"),
+    (["scenario", "show"], "--graphml"),
+    ([*SIM, "--repositioning", "qt", "--forecast", "historical"], "--history-trips"),
+    (SIM, "--initial-positions"),
+    (["dispatcher"], "--trips"),
+    (["repositioner"], "--history-trips"),
+]
+
+
+@pytest.mark.parametrize(("words", "option"), FOLDER_AS_FILE)
+def test_a_folder_given_as_a_file_is_one_error_line(
+    words: list[str],
+    option: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    folder = tmp_path / "a-folder"
+    folder.mkdir()
+    out = tmp_path / "run"
+    argv = [*words, option, str(folder)]
+    if words[0] == "simulate":
+        argv += ["--out", str(out)]
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and option in errors[0] and str(folder) in errors[0], err
+    assert not out.exists()  # refused before any work
+
+
+@pytest.mark.parametrize(
+    ("variable", "says"),
+    [
+        ("RIDEPOOL_DATA_DIR", "a file stands where this path needs a folder"),
+        ("RIDEPOOL_CACHE_DIR", "a file stands where a folder is to be made"),
+    ],
+)
+def test_a_path_error_past_the_options_is_one_error_line(
+    variable: str,
+    says: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    monkeypatch.setenv(variable, str(blocker))
+    assert main(["scenario", "show", "--scenario", "fleetpy-example"]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("ridepool: error:")]
+    assert len(errors) == 1 and str(blocker) in errors[0] and says in errors[0], err
+
+
+def test_an_os_error_without_a_path_is_not_hidden() -> None:
+    assert path_error_line(PermissionError(1, "Operation not permitted")) is None
+    assert path_error_line(ConnectionResetError(104, "reset", "x")) is None
+    line = path_error_line(IsADirectoryError(21, "Is a directory", "/tmp"))
+    assert line == "ridepool: error: /tmp: is a folder where a file was expected"
+
+
+# -- times -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "seconds"),
+    [("7h", 25200), ("7h30m", 27000), ("90m", 5400), ("90m30s", 5430), ("45s", 45),
+     ("7:30", 27000), ("7:30:15", 27015), ("0:59", 3540), ("7h59m59s", 28799), ("48h", 172800),
+     ("25200", 25200)],
+)  # fmt: skip
+def test_times_are_read(text: str, seconds: float) -> None:
+    assert parse_time_s(text) == seconds
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("7:75", "minutes 75 must be below 60"),
+        ("0:60", "minutes 60 must be below 60"),
+        ("7h75m", "minutes 75 must be below 60"),
+        ("7:30:60", "seconds 60 must be below 60"),
+        ("7m60s", "seconds 60 must be below 60"),
+        ("1h60s", "seconds 60 must be below 60"),
+        ("30m7h", "give h, m and s once each, in this order"),
+        ("7h7h", "give h, m and s once each, in this order"),
+        ("7:5", "cannot read time '7:5'"),
+    ],
+)
+def test_minutes_or_seconds_of_60_are_one_error_line(
+    text: str, says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    argv = ["simulate", "--scenario", "fleetpy-example", "--fleet", "2", "--start", text]
+    assert main([*argv, "--end", "47h", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("ridepool: error:")]
+    assert len(errors) == 1 and f"--start {text}: " in errors[0] and says in errors[0], err
+    assert not out.exists()
+
+
+# -- a busy port -------------------------------------------------------------------------------
+
+
+@pytest.mark.redis
+def test_a_busy_port_is_one_error_line_and_claims_no_run(
+    redis_client: redis.Redis, redis_url: str, prefix: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = prefix.removeprefix("ridepool:")
+    with socket.socket() as other:  # someone else listens there
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        argv = ["dispatcher", "--scenario", "fleetpy-example", "--redis-url", redis_url]
+        assert main([*argv, "--run", run, "--port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert err.splitlines() == [
+        f"ridepool: error: --host 127.0.0.1 --port {port}: cannot listen there: the port is in "
+        "use (another dispatcher? `ridepool down`); choose another --port"
+    ]
+    assert list(redis_client.scan_iter(match=f"{prefix}:*")) == []  # the run was not claimed
