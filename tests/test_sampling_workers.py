@@ -65,9 +65,9 @@ def test_workers_option_takes_a_count_or_auto():
 def test_auto_runs_small_samples_here_and_slow_ones_on_workers(monkeypatch):
     """`workers="auto"` starts worker processes only when the first sample was slow; either way
     every sample's outcome is the one-process outcome."""
-    import repositioner.sampling as sampling
     from test_sampling import _three_zone_case
 
+    import repositioner.sampling as sampling
     from repositioner.sampling import build_world, run_samples
 
     ctx, snap, forecast = _three_zone_case()
