@@ -8,6 +8,7 @@ import argparse
 
 from repositioner.forecasts import FORECAST_NAMES
 from repositioner.registry import REPOSITIONER_NAMES
+from services.cli_numbers import positive_count, positive_seconds, unit_interval
 from services.cli_options import input_file
 
 REPOSITIONING = REPOSITIONER_NAMES
@@ -38,19 +39,19 @@ def add_repositioning_options(p: argparse.ArgumentParser) -> None:
     )
     r.add_argument(
         "--horizon-s",
-        type=float,
+        type=positive_seconds,
         default=2700.0,
         help="sampling: horizon H in s (default %(default)g s)",
     )
     r.add_argument(
         "--samples",
-        type=int,
+        type=positive_count,
         default=3,
         help="sampling: number of samples N_S (default %(default)s)",
     )
     r.add_argument(
         "--gamma",
-        type=float,
+        type=unit_interval,
         default=0.5,
         help="sampling: discount factor γ, in [0, 1] (default %(default)g)",
     )

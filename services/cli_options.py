@@ -16,6 +16,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from services.cli_numbers import fraction, iso_date
 from services.network.core import DENSE_MAX_NODES, ROUTING_MODES
 from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig
 from services.timefmt import format_hhmm, parse_time_s
@@ -61,6 +62,7 @@ def add_scenario_options(p: argparse.ArgumentParser, *, of_a_run: bool = False) 
     dates = g.add_mutually_exclusive_group()
     dates.add_argument(
         "--date",
+        type=iso_date,
         default=None,
         help="keep only trips starting on this date YYYY-MM-DD (default: the file must hold one)",
     )
@@ -71,7 +73,7 @@ def add_scenario_options(p: argparse.ArgumentParser, *, of_a_run: bool = False) 
     )
     g.add_argument(
         "--subsample",
-        type=float,
+        type=fraction,
         default=None,
         help="keep this fraction of the requests, in (0, 1], drawn from the seed (default: all)",
     )

@@ -188,3 +188,48 @@ def test_a_busy_port_is_one_error_line_and_claims_no_run(
         "use (another dispatcher? `ridepool down`); choose another --port"
     ]
     assert list(redis_client.scan_iter(match=f"{prefix}:*")) == []  # the run was not claimed
+
+
+NUMBERS = [
+    ("--subsample", "0"),
+    ("--subsample", "1.5"),
+    ("--gamma", "2"),
+    ("--gamma", "nan"),
+    ("--samples", "0"),
+    ("--samples", "two"),
+    ("--horizon-s", "-60"),
+    ("--horizon-s", "inf"),
+    ("--date", "2022-13-01"),
+    ("--date", "20220517"),
+]
+
+
+@pytest.mark.parametrize(("option", "bad"), NUMBERS)
+def test_a_number_or_date_out_of_range_is_refused_naming_the_option(
+    option: str, bad: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Refused while the command line is read (nothing made, no scenario loaded), naming the
+    option and the value."""
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stop:
+        main(["simulate", "--fleet", "2", option, bad, "--out", str(out)])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and option in errors[0] and repr(bad) in errors[0], err
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_numbers_and_dates_in_range_are_taken() -> None:
+    from services.cli_numbers import (
+        fraction,
+        iso_date,
+        positive_count,
+        positive_seconds,
+        unit_interval,
+    )
+
+    assert fraction("1") == 1.0 and fraction("0.25") == 0.25
+    assert unit_interval("0") == 0.0 and unit_interval("1") == 1.0
+    assert positive_count("3") == 3 and positive_seconds("2700") == 2700.0
+    assert iso_date("2022-05-17") == "2022-05-17"
