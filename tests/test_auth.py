@@ -81,6 +81,12 @@ def test_every_route_but_healthz_refuses_a_missing_or_bad_token(app, anon) -> No
         assert r.status_code == 401, (method, path)
 
 
+def test_every_route_the_policy_names_exists(app) -> None:
+    """A policy entry for a route the app does not have is a promise nobody keeps (a vehicle
+    token was allowed a `GET /vehicles/{vehicle_id}/schedule` that answered 404)."""
+    assert set(POLICY) <= set(api_routes(app)), set(POLICY) - set(api_routes(app))
+
+
 @pytest.mark.parametrize("role", ["vehicle", "rider"])
 def test_a_route_no_policy_names_is_the_operators_alone(app, operator, role) -> None:
     with client_of(app, role, 0 if role == "vehicle" else None) as client:

@@ -5,7 +5,7 @@ afterwards (so call it before `include_router`): a route is **operator-only unle
 names it**, so an endpoint added without a thought for roles is safe. `/healthz` is open.
 
     operator   everything
-    vehicle    its own `/vehicles/{vehicle_id}` (and `/schedule`), its own events (the
+    vehicle    its own `/vehicles/{vehicle_id}` (its schedule included), its own events (the
                multi-vehicle `POST /vehicles/events` only for its own id), `GET /clock`, the
                network and zone reads
     rider      `POST /requests` (and bulk), `GET`/`DELETE /requests/{request_id}` of the
@@ -51,7 +51,6 @@ POLICY: dict[tuple[str, str], frozenset[Role]] = {
     ("GET", "/requests/{request_id}"): frozenset({Role.RIDER}),
     ("DELETE", "/requests/{request_id}"): frozenset({Role.RIDER}),
     ("GET", "/vehicles/{vehicle_id}"): frozenset({Role.VEHICLE}),
-    ("GET", "/vehicles/{vehicle_id}/schedule"): frozenset({Role.VEHICLE}),
     ("POST", "/vehicles/{vehicle_id}/events"): frozenset({Role.VEHICLE}),
     ("POST", "/vehicles/events"): frozenset({Role.VEHICLE}),  # the route checks each id
 }
