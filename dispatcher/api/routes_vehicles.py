@@ -60,6 +60,8 @@ def create_vehicles(body: VehiclesBulk, core: CoreDep, wire: WireDep) -> Vehicle
 
 @router.get("")
 def list_vehicles(core: CoreDep, wire: WireDep) -> list[VehiclePublic]:
+    """Every vehicle; 503 `run_lost` if the store lost the run (its empty fleet is no answer)."""
+    core.store.check_run()
     return [wire.vehicle(v) for v in core.vehicles()]
 
 

@@ -73,8 +73,6 @@ class VehicleCalls(ABC):
             raise NotFound(f"vehicle_id={vehicle_id}: unknown vehicle") from None
 
     def vehicles(self) -> list[VehicleRecord]:
-        """Every vehicle; `RunLost` if the store lost the run (its empty fleet is no answer)."""
-        self.store.check_run()
         return self.store.vehicles()
 
     def apply_events(
