@@ -41,7 +41,9 @@ def schemathesis_exe() -> str:
     return str(exe) if exe.exists() else shutil.which("schemathesis") or "schemathesis"
 
 
-def test_every_answer_is_one_the_openapi_document_gives(redis_client: redis.Redis, prefix: str):
+def test_every_answer_is_one_the_openapi_document_gives(
+    redis_client: redis.Redis, prefix: str, tmp_path: Path
+):
     store = RedisFleetStore(redis_client, prefix=prefix)
     scenario = tiny_scenario(8, [(30.0, 0, 5), (90.0, 2, 7)])
     settings = DispatcherSettings(start_s=0.0, end_s=3600.0, repositioning=False)
@@ -65,6 +67,7 @@ def test_every_answer_is_one_the_openapi_document_gives(redis_client: redis.Redi
             capture_output=True,
             text=True,
             timeout=900,
+            cwd=tmp_path,  # its cache (.schemathesis/) goes there, not into the checkout
         )  # fmt: skip
     report = done.stdout[-6000:] + done.stderr[-2000:]
     assert done.returncode == 0, report
