@@ -121,10 +121,12 @@ def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
 
 
 def input_file(text: str) -> Path:
-    """argparse type of an option naming a file to read: refused at once if it is a folder or
-    cannot be read. A missing file is left to the command, which says so when it reads it (a
-    default may stand in, or the file is only read for some choices)."""
+    """argparse type of an option naming a file to read: refused at once if it is missing, a
+    folder or cannot be read, before any scenario loads (a file given is checked even where the
+    command's other choices would not read it: naming a missing file is a mistake either way)."""
     path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{text!r}: no such file")
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
     if path.exists() and not os.access(path, os.R_OK):

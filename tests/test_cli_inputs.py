@@ -99,6 +99,28 @@ def test_a_folder_given_as_a_file_is_one_error_line(
     assert not out.exists()  # refused before any work
 
 
+@pytest.mark.parametrize(("words", "option"), FOLDER_AS_FILE)
+def test_a_missing_file_is_one_error_line_before_any_work(
+    words: list[str],
+    option: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    missing = tmp_path / "no-such-trips.csv"
+    out = tmp_path / "run"
+    argv = [*words, option, str(missing)]
+    if words[0] == "simulate":
+        argv += ["--out", str(out)]
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and option in errors[0] and str(missing) in errors[0], err
+    assert "no such file" in errors[0] and "loading" not in err, err  # before the scenario loads
+    assert not out.exists()
+
+
 @pytest.mark.parametrize(
     ("variable", "says"),
     [
