@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parents[1]
-TIMING = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
+TIMING = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb", "kernel_compile_s")
 CPU_CLOCK = (
     "import sys, time; time.perf_counter = time.process_time\n"
     "try:\n from simulator_client.cli.main import main\n"

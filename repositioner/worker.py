@@ -33,6 +33,7 @@ from services.faults import fault_point
 from services.rng import derive_rng
 from services.schedules import timing_for
 from services.state.protocol import BackendError
+from services.step_clock import step_seconds, step_started
 
 if TYPE_CHECKING:
     from repositioner.base import Forecast, Repositioner
@@ -206,6 +207,7 @@ class RepositionerWorker:
         t0 = time.perf_counter()
         snapshot = self.snapshot(tick)
         t1 = time.perf_counter()
+        started = step_started()
         fault_point("worker.tick.snapshot", tick)
         rng = derive_rng(self.seed, "repositioning", tick)
         orders, counts = call_counted(
@@ -215,7 +217,7 @@ class RepositionerWorker:
             self.context,
             rng,
         )
-        step_s = time.perf_counter() - t1
+        step_s = step_seconds(started)
         fault_point("worker.tick.planned", tick)
         # the orders, their solver counts and our ack: one write
         self.store.push_orders(tick, orders, solver=counts, ack=PROCESS)

@@ -16,6 +16,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from services import step_clock
+
+step_clock.install()  # every kernel module imports this one: its compiling is left out of steps
+
 PICKUP = -2
 ONBOARD = -1
 F_RQ_TIME, F_LATEST, F_MAX_RIDE, F_DEADLINE = 0, 1, 2, 3

@@ -9,7 +9,6 @@ get no new requests. Everything the batch changes is one `commit_batch`.
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Collection
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -23,6 +22,7 @@ from services.domain import Request
 from services.ids import RequestId, VehicleId
 from services.state.protocol import StaleWrite
 from services.state.records import RequestRecord, RequestStatus, StatusUpdate, VehicleRecord
+from services.step_clock import step_seconds, step_started
 
 if TYPE_CHECKING:
     from dispatcher.service.lockstep import Lockstep
@@ -54,9 +54,9 @@ def run_live_batch(
         online = [r for r in fleet.records if r.id not in offline]
         plans = [r.plan.at(t) for r in online]
         inp = BatchInput(now_s=t, vehicles=plans, new_requests=new, requests=table)
-        t0 = time.perf_counter()
+        started = step_started()
         result = ls.assign(inp, timing=ls.timing, params=ls.params, config=ls.config)
-        duration_s = time.perf_counter() - t0
+        duration_s = step_seconds(started)
         gone_set = frozenset(gone)
         still_held = {rid: rec for rid, rec in fleet.held.items() if rid not in gone_set}
         writes = batch_writes(k, t, online, new, still_held, table, result, ls.timing)

@@ -44,6 +44,7 @@ from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import timing_for
 from services.state.protocol import BackendError, FleetStore, StaleWrite
 from services.state.records import OrderRecord, RequestRecord, RequestStatus, VehicleRecord
+from services.step_clock import step_seconds, step_started
 
 if TYPE_CHECKING:
     from services.scenario import Scenario
@@ -270,9 +271,9 @@ class Lockstep:
             table.update((r.id, r) for r in new)
             plans = [r.plan.at(t) for r in records]  # vehicles at rest: free at t
             inp = BatchInput(now_s=t, vehicles=plans, new_requests=new, requests=table)
-            t0 = time.perf_counter()
+            started = step_started()
             result = self.assign(inp, timing=self.timing, params=self.params, config=self.config)
-            duration_s = time.perf_counter() - t0
+            duration_s = step_seconds(started)
             writes = batch_writes(k, t, records, new, held, table, result, self.timing)
             to_s = t if span is None or step_s is None else max(t, step_s)
             clock_s = to_s if self.clock_s is None or to_s > self.clock_s else None

@@ -7,15 +7,15 @@ interval (at start_s + j * interval, while before end_s) the repositioner then s
 and its orders are applied; its generator is derived from (seed, "repositioning", j). After
 end_s no request is accepted and the world runs until every vehicle has finished (bounded).
 
-Only the step timings read the clock (`time.perf_counter`); they go into the timing KPIs alone,
-so the same inputs and seed give the same events and KPIs.
+Only the step timings read the clock (`time.perf_counter`, less the kernels' compiling and cache
+loading: `services.step_clock`); they go into the timing KPIs alone, so the same inputs and seed
+give the same events and KPIs.
 """
 
 from __future__ import annotations
 
 import math
 import sys
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
@@ -27,6 +27,7 @@ from services.domain import Request
 from services.ids import NodeId, RequestId, VehicleId
 from services.rng import derive_rng
 from services.solver_counts import empty_block, merge
+from services.step_clock import compiled_s, step_seconds, step_started
 from services.timefmt import format_hhmm
 from simulator_client.run.kpis import (
     RunResult,
@@ -173,6 +174,7 @@ def finish_run(
                 "unfinished_vehicles": world.busy_vehicles(),
                 "routing": scenario.network.routing,
                 "peak_memory_mb": peak_memory_mb(),
+                "kernel_compile_s": compiled_s(),
             },
             solver=merge(empty_block(), solver or {}),
         ),
@@ -238,11 +240,11 @@ class _Loop:
         table = self.world.active_requests()
         table.update((r.id, r) for r in new)
         inp = BatchInput(now_s=now_s, vehicles=self.world.plans(), new_requests=new, requests=table)
-        t0 = time.perf_counter()
+        started = step_started()
         result = self.assign(
             inp, timing=self.timing, params=self.scenario.params, config=self.config
         )
-        self.assign_s.append(time.perf_counter() - t0)
+        self.assign_s.append(step_seconds(started))
         merge(self.solver, result.stats.solver_counts())
         self.events.extend(self._decisions(now_s, new, result))
         self.events.extend(self.world.apply_schedules(result.schedules, table))
@@ -279,7 +281,7 @@ class _Loop:
         )
         context = Context(self.scenario.network, self.scenario.zoning, self.scenario.params)
         rng = derive_rng(self.seed, "repositioning", tick)
-        t0 = time.perf_counter()
+        started = step_started()
         orders, counts = call_counted(
             self.repositioner,
             snapshot,
@@ -287,7 +289,7 @@ class _Loop:
             context,
             rng,
         )
-        self.reposition_s.append(time.perf_counter() - t0)
+        self.reposition_s.append(step_seconds(started))
         merge(self.solver, counts)
         self.events.extend(self.world.start_repositioning(orders))
         self.rejected_since_last = []

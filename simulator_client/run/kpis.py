@@ -36,7 +36,7 @@ from simulator_client.world.events import (
     write_events,
 )
 
-TIMING_KPIS = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb")
+TIMING_KPIS = ("assignment_step_s", "repositioning_step_s", "peak_memory_mb", "kernel_compile_s")
 """Measured KPIs (wall clock, memory): the only ones not reproduced exactly by a rerun with the
 same seed."""
 
