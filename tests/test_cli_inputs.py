@@ -1,6 +1,6 @@
 """Bad input on the command line is one error line and exit status 2, never a traceback (README,
 Command-line conventions): ports out of range, a folder where a file is expected, times with 60
-minutes or more."""
+minutes or more, a missing file."""
 
 from __future__ import annotations
 
@@ -77,17 +77,20 @@ FOLDER_AS_FILE = [
 ]
 
 
+@pytest.mark.parametrize("kind", ["a folder", "missing"])
 @pytest.mark.parametrize(("words", "option"), FOLDER_AS_FILE)
-def test_a_folder_given_as_a_file_is_one_error_line(
+def test_a_folder_or_a_missing_file_is_one_error_line_before_any_work(
     words: list[str],
     option: str,
+    kind: str,
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    folder = tmp_path / "a-folder"
-    folder.mkdir()
+    path = tmp_path / "a-folder"
+    if kind == "a folder":
+        path.mkdir()
     out = tmp_path / "run"
-    argv = [*words, option, str(folder)]
+    argv = [*words, option, str(path)]
     if words[0] == "simulate":
         argv += ["--out", str(out)]
     with pytest.raises(SystemExit) as stop:
@@ -95,29 +98,9 @@ def test_a_folder_given_as_a_file_is_one_error_line(
     assert stop.value.code == 2
     err = capsys.readouterr().err
     errors = [line for line in err.splitlines() if "error:" in line]
-    assert len(errors) == 1 and option in errors[0] and str(folder) in errors[0], err
-    assert not out.exists()  # refused before any work
-
-
-@pytest.mark.parametrize(("words", "option"), FOLDER_AS_FILE)
-def test_a_missing_file_is_one_error_line_before_any_work(
-    words: list[str],
-    option: str,
-    tmp_path: Path,
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    missing = tmp_path / "no-such-trips.csv"
-    out = tmp_path / "run"
-    argv = [*words, option, str(missing)]
-    if words[0] == "simulate":
-        argv += ["--out", str(out)]
-    with pytest.raises(SystemExit) as stop:
-        main(argv)
-    assert stop.value.code == 2
-    err = capsys.readouterr().err
-    errors = [line for line in err.splitlines() if "error:" in line]
-    assert len(errors) == 1 and option in errors[0] and str(missing) in errors[0], err
-    assert "no such file" in errors[0] and "loading" not in err, err  # before the scenario loads
+    assert len(errors) == 1 and option in errors[0] and str(path) in errors[0], err
+    says = "is a folder" if kind == "a folder" else "no such file"
+    assert says in errors[0] and "loading" not in err, err  # before the scenario loads
     assert not out.exists()
 
 
