@@ -16,6 +16,7 @@ from auth_helpers import bearer
 from conftest import _start_redis, delete_prefix
 
 from services.state.keys import Keys
+from services.state.redis_codec import text
 from services.state.redis_store import RedisFleetStore
 from services.state.tokens import RedisTokenStore, authenticate
 
@@ -176,11 +177,22 @@ async def test_a_finished_runs_keys_expire_after_keep_s(
         async with httpx.AsyncClient(
             transport=transport, base_url="http://test", headers=headers
         ) as api:
+            vehicle = {"vehicle_id": 0, "node": 100}
+            assert (await api.post("/vehicles", json=vehicle)).status_code == 201
             assert (await api.post("/clock", json={"now_s": END_S - 60.0})).status_code == 200
             assert redis_client.pttl(keys.run) == -1  # not finished: kept
             assert (await api.post("/clock", json={"now_s": END_S})).status_code == 200
-    left_ms = [int(redis_client.pttl(k)) for k in redis_client.scan_iter(match=keys.pattern)]
-    assert left_ms and all(0 < ms <= 3600_000 for ms in left_ms)
+            first_ms = [int(redis_client.pttl(k)) for k in redis_client.scan_iter(keys.pattern)]
+            # writes after the last batch: a report rewrites a vehicle's key, a new vehicle
+            # makes keys anew; they expire with the run
+            report = {"events": [{"kind": "position", "node": 101, "time_s": END_S}]}
+            assert (await api.post("/vehicles/0/events", json=report)).status_code == 200
+            late = {"vehicle_id": 1, "node": 102, "time_s": END_S}
+            assert (await api.post("/vehicles", json=late)).status_code == 201
+    left_ms = {text(k): int(redis_client.pttl(k)) for k in redis_client.scan_iter(keys.pattern)}
+    assert first_ms and all(0 < ms <= 3600_000 for ms in first_ms)
+    assert len(left_ms) > len(first_ms) and keys.vehicle(1) in left_ms
+    assert all(0 < ms <= 3600_000 for ms in left_ms.values()), left_ms
 
 
 @pytest.fixture

@@ -313,3 +313,20 @@ def test_redis_errors_come_back_as_backend_errors() -> None:
         assert isinstance(err.value.__cause__, redis.ConnectionError)
     finally:
         client.close()
+
+
+def test_a_store_joining_a_finished_run_gives_its_writes_the_runs_expiry(
+    redis_client: redis.Redis, prefix: str
+) -> None:
+    first = RedisFleetStore(redis_client, prefix=prefix)
+    first.claim_run({"start_s": "0.0"})
+    first.upsert_vehicle(vehicle(0))
+    assert first.expire_run(600.0) >= 2  # the settings, the vehicle, its revisions, the index
+    again = RedisFleetStore(redis_client, prefix=prefix)  # a dispatcher restarted after the end
+    again.claim_run({"start_s": "0.0"})
+    again.upsert_vehicle(vehicle(1))
+    again.heartbeat("dispatcher", ttl_s=5.0)
+    left_ms = {_text(k): int(redis_client.pttl(k)) for k in redis_client.scan_iter(f"{prefix}:*")}
+    health = Keys(prefix).health("dispatcher")
+    assert Keys(prefix).vehicle(1) in left_ms and 0 < left_ms.pop(health) <= 5000  # its own
+    assert all(0 < ms <= 600_000 for ms in left_ms.values()), left_ms

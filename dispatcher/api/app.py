@@ -46,6 +46,7 @@ if TYPE_CHECKING:
     from dispatcher.service import WaitForAck
     from services.scenario import Scenario
     from services.state.protocol import FleetStore
+    from services.state.redis_store import RedisFleetStore
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +116,7 @@ def create_app(
             st = store
             if st is None:
                 st, client = open_redis_store(settings)
-                app.state.on_finished = finished_hook(client, settings)
+                app.state.on_finished = finished_hook(st, settings)
             sc = scenario
             if sc is None:
                 from services.scenario_build import build_scenario
@@ -189,7 +190,7 @@ def _tag_operations(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]
 
 
-def open_redis_store(settings: DispatcherSettings) -> tuple[FleetStore, Any]:
+def open_redis_store(settings: DispatcherSettings) -> tuple[RedisFleetStore, Any]:
     """The Redis fleet store of the run, and its client (the caller closes it)."""
     import redis  # only here: the rest of the service takes the store it is given
 
@@ -204,12 +205,12 @@ def open_redis_store(settings: DispatcherSettings) -> tuple[FleetStore, Any]:
     return RedisFleetStore(client, prefix=settings.key_prefix), client
 
 
-def finished_hook(client: Any, settings: DispatcherSettings) -> Callable[[], None]:
-    """What runs when the run's last batch committed: its keys expire after `keep_s`."""
-    from services.state.runs import expire_run
+def finished_hook(store: RedisFleetStore, settings: DispatcherSettings) -> Callable[[], None]:
+    """What runs when the run's last batch committed: its keys expire after `keep_s`, and so
+    do the keys the dispatcher writes after it (`RedisFleetStore.expire_run`)."""
 
     def finished() -> None:
-        expire_run(client, settings.run, settings.keep_s)
+        store.expire_run(settings.keep_s)
 
     return finished
 

@@ -290,7 +290,7 @@ def cmd_dispatcher(args: argparse.Namespace) -> int:
         warn_if_no_trips(scenario.requests, settings.start_s, settings.slice_end_s)
         app = create_app(settings, store=store, scenario=scenario)  # RunMismatch: a ValueError
         app.state.run = settings.key_prefix
-        app.state.on_finished = finished_hook(client, settings)
+        app.state.on_finished = finished_hook(store, settings)
         config = uvicorn.Config(
             app,
             host=args.host,

@@ -199,7 +199,22 @@ class RedisControl:
         self._tx.incarnation = None  # (re)joining: the claim itself checks nothing
         stored = self._tx.run("claim_run", [key], body)
         self._tx.incarnation = stored.get(rules.INCARNATION)
+        left_ms = int(self._r.pttl(key))
+        if left_ms > 0:  # joining a finished run: its keys expire, so do the ones we write
+            from services.state.runs import expiry_ms
+
+            self._tx.expire_at_ms = expiry_ms(self._r, left_ms / 1000.0)
         return stored
+
+    @backend
+    def expire_run(self, keep_s: float) -> int:
+        """The run finished: every key of it expires `keep_s` from now, and so does every key
+        a later write of this store touches; how many keys got the time."""
+        from services.state.runs import expire_run, expiry_ms
+
+        at_ms = expiry_ms(self._r, keep_s)
+        self._tx.expire_at_ms = at_ms  # first: a write racing the sweep gets the time either way
+        return expire_run(self._r, rules.run_name(self.keys.prefix), at_ms)
 
     @backend
     def check_run(self) -> None:

@@ -204,6 +204,11 @@ class Transactions:
         self._max_attempts = max_attempts
         self.incarnation: str | None = None
         """The run's incarnation the store joined (`claim_run`); None: check nothing."""
+        self.expire_at_ms: int | None = None
+        """When the run's keys expire (Unix ms), once it finished (`expire_run`, or found so by
+        `claim_run`): every key a later write touches gets that time too, so a write after the
+        run finished (a replay's drain reports, a live client's late call) leaves no key behind
+        (SET, MSET and a key made anew have no time to live of their own). None: nothing."""
 
     def check_run(self, found: Any) -> None:
         """`RunLost` unless `found` (the stored incarnation, as read) is the one joined."""
@@ -237,6 +242,8 @@ class Transactions:
                     if write is not None:
                         pipe.multi()
                         write(pipe)
+                        if self.expire_at_ms is not None:
+                            self._expire_written(pipe, self.expire_at_ms)
                         pipe.execute()
                     return result
                 except WatchError:
@@ -245,6 +252,21 @@ class Transactions:
             f"{what}: gave up after {self._max_attempts} attempts; "
             f"other clients kept writing the keys it reads ({', '.join(watch[:4])})"
         )
+
+    def _expire_written(self, pipe: Pipeline, at_ms: int) -> None:
+        """Queue PEXPIREAT `at_ms` for every key the queued writes touch, but the heartbeats
+        (they keep their own shorter time)."""
+        health = f"{self._keys.prefix}:health:"
+        touched: dict[str, None] = {}
+        for args, _options in pipe.command_stack:
+            command = str(args[0]).upper()
+            names = args[1::2] if command == "MSET" else args[1:2]
+            for name in names:
+                key = text(name)
+                if not key.startswith(health):
+                    touched[key] = None
+        for key in touched:
+            pipe.pexpireat(key, at_ms)
 
     def add_requests(self, new: Sequence[RequestWrite], what: str) -> AddAnswer:
         """One transaction: WATCH the records' client and request keys, plan, write the new.

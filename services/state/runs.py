@@ -98,16 +98,22 @@ def delete_run(client: redis.Redis, run: str) -> int:
     return len(found)
 
 
-def expire_run(client: redis.Redis, run: str, keep_s: float) -> int:
-    """Every key of `run` expires in `keep_s` seconds (heartbeats keep their shorter time);
-    how many keys got the time."""
+def expiry_ms(client: redis.Redis, keep_s: float) -> int:
+    """`keep_s` seconds from now on the Redis server's clock (Unix ms, for PEXPIREAT)."""
     if not keep_s > 0:
         raise ValueError(f"keep_s={keep_s!r}: must be a positive number of seconds")
-    keep_ms = max(1, round(keep_s * 1000.0))
+    seconds, micros = client.time()
+    return int(seconds) * 1000 + int(micros) // 1000 + max(1, round(keep_s * 1000.0))
+
+
+def expire_run(client: redis.Redis, run: str, at_ms: int) -> int:
+    """Every key of `run` expires at `at_ms` (Unix ms on the server's clock; heartbeats keep
+    their shorter time); how many keys got the time. The store that finished the run gives the
+    keys its later writes touch the same time (`RedisFleetStore.expire_run`)."""
     health = f"{Keys.for_run(run).prefix}:health:"
     found = [k for k in run_keys(client, run) if not text(k).startswith(health)]
     with client.pipeline(transaction=False) as pipe:
         for key in found:
-            pipe.pexpire(key, keep_ms)
+            pipe.pexpireat(key, at_ms)
         pipe.execute()
     return len(found)
