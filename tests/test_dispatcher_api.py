@@ -27,7 +27,7 @@ from dispatch_calls import (
 from dispatch_harness import PARAMS, tiny_scenario
 
 from services.ids import RequestId, VehicleId
-from services.state.protocol import FleetStore
+from services.state.protocol import RUN_GONE, FleetStore
 from services.state.records import RequestStatus
 
 
@@ -333,7 +333,7 @@ def test_a_store_that_lost_the_run_answers_503_run_lost_not_unknown(sc) -> None:
     with sync_client(app_for(store, sc)) as api:
         ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
         store.lose_run()
-        lost = "the store lost run 'memory': Redis restarted without persistence?"
+        lost = f"the store lost run 'memory': {RUN_GONE}"
         for response in (
             api.post("/vehicles/0/events", json={"events": [position(101, 10.0)]}),
             api.get("/vehicles/0"),

@@ -41,6 +41,7 @@ from test_services_integration import Proc as ServiceProc
 
 from services.faults import ENV
 from services.state.keys import Keys
+from services.state.protocol import RUN_GONE
 from simulator_client.cli.main import main
 
 pytestmark = [pytest.mark.slow, pytest.mark.redis]
@@ -310,13 +311,11 @@ def test_a_redis_restarted_without_persistence_is_refused_not_refilled(own_redis
         text = p.log.read_text(errors="replace")
         assert code == 1, f"{name} exited {code}\n" + text[-3000:]
         assert f"ridepool: error: the store lost run '{run}'" in text or (
-            f"the store lost run '{run}': Redis restarted without persistence?" in text
+            f"the store lost run '{run}': {RUN_GONE}" in text
         ), text[-3000:]
     health = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5.0)
     assert health.status_code == 503
-    assert health.json()["detail"] == (
-        f"the store lost run '{run}': Redis restarted without persistence?"
-    )
+    assert health.json()["detail"] == (f"the store lost run '{run}': {RUN_GONE}")
     # the token went with the run: its call says the run is lost, not that the token is bad
     auth = {"Authorization": f"Bearer {svc['replay'].argv[-1]}"}
     step = httpx.post(

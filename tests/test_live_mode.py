@@ -15,6 +15,7 @@ import httpx
 import pytest
 import redis
 from auth_helpers import token_for
+from conftest import delete_prefix
 from dispatch_calls import ok
 from dispatch_harness import tiny_scenario
 from live_server import client, serving, wait_until
@@ -215,6 +216,46 @@ def test_a_live_run_that_ends_starts_its_keys_expiring(store) -> None:
         wait_until("the live run's end", lambda: calls)
         assert ok(api.get("/clock"))["batch_no"] == 3
     assert calls == [3] and app.state.on_finished is None
+
+
+def test_a_lost_run_is_a_store_failure_not_a_batch_failure_every_round(
+    store, redis_client: redis.Redis, prefix: str, caplog
+) -> None:
+    """The run's keys deleted under a live dispatcher: `/healthz` says run_lost, the loop
+    retries with back-off, logging it once, and no batch counts as failed."""
+    sc = tiny_scenario(6, [])
+    settings = DispatcherSettings(end_s=3600.0, clock="live", speed=60.0, repositioning=False)
+    app = create_app(settings, store=store, scenario=sc)
+    core = app.state.core
+    rounds: list[float] = []
+    run_live = core.run_live
+
+    def counted() -> object:
+        rounds.append(0.0)
+        return run_live()
+
+    core.run_live = counted
+    caplog.set_level(logging.INFO)
+    with serving(app) as url, client(url) as api:
+        ok(api.post("/vehicles", json={"vehicle_id": 0, "node": 100}), 201)
+        wait_until("a batch", lambda: metric(api, "ridepool_dispatcher_batches_total") >= 1)
+        delete_prefix(redis_client, prefix)
+        lost = wait_until("run_lost", lambda: (h := api.get("/healthz")).status_code == 503 and h)
+        seen, lost_at_s = len(rounds), core.now_s()
+        wait_until(  # three more batches' times, and rounds in between them
+            "three batch intervals", lambda: core.now_s() >= lost_at_s + 180.0
+        )
+        wait_until("three more rounds", lambda: len(rounds) >= seen + 3)
+        failures = metric(api, "ridepool_batch_failures_total")
+    assert lost.json()["error"] == "run_lost"
+    assert failures == 0
+    logged = [  # the loop's own lines (the API logs each 503 it answers)
+        r.getMessage()
+        for r in caplog.records
+        if r.name != "dispatcher.api.errors"
+        and "the store lost run" in r.getMessage() + str(r.exc_info and r.exc_info[1])
+    ]
+    assert len(logged) == 1, logged
 
 
 class SendVehicle2:

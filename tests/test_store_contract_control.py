@@ -386,7 +386,7 @@ def test_a_lost_run_is_refused_and_nothing_is_created_again(case: StoreCase) -> 
     assert store.next_request_ids(3) == [0, 1, 2]
     store.check_run()
     case.lose_run()
-    lost = "the store lost run .*: Redis restarted without persistence?"
+    lost = "the store lost run .*: its keys are gone"
     writes = [
         lambda: store.next_request_ids(2),
         lambda: store.add_request(new_record(3)),

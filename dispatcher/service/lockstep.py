@@ -42,7 +42,7 @@ from services.domain import Request
 from services.faults import fault_point
 from services.ids import NodeId, RequestId, VehicleId
 from services.schedules import timing_for
-from services.state.protocol import BackendError, FleetStore, StaleWrite
+from services.state.protocol import BackendError, FleetStore, RunLost, StaleWrite
 from services.state.records import OrderRecord, RequestRecord, RequestStatus, VehicleRecord
 from services.step_clock import step_seconds, step_started
 
@@ -218,7 +218,7 @@ class Lockstep:
         for k in self.due(now_s):
             try:
                 done = run_live_batch(self, k, offline=offline)
-            except BackendError:
+            except (BackendError, RunLost):
                 raise  # the store, not the batch: the live loop retries it (docs/SERVICES.md)
             except Exception as exc:  # isolated: one failed batch must not stop the next
                 reason = (health or BatchHealth()).batch_failed(k, self.batch_time(k), exc)

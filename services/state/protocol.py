@@ -122,6 +122,13 @@ class BackendError(StoreError):
     """The storage behind the store failed; the underlying error is the `__cause__`."""
 
 
+RUN_GONE = (
+    "its keys are gone (expired after --keep-s, deleted by ridepool runs delete, or Redis "
+    "restarted without persistence)"
+)
+"""Why a run is lost when its settings key is gone: every way a run's keys go."""
+
+
 class RunLost(StoreError):
     """The run this store joined (`claim_run`) is gone from the storage, or was started again:
     its incarnation is not the one claimed. Nothing can go on: the store refuses every write."""
@@ -129,7 +136,7 @@ class RunLost(StoreError):
     def __init__(self, run: str, *, found: str | None, mine: str) -> None:
         self.run, self.found, self.mine = run, found, mine
         if found is None:
-            why = "Redis restarted without persistence?"
+            why = RUN_GONE
         else:
             why = f"it is incarnation {found}, this process joined {mine}: deleted and restarted?"
         super().__init__(f"the store lost run {run!r}: {why}")

@@ -70,8 +70,8 @@ class DispatcherFailed(ReplayError):
 
 
 class RunLost(DispatcherFailed):
-    """The dispatcher's store lost the run (Redis restarted without persistence?): a repeat
-    cannot help, and nothing must be posted again from zero."""
+    """The dispatcher's store lost the run (its keys expired or were deleted, or Redis restarted
+    without persistence): a repeat cannot help, and nothing must be posted again from zero."""
 
 
 class DispatcherClient:
