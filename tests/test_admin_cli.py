@@ -18,7 +18,7 @@ from conftest import _start_redis, delete_prefix
 from services.state.keys import Keys
 from services.state.redis_codec import text
 from services.state.redis_store import RedisFleetStore
-from services.state.tokens import RedisTokenStore, authenticate
+from services.state.tokens import RedisTokenStore, authenticate, new_token
 
 pytestmark = pytest.mark.redis
 
@@ -56,10 +56,18 @@ def test_tokens_create_list_revoke(redis_url: str, redis_client: redis.Redis) ->
     assert ridepool("tokens", "revoke", record.token_id, "--redis-url", redis_url).returncode == 0
     assert authenticate(RedisTokenStore(redis_client), token) is None
     again = ridepool("tokens", "revoke", record.token_id, "--redis-url", redis_url)
-    assert again.returncode == 1
+    assert again.returncode == 2
     assert again.stderr == (
         f"ridepool: error: no token with id {record.token_id!r} (see `tokens list`)\n"
     )
+    # by its secret, which is never echoed
+    token2, record2 = new_token("operator")
+    RedisTokenStore(redis_client).add_token(record2)
+    by_secret = ridepool("tokens", "revoke", token2, "--redis-url", redis_url)
+    assert by_secret.returncode == 0 and record2.token_id in by_secret.stderr
+    assert authenticate(RedisTokenStore(redis_client), token2) is None
+    gone = ridepool("tokens", "revoke", token2, "--redis-url", redis_url)
+    assert gone.returncode == 2 and token2 not in gone.stderr + gone.stdout, gone.stderr
 
 
 def test_tokens_create_refuses_a_bad_combination_in_one_line(redis_url: str) -> None:
@@ -147,7 +155,17 @@ def test_runs_list_show_delete(redis_url: str, redis_client: redis.Redis, run: s
     assert gone.returncode == 0 and gone.stderr == f"ridepool runs: deleted run {run!r} (4 keys)\n"
     assert list(redis_client.scan_iter(match=keys.pattern)) == []
     again = ridepool("runs", "show", run, "--redis-url", redis_url)
-    assert again.returncode == 1 and again.stderr.startswith(f"ridepool: error: no run {run!r}")
+    assert again.returncode == 2 and again.stderr.startswith(f"ridepool: error: no run {run!r}")
+
+
+@pytest.mark.parametrize("name", ["", "live*", "a b", "x?"])
+def test_a_bad_run_name_is_one_error_line_naming_it(name: str, redis_url: str) -> None:
+    for words in (["runs", "show", name], ["runs", "delete", name]):
+        r = ridepool(*words, "--redis-url", redis_url)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr == f"ridepool: error: run={name!r}: a run name is one or more of " + (
+            "A-Z a-z 0-9 _ . { } -\n"
+        )
 
 
 def test_a_run_named_tokens_is_refused() -> None:

@@ -39,6 +39,7 @@ import re
 from dataclasses import dataclass
 
 _PREFIX = re.compile(r"[A-Za-z0-9_.:{}-]+")
+_RUN = re.compile(r"[A-Za-z0-9_.{}-]+")
 DEFAULT_PREFIX = "ridepool:default"
 RESERVED_RUNS = frozenset({"tokens"})
 
@@ -58,6 +59,8 @@ class Keys:
     def for_run(run: str) -> Keys:
         if ":" in run:
             raise ValueError(f"run={run!r}: a run name may not contain ':'")
+        if not _RUN.fullmatch(run):
+            raise ValueError(f"run={run!r}: a run name is one or more of A-Z a-z 0-9 _ . {{ }} -")
         if run in RESERVED_RUNS:  # ridepool:tokens holds the API tokens (services.state.tokens)
             raise ValueError(f"run={run!r}: the name is reserved; choose another")
         return Keys(f"ridepool:{run}")

@@ -59,7 +59,11 @@ def add_admin_parsers(sub: Any) -> None:
     add_redis_option(listing)
     listing.set_defaults(func=cmd_tokens_list)
     revoke = tok_sub.add_parser("revoke", help="delete a token: it is refused (401) at once")
-    revoke.add_argument("token_id", metavar="ID", help="the id `tokens list` shows")
+    revoke.add_argument(
+        "token_id",
+        metavar="ID",
+        help="the id `tokens list` shows, or the token's secret itself (rp_...; never echoed)",
+    )
     add_redis_option(revoke)
     revoke.set_defaults(func=cmd_tokens_revoke)
 
@@ -163,13 +167,21 @@ def cmd_tokens_list(args: argparse.Namespace) -> int:
 
 def cmd_tokens_revoke(args: argparse.Namespace) -> int:
     from services.cli_options import stderr_line
-    from services.state.tokens import RedisTokenStore
+    from services.state.tokens import TOKEN_PREFIX, RedisTokenStore, authenticate
 
     def body(client: Any) -> int:
-        if not RedisTokenStore(client).revoke_token(args.token_id):
-            stderr_line(f"ridepool: error: no token with id {args.token_id!r} (see `tokens list`)")
-            return 1
-        stderr_line(f"ridepool tokens: revoked {args.token_id}")
+        store = RedisTokenStore(client)
+        token_id = args.token_id
+        if token_id.startswith(TOKEN_PREFIX):  # a secret: revoke its token, never echo it
+            record = authenticate(store, token_id)
+            if record is None:
+                stderr_line("ridepool: error: no token has that secret (see `tokens list`)")
+                return 2
+            token_id = record.token_id
+        if not store.revoke_token(token_id):
+            stderr_line(f"ridepool: error: no token with id {token_id!r} (see `tokens list`)")
+            return 2
+        stderr_line(f"ridepool tokens: revoked {token_id}")
         return 0
 
     return _with_redis(args.redis_url, body)
@@ -204,7 +216,7 @@ def cmd_runs_show(args: argparse.Namespace) -> int:
         info = run_info(client, args.run)
         if info is None:
             stderr_line(f"ridepool: error: no run {args.run!r} on {redacted(args.redis_url)}")
-            return 1
+            return 2  # an input that names nothing
         _out(json.dumps(info.public(), indent=2))
         return 0
 
@@ -219,7 +231,7 @@ def cmd_runs_delete(args: argparse.Namespace) -> int:
         count = delete_run(client, args.run)
         if count == 0:
             stderr_line(f"ridepool: error: no run {args.run!r} on {redacted(args.redis_url)}")
-            return 1
+            return 2  # an input that names nothing
         stderr_line(f"ridepool runs: deleted run {args.run!r} ({count} keys)")
         return 0
 
