@@ -242,7 +242,8 @@ def test_events_pick_up_and_drop_off(api: httpx.Client, store: FleetStore) -> No
     assert ok(api.post("/vehicles/0/events", json={"events": events})) == vehicle
     message = refused(api.delete("/requests/0"), 409)
     assert message == (
-        "request_id=0: status='picked_up'; a request can be cancelled only before its pick-up"
+        "request_id=0: status='picked_up'; the rider is on board; a request can be cancelled "
+        "while pending or assigned"
     )
     fleet = {"vehicles": [{"vehicle_id": 0, "events": [
         {"kind": "dropped_off", "request_id": 0, "time_s": 490.0}, position(104, 520.0),
@@ -323,7 +324,10 @@ def test_cancel_before_pick_up(api: httpx.Client, store: FleetStore) -> None:
     ok(api.post("/vehicles/0/events", json={"events": [position(105, 180.0)]}))
     step(api, 180.0)  # from node 105, node 101 is 400 s away: more than the wait allows
     assert ok(api.get("/requests/2"))["status"] == "rejected"
-    assert "status='rejected'" in refused(api.delete("/requests/2"), 409)
+    assert refused(api.delete("/requests/2"), 409) == (
+        "request_id=2: status='rejected'; no vehicle took it, there is nothing to cancel; a "
+        "request can be cancelled while pending or assigned"
+    )
 
 
 def test_a_store_that_lost_the_run_answers_503_run_lost_not_unknown(sc) -> None:

@@ -215,6 +215,8 @@ def test_a_live_run_that_ends_starts_its_keys_expiring(store) -> None:
     with serving(app) as url, client(url) as api:
         wait_until("the live run's end", lambda: calls)
         assert ok(api.get("/clock"))["batch_no"] == 3
+        answers = api.get("/clock/answers")  # replay mode's: a live dispatcher stores none
+        assert answers.status_code == 409 and "live mode" in answers.json()["detail"]
     assert calls == [3] and app.state.on_finished is None
 
 

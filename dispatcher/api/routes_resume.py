@@ -33,7 +33,7 @@ def stored_answers(
     ] = MAX_ANSWERS,
 ) -> StoredAnswers:
     """Replay mode: the answers of batches `first_batch` .. `first_batch + count - 1` as stored
-    with them (`ridepool replay --resume` rebuilds its world from them)."""
+    with them (`ridepool replay --resume` rebuilds its world from them); live mode 409."""
     core.store.check_run()
     found = core.stored_answers(first_batch, first_batch + count - 1)
     return StoredAnswers(answers=[wire.clock_answer(a) for a in found])

@@ -64,6 +64,15 @@ class Cancelled:
     """The vehicle whose schedule lost the request's stops (None if it had none)."""
 
 
+_NOT_CANCELLABLE = {
+    RequestStatus.REJECTED: "no vehicle took it, there is nothing to cancel",
+    RequestStatus.PICKED_UP: "the rider is on board",
+    RequestStatus.DELIVERED: "the trip is over",
+    RequestStatus.NO_SHOW: "it lapsed unconfirmed at its latest pick-up time",
+}
+"""Why a request of each final or on-board status cannot be cancelled (`cancel_request`)."""
+
+
 class DispatcherCore(VehicleCalls):
     """The dispatcher of one run (scenario slice [start_s, end_s), one store)."""
 
@@ -255,7 +264,13 @@ class DispatcherCore(VehicleCalls):
     def stored_answers(self, first: int, last: int) -> list[ClockAnswer]:
         """The stored answers of batches `first`..`last`, each as the answer of a step of its
         own (its batch and tick), up to the first not committed or whose tick is not applied:
-        what `ridepool replay --resume` replays its world with."""
+        what `ridepool replay --resume` replays its world with. Replay mode only: a live
+        dispatcher stores no step answers (`Conflict`, as `step` in live mode)."""
+        if self.clock_mode == "live":
+            raise Conflict(
+                "first_batch: the dispatcher runs in live mode; it stores no step answers "
+                "(GET /requests/{id} and GET /vehicles/{id} give the state)"
+            )
         with self._lock:
             out = []
             for k in range(max(0, first), last + 1):
@@ -333,8 +348,9 @@ class DispatcherCore(VehicleCalls):
                     return Cancelled(record, None)  # a retried cancel
                 if record.status not in (RequestStatus.PENDING, RequestStatus.ASSIGNED):
                     raise Conflict(
-                        f"request_id={request_id}: status={record.status.value!r}; a request "
-                        "can be cancelled only before its pick-up"
+                        f"request_id={request_id}: status={record.status.value!r}; "
+                        + _NOT_CANCELLABLE.get(record.status, "it is over")
+                        + "; a request can be cancelled while pending or assigned"
                     )
                 vehicle = None
                 if record.status is RequestStatus.ASSIGNED and record.vehicle_id is not None:
