@@ -11,6 +11,7 @@ import threading
 
 import pytest
 from asgi_sync import sync_client
+from conftest import StoreCase
 from dispatch_harness import (
     PARAMS,
     CoreApi,
@@ -27,7 +28,7 @@ from dispatcher.service import AckTimeout, DispatcherCore, PositionReport
 from dispatcher.types import AssignmentConfig
 from repositioner.simple import React
 from services.ids import NodeId, VehicleId
-from services.state.protocol import BackendError, FleetStore
+from services.state.protocol import BackendError, FleetStore, RunLost
 from services.state.records import RequestStatus
 from simulator_client.run.embedded import run_embedded
 from simulator_client.run.kpis import deterministic_kpis
@@ -181,6 +182,34 @@ def test_the_worker_acks_from_another_thread(store: FleetStore) -> None:
         thread.join()
     assert [b.batch_no for b in answer.batches] == [0]
     assert store.acked_tick("repositioner") == 0 and store.orders_cursor() == "0-1"
+
+
+def test_waiting_for_the_worker_stops_once_the_store_lost_the_run(case: StoreCase) -> None:
+    store = case.store
+    store.claim_run({"start_s": "0.0"})
+    sc = _one_request_scenario()
+    core = DispatcherCore(
+        store, sc, assignment_config=AssignmentConfig(), start_s=0.0, end_s=600.0,
+        ack_timeout_s=120.0,
+    )  # fmt: skip
+    _setup(core, sc)
+    stop = threading.Event()
+
+    def lose_it() -> None:  # once batch 0 is committed and the worker told, no worker acks
+        while not stop.is_set():
+            if store.acked_tick("dispatcher") == 0:
+                case.lose_run()
+                return
+            stop.wait(0.001)
+
+    thread = threading.Thread(target=lose_it)
+    thread.start()
+    try:
+        with pytest.raises(RunLost):  # not an AckTimeout after the 120 s
+            core.advance_clock(0.0)
+    finally:
+        stop.set()
+        thread.join()
 
 
 def test_orders_go_to_idle_vehicles_only(store: FleetStore) -> None:

@@ -57,6 +57,8 @@ REPOSITIONER = "repositioner"
 STALE_RETRIES = 3
 """Plans made again when a vehicle changed between our read and our write (another writer)."""
 ACK_POLL_S = 0.002
+RUN_CHECK_S = 0.5
+"""While waiting for the worker: how often the run's identity is checked (`_poll_ack`)."""
 ClockMode = Literal["replay", "live"]
 AssignFn = Callable[..., BatchResult]
 """`assign(inp, *, timing, params, config) -> BatchResult`, as `dispatcher.batch.assign_batch`."""
@@ -385,12 +387,19 @@ class Lockstep:
             self.counters.orders_applied(len(applied))
 
     def _poll_ack(self, tick: int, timeout_s: float) -> bool:
+        """Whether the worker acknowledged `tick` within `timeout_s`; `RunLost` as soon as a
+        check (every `RUN_CHECK_S`) finds the store lost the run: no ack can come then."""
         deadline = time.monotonic() + timeout_s
+        check_at = time.monotonic() + RUN_CHECK_S
         while True:
             acked = self.store.acked_tick(REPOSITIONER)
             if acked is not None and acked >= tick:
                 return True
-            if time.monotonic() >= deadline:
+            now = time.monotonic()
+            if now >= check_at:
+                self.store.check_run()
+                check_at = now + RUN_CHECK_S
+            if now >= deadline:
                 return False
             time.sleep(ACK_POLL_S)
 
