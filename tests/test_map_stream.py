@@ -179,3 +179,36 @@ def test_base_layer_geojson() -> None:
         assert zones[1]["properties"]["centroid_node"] == int(net.external_ids[c])
         assert zones[1]["properties"]["centroid_lat"] == net.lat[c]
         assert sum(z["properties"]["node_count"] for z in zones) == net.node_count
+
+
+def test_a_quiet_stream_ends_with_run_lost_once_the_store_lost_the_run(monkeypatch) -> None:
+    import dispatcher.api.routes_stream as routes
+
+    monkeypatch.setattr(routes, "RUN_CHECK_S", 0.05)
+    core = core_of(map_scenario())
+    store = core.store
+    assert isinstance(store, MemoryFleetStore)
+
+    async def main() -> tuple[list[dict], list[dict]]:
+        hub = StreamHub(core)
+        hub.start()
+        got: list[dict] = []
+
+        async def read() -> None:
+            async for event in routes._events(hub, await hub.subscribe()):
+                got.append(event)
+
+        reader = asyncio.create_task(read())
+        await until(lambda: len(got) == 1, "the snapshot")
+        await asyncio.sleep(0.3)  # quiet: several checks find the run and send nothing
+        before = list(got)
+        store.lose_run()
+        await asyncio.wait_for(reader, JOIN_S)  # the stream ends by itself
+        await hub.close()
+        return before, got
+
+    before, got = asyncio.run(main())
+    assert [e["event"] for e in before] == ["snapshot"]
+    assert [e["event"] for e in got] == ["snapshot", "run_lost"]
+    lost = orjson.loads(got[-1]["data"])
+    assert lost["error"] == "run_lost" and "the store lost run" in lost["detail"]

@@ -3,11 +3,15 @@
 The stream is sse-starlette's `EventSourceResponse` over one client's queue of a `StreamHub`
 (`dispatcher.api.fleet_stream`); the hub starts with the first client. Events: `snapshot`
 first, then `batch` after every committed batch and `orders` after every applied set of
-repositioning orders; each `data` is one JSON message (`dispatcher.api.fleet_message`).
+repositioning orders; each `data` is one JSON message (`dispatcher.api.fleet_message`). A
+stream that has been quiet for `RUN_CHECK_S` checks the run: a store that lost it ends the stream
+with a `run_lost` event (`{"error": "run_lost", "detail"}`; no batch will come, and a reconnect
+gets 503), instead of pinging forever.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -19,6 +23,7 @@ from sse_starlette import EventSourceResponse
 
 from dispatcher.api.deps import CoreDep
 from dispatcher.api.fleet_stream import Client, StreamHub
+from services.state.protocol import RunLost
 
 router = APIRouter(tags=["map"])
 
@@ -27,6 +32,8 @@ PING_S = 15
 """A comment line this often keeps proxies from closing an idle stream."""
 RETRY_MS = 2000
 """How soon a browser's EventSource reconnects after its stream ended (e.g. dropped)."""
+RUN_CHECK_S = 5.0
+"""After this long without a message, a stream checks that the store still holds the run."""
 
 
 def hub_of(request: Request, core: Any) -> StreamHub:
@@ -41,7 +48,16 @@ def hub_of(request: Request, core: Any) -> StreamHub:
 async def _events(hub: StreamHub, client: Client) -> AsyncIterator[dict[str, Any]]:
     try:
         while True:
-            item = await client.queue.get()
+            try:
+                item = await asyncio.wait_for(client.queue.get(), RUN_CHECK_S)
+            except TimeoutError:
+                try:
+                    await asyncio.to_thread(hub.core.store.check_run)
+                except RunLost as exc:
+                    lost = {"error": "run_lost", "detail": str(exc)}
+                    yield {"event": "run_lost", "data": json.dumps(lost), "retry": RETRY_MS}
+                    return
+                continue
             if item is None:
                 return  # dropped (too slow) or the hub closed
             name, text = item

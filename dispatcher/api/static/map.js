@@ -381,6 +381,10 @@
         setStatus("live: " + state.messages + " messages", "live");
       });
     }
+    source.addEventListener("run_lost", (e) => {
+      source.close(); // no batch will come: the store lost the run
+      setStatus(JSON.parse(e.data).detail, "error");
+    });
     source.onerror = () => setStatus("stream interrupted; reconnecting…", "reconnecting");
   }
 
