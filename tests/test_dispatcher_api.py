@@ -240,6 +240,11 @@ def test_events_pick_up_and_drop_off(api: httpx.Client, store: FleetStore) -> No
     assert ok(api.get("/requests/0"))["status"] == "picked_up"
     # a repeated report changes nothing
     assert ok(api.post("/vehicles/0/events", json={"events": events})) == vehicle
+    # but a "repeat" timed before the request was made is wrong, applied pick-up or not
+    early = {"kind": "picked_up", "request_id": 0, "time_s": 10.0, "departure_s": 10.0}
+    assert refused(api.post("/vehicles/0/events", json={"events": [early]}), 409) == (
+        "events[0].time_s=10.0: vehicle 0 cannot pick up request 0 before it was made (30.0)"
+    )
     message = refused(api.delete("/requests/0"), 409)
     assert message == (
         "request_id=0: status='picked_up'; the rider is on board; a request can be cancelled "

@@ -119,9 +119,10 @@ def apply_events(
                 _check_ended_before(e, node, time_s, field, vid)
         elif isinstance(e, PickupReport):
             stored = requests[e.request_id]
+            # first: a pick-up before its request was made is wrong, repeated or not
+            _not_before(e.time_s, stored.request.time_s, field, vid, e.request_id, "pick up")
             if e.request_id in confirmed or _served_by(stored, vid, RequestStatus.PICKED_UP):
                 continue  # reported before
-            _not_before(e.time_s, stored.request.time_s, field, vid, e.request_id, "pick up")
             last = _in_order(last, f"{field}.time_s", float(e.time_s), vid)
             picked_s[e.request_id] = float(e.time_s)
             given = stored.status is RequestStatus.ASSIGNED and stored.vehicle_id == vid
