@@ -45,6 +45,26 @@ def strict_json(response: httpx.Response) -> dict:
     return json.loads(response.text, parse_constant=no_constant)
 
 
+# -- bodies that are not JSON at all -------------------------------------------------------------
+
+
+def test_a_body_that_is_not_utf8_is_400_naming_the_byte(api: httpx.Client) -> None:
+    body = b'{"origin": "\xff\xfe", "destination": 104}'
+    r = api.post("/requests", content=body, headers=JSON)
+    assert r.status_code == 400
+    assert strict_json(r) == {"detail": "body: not UTF-8 text (byte 0xff at position 12)"}
+    assert ok(api.get("/vehicles/0"))["vehicle_id"] == 0  # nothing accepted is lost
+
+
+def test_json_sent_as_another_content_type_is_422_naming_it(api: httpx.Client) -> None:
+    body = json.dumps({"origin": 101, "destination": 104}).encode()
+    r = api.post("/requests", content=body, headers={"content-type": "text/plain"})
+    assert r.status_code == 422
+    assert strict_json(r)["detail"] == (
+        "body: Content-Type 'text/plain' is not JSON; send Content-Type: application/json"
+    )
+
+
 # -- NaN, Infinity -------------------------------------------------------------------------------
 
 FINITE = ": Input should be a finite number"

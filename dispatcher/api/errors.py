@@ -12,8 +12,10 @@ import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from dispatcher.api.models import LOCATION_TAGS
 from dispatcher.service import AckTimeout, BadInput, Busy, Conflict, NotFound
@@ -59,6 +61,7 @@ MAX_VALUE_CHARS = 80
 
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(StarletteHTTPException, _http_error)  # type: ignore[arg-type]
     for exc_type, status in STATUS:
         app.add_exception_handler(exc_type, _handler(status))
     app.add_exception_handler(RunLost, _run_lost)
@@ -98,10 +101,37 @@ def _lost_run(request: Request) -> RunLost | None:
     return None
 
 
+FASTAPI_BODY_ERROR = "There was an error parsing the body"
+"""FastAPI's 400 detail for a body it could not decode at all (e.g. not UTF-8)."""
+
+
+async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+    """FastAPI's own 400 for an undecodable body, in this API's shape (naming the body and
+    where it breaks); every other HTTP error as FastAPI answers it."""
+    if exc.status_code == 400 and exc.detail == FASTAPI_BODY_ERROR:
+        body = await request.body()
+        try:
+            body.decode("utf-8")
+            why = "cannot be read as JSON"
+        except UnicodeDecodeError as bad:
+            why = f"not UTF-8 text (byte 0x{body[bad.start]:02x} at position {bad.start})"
+        return JSONResponse({"detail": f"body: {why}"}, status_code=400)
+    return await http_exception_handler(request, exc)
+
+
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = [describe(e) for e in exc.errors()]
+    kind = request.headers.get("content-type", "")
+    if any(_whole_body_not_json(e) for e in exc.errors()) and kind and "json" not in kind:
+        # a JSON body sent as another Content-Type reaches the model as bytes: say so
+        message = f"body: Content-Type {kind!r} is not JSON; send Content-Type: application/json"
+        errors = [{"field": "body", "value": kind, "message": message}]
     detail = "; ".join(e["message"] for e in errors)
     return JSONResponse({"detail": detail, "errors": errors}, status_code=422)
+
+
+def _whole_body_not_json(error: Any) -> bool:
+    return tuple(error.get("loc", ())) == ("body",) and isinstance(error.get("input"), bytes)
 
 
 def describe(error: Any) -> dict[str, Any]:
