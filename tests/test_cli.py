@@ -164,9 +164,10 @@ def test_a_window_without_trips_is_a_warning(
 
 def test_a_failed_run_leaves_no_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "a" / "b"
-    missing = tmp_path / "no-such-trips.csv"
+    broken = tmp_path / "not-trips.csv"
+    broken.write_text("these,are,not\ntrips,at,all\n")
     argv = ["simulate", *SMALL, "--repositioning", "qt", "--forecast", "historical"]
-    argv += ["--history-trips", str(missing), "--out", str(out)]
+    argv += ["--history-trips", str(broken), "--out", str(out)]
     assert main(argv) == 2  # the other day's trips are read after --out was made
     assert len(error_lines(capsys.readouterr().err)) == 1
     assert not (tmp_path / "a").exists()
