@@ -24,7 +24,7 @@ from dispatch_harness import (
 
 from dispatcher.api.app import create_app
 from dispatcher.api.settings import DispatcherSettings
-from dispatcher.service import AckTimeout, DispatcherCore, PositionReport
+from dispatcher.service import AckTimeout, ClockAnswer, DispatcherCore, PositionReport
 from dispatcher.types import AssignmentConfig
 from repositioner.simple import React
 from services.ids import NodeId, VehicleId
@@ -156,60 +156,47 @@ def test_a_timed_out_ack_loses_nothing(store: FleetStore) -> None:
     assert store.orders_cursor() == "1-1"
 
 
-def test_the_worker_acks_from_another_thread(store: FleetStore) -> None:
+def _at_tick_0(store: FleetStore, ack_timeout_s: float, then) -> ClockAnswer:
+    """`advance_clock(0.0)` of a one-request run while a thread calls `then()` once batch 0
+    is committed and the worker told (tick 0 is due then)."""
     sc = _one_request_scenario()
     core = DispatcherCore(
         store, sc, assignment_config=AssignmentConfig(), start_s=0.0, end_s=600.0,
-        ack_timeout_s=30.0,
+        ack_timeout_s=ack_timeout_s,
     )  # fmt: skip
     _setup(core, sc)
     stop = threading.Event()
 
-    def worker() -> None:  # tick 0 is due once batch 0 is committed
+    def watch() -> None:
         while not stop.is_set():
             if store.acked_tick("dispatcher") == 0:
-                store.push_orders(0, [])
-                store.ack_tick("repositioner", 0)
+                then()
                 return
             stop.wait(0.001)
 
-    thread = threading.Thread(target=worker)
+    thread = threading.Thread(target=watch)
     thread.start()
     try:
-        answer = core.advance_clock(0.0)
+        return core.advance_clock(0.0)
     finally:
         stop.set()
         thread.join()
+
+
+def test_the_worker_acks_from_another_thread(store: FleetStore) -> None:
+    def worker() -> None:
+        store.push_orders(0, [])
+        store.ack_tick("repositioner", 0)
+
+    answer = _at_tick_0(store, 30.0, worker)
     assert [b.batch_no for b in answer.batches] == [0]
     assert store.acked_tick("repositioner") == 0 and store.orders_cursor() == "0-1"
 
 
 def test_waiting_for_the_worker_stops_once_the_store_lost_the_run(case: StoreCase) -> None:
-    store = case.store
-    store.claim_run({"start_s": "0.0"})
-    sc = _one_request_scenario()
-    core = DispatcherCore(
-        store, sc, assignment_config=AssignmentConfig(), start_s=0.0, end_s=600.0,
-        ack_timeout_s=120.0,
-    )  # fmt: skip
-    _setup(core, sc)
-    stop = threading.Event()
-
-    def lose_it() -> None:  # once batch 0 is committed and the worker told, no worker acks
-        while not stop.is_set():
-            if store.acked_tick("dispatcher") == 0:
-                case.lose_run()
-                return
-            stop.wait(0.001)
-
-    thread = threading.Thread(target=lose_it)
-    thread.start()
-    try:
-        with pytest.raises(RunLost):  # not an AckTimeout after the 120 s
-            core.advance_clock(0.0)
-    finally:
-        stop.set()
-        thread.join()
+    case.store.claim_run({"start_s": "0.0"})
+    with pytest.raises(RunLost):  # no worker acks; not an AckTimeout after the 120 s
+        _at_tick_0(case.store, 120.0, case.lose_run)
 
 
 def test_orders_go_to_idle_vehicles_only(store: FleetStore) -> None:
