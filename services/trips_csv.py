@@ -17,6 +17,7 @@ import csv
 import gzip
 import io
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -123,7 +124,10 @@ def open_source(path: Path) -> Iterator[IO[bytes]]:
             except (OSError, EOFError) as exc:
                 raise TripFileError(f"{path}: a damaged gzip file ({exc})") from exc
         with gzip.open(path, "rb") as stream:
-            yield stream  # type: ignore[misc]
+            try:
+                yield stream  # type: ignore[misc]
+            except (EOFError, zlib.error, gzip.BadGzipFile) as exc:  # found past its head
+                raise TripFileError(f"{path}: a damaged gzip file ({exc})") from exc
     elif head.startswith(ZIP_MAGIC):
         try:
             archive = zipfile.ZipFile(path)
@@ -134,7 +138,10 @@ def open_source(path: Path) -> Iterator[IO[bytes]]:
             with archive.open(member) as inner:
                 _sniff_binary(path, inner.read(4096), f" ({member})")
             with archive.open(member) as stream:
-                yield stream
+                try:
+                    yield stream
+                except (EOFError, zlib.error, zipfile.BadZipFile) as exc:
+                    raise TripFileError(f"{path}: a damaged zip file ({exc})") from exc
     else:
         _sniff_binary(path, head)
         with open(path, "rb") as stream:
@@ -235,6 +242,13 @@ def _exact(
         start = reader.line_num + 1
         try:
             for row in reader:
+                span = reader.line_num - start + 1
+                if row and len(row) != width and span > 1:
+                    raise TripFileError(
+                        f"{path}, line {start}: a quoted field runs on to line "
+                        f"{reader.line_num} and leaves a row of {len(row)} fields, not {width} "
+                        f"(a stray quote?): the {span} lines would be one bad row"
+                    )
                 if row:  # csv yields [] for a blank line; it is no record
                     lines.append(start)
                     counts.append(len(row))

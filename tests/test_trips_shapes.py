@@ -172,6 +172,34 @@ def test_files_that_are_not_csv_get_one_line(
     assert what in message and "\n" not in message and len(message) < 300
 
 
+@pytest.mark.parametrize("damage", ["cut short", "bytes flipped"])
+def test_a_gzip_damaged_past_its_head_gets_one_line(
+    tmp_path: Path, net: RoadNetwork, geo: Geography, damage: str
+) -> None:
+    rows = [taxi_row(start=TIMES[k % 3], pt="101") for k in range(3000)]
+    plain = write_csv(tmp_path / "plain.csv", TAXI_HEADER, rows).read_bytes()
+    packed = bytearray(gzip.compress(plain))
+    if damage == "cut short":
+        packed = packed[: len(packed) * 2 // 3]
+    else:
+        middle = len(packed) * 2 // 3
+        packed[middle : middle + 8] = bytes(b ^ 0xFF for b in packed[middle : middle + 8])
+    (tmp_path / "trips.csv.gz").write_bytes(bytes(packed))
+    with pytest.raises(TripFileError) as err:
+        load_trips(tmp_path / "trips.csv.gz", net, geography=geo)
+    message = str(err.value)
+    assert "a damaged gzip file" in message and "\n" not in message
+
+
+def test_a_stray_quote_that_swallows_lines_is_one_error_naming_them(tmp_path: Path) -> None:
+    from services.trips_csv import read_columns
+
+    path = tmp_path / "quote.csv"
+    path.write_text('a,b,c\n1,2,3\n"4,5,6\n7,8,9\n10,11,12\n')
+    with pytest.raises(TripFileError, match=r"line 3: a quoted field runs on to line 5"):
+        read_columns(path, {"a": "a", "c": "c"})
+
+
 def test_zip_archives_that_hold_no_single_csv(
     tmp_path: Path, net: RoadNetwork, geo: Geography
 ) -> None:
