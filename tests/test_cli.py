@@ -257,3 +257,23 @@ def test_out_folder_removes_only_what_it_made_and_left_empty(tmp_path: Path) -> 
     with pytest.raises(RuntimeError), out_folder(kept, overwrite=False):
         raise RuntimeError("the run failed")
     assert kept.is_dir()  # not made here: left alone
+
+
+def test_ctrl_c_is_one_line_exit_130_and_no_folder_left(tmp_path: Path) -> None:
+    import signal
+
+    out = tmp_path / "run"
+    with subprocess.Popen(
+        [sys.executable, "-m", "simulator_client.cli", "simulate", "--scenario",
+         "fleetpy-example", "--fleet", "10", "--no-progress", "--out", str(out)],
+        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+    ) as proc:  # fmt: skip
+        assert proc.stderr is not None
+        first = proc.stderr.readline()  # the scenario is loading: the command is under way
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        code = proc.wait(timeout=120)
+    assert first.startswith("loading"), first
+    assert code == 130, rest
+    assert "Traceback" not in rest and rest.endswith("ridepool: interrupted\n"), rest
+    assert not out.exists()

@@ -190,6 +190,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
+    except KeyboardInterrupt:  # Ctrl-C: a command's cleanup ran on the way out; no traceback
+        stderr_line("ridepool: interrupted")
+        return 130
     except (ValueError, KeyError, FileNotFoundError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else one_line(exc)
         stderr_line(f"ridepool: error: {message}")
