@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from services.cli_numbers import positive_count
 from services.cli_options import check_out, out_folder, stderr_line
 from simulator_client.experiments.grid import (
     BASE_FLEET,
@@ -102,7 +103,7 @@ def add_experiment_parsers(sub: Any) -> None:
     )
     report.add_argument(
         "--base-fleet",
-        type=int,
+        type=positive_count,
         default=None,
         help="fleet of the fleet-state and map figures (default: the grid's middle size)",
     )
@@ -164,7 +165,7 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--base-fleet",
-        type=int,
+        type=positive_count,
         default=None,
         help=f"base fleet size in vehicles (default {BASE_FLEET}: sampling with the perfect "
         f"forecast serves about 89 %% of the day; with --quick {QUICK_BASE_FLEET})",
@@ -180,9 +181,8 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
 
 
 def _setup(args: argparse.Namespace) -> tuple[Path, int, tuple[float, float]]:
-    base = args.base_fleet or (QUICK_BASE_FLEET if args.quick else BASE_FLEET)
-    if base < 1:
-        raise ValueError(f"--base-fleet {base} must be at least 1 vehicle")
+    default = QUICK_BASE_FLEET if args.quick else BASE_FLEET
+    base = default if args.base_fleet is None else args.base_fleet
     out = args.out or (QUICK_OUT if args.quick else DEFAULT_OUT)
     window = QUICK_WINDOW_S if args.quick else (0.0, 86_400.0)
     return out, base, window

@@ -103,6 +103,10 @@ def make_report(
     if frame.empty:
         return []
     base = base_fleet if base_fleet is not None else base_fleet_of(frame)
+    fleets = sorted({int(f) for f in paper_runs(frame)["fleet"]})
+    if base_fleet is not None and fleets and base_fleet not in fleets:
+        listed = ", ".join(map(str, fleets))
+        raise ValueError(f"--base-fleet {base_fleet}: the grid's fleets are {listed}")
     paths = [
         plot_fleet_sizes(frame, fig_dir / "fleet_served_vrh.png"),
         plot_fleet_states(frame, out_dir, fig_dir / "fleet_states.png", base_fleet=base),
