@@ -55,6 +55,21 @@ def positive_count(text: str) -> int:
     return value
 
 
+MAX_SEED = 2**32 - 1
+"""The largest seed every generator seeded from it takes (numpy's MT19937 of FleetPy's draw)."""
+
+
+def seed_number(text: str) -> int:
+    """A whole number from 0 to 2**32 - 1 (`--seed`)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{text!r} must be from 0 to {MAX_SEED} (2**32 - 1)")
+    return value
+
+
 def iso_date(text: str) -> str:
     """A calendar date YYYY-MM-DD (`--date`), kept as the text given."""
     try:
@@ -66,4 +81,12 @@ def iso_date(text: str) -> str:
     return text
 
 
-__all__ = ["fraction", "iso_date", "positive_count", "positive_seconds", "unit_interval"]
+__all__ = [
+    "MAX_SEED",
+    "fraction",
+    "iso_date",
+    "positive_count",
+    "positive_seconds",
+    "seed_number",
+    "unit_interval",
+]

@@ -16,7 +16,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from services.cli_numbers import fraction, iso_date
+from services.cli_numbers import fraction, iso_date, seed_number
 from services.network.core import DENSE_MAX_NODES, ROUTING_MODES
 from services.scenario_build import FLEETPY_DEMANDS, SCENARIOS, ScenarioConfig
 from services.timefmt import format_hhmm, parse_time_s
@@ -86,7 +86,7 @@ def add_scenario_options(p: argparse.ArgumentParser, *, of_a_run: bool = False) 
     )
     g.add_argument(
         "--seed",
-        type=int,
+        type=seed_number,
         default=None if of_a_run else 0,
         help="seed for placement and the fleet "
         + ("(default: the run's, from its kpis.json)" if of_a_run else "(default 0)"),

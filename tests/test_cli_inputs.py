@@ -206,6 +206,9 @@ NUMBERS = [
     ("--horizon-s", "inf"),
     ("--date", "2022-13-01"),
     ("--date", "20220517"),
+    ("--seed", "-1"),
+    ("--seed", "4294967296"),
+    ("--seed", "1.5"),
 ]
 
 
@@ -231,9 +234,11 @@ def test_numbers_and_dates_in_range_are_taken() -> None:
         iso_date,
         positive_count,
         positive_seconds,
+        seed_number,
         unit_interval,
     )
 
+    assert seed_number("0") == 0 and seed_number("4294967295") == 2**32 - 1
     assert fraction("1") == 1.0 and fraction("0.25") == 0.25
     assert unit_interval("0") == 0.0 and unit_interval("1") == 1.0
     assert positive_count("3") == 3 and positive_seconds("2700") == 2700.0

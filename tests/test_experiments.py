@@ -451,3 +451,17 @@ def test_a_report_base_fleet_the_grid_does_not_have_is_refused(tmp_path: Path) -
     with pytest.raises(ValueError, match=r"--base-fleet 999: the grid's fleets are 5, 6, 7"):
         make_report(tmp_path, base_fleet=999)
     assert fleets == [5, 6, 7]
+
+
+def test_a_malformed_kpis_json_is_one_error_line_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from simulator_client.cli.main import main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "kpis.json").write_text('{"served": 3,\n')  # cut short
+    assert main(["report", str(run), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"ridepool: error: {run / 'kpis.json'}: not valid JSON ("), err
+    assert len(err.splitlines()) == 1

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from services.cli_options import stderr_line
+from services.json_file import read_json
 from simulator_client.experiments.grid import RunSpec, run_order
 
 # -- running -----------------------------------------------------------------------------------
@@ -131,7 +132,7 @@ def finished(folder: Path, spec: RunSpec) -> bool:
         return False
     recorded = folder / "run.json"
     if recorded.exists():
-        old = RunSpec.from_json(json.loads(recorded.read_text())["spec"])
+        old = RunSpec.from_json(read_json(recorded)["spec"])
         if old != spec:
             raise ValueError(
                 f"{folder} holds a finished run with other parameters ({old}); "

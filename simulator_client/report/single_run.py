@@ -6,12 +6,12 @@ docs/OUTPUTS.md); a grid folder (`runs/*/`) is reported by `figures.make_report`
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from services.json_file import read_json
 from simulator_client.report.figures import _pad_to, _stack_states, new_figure, save
 from simulator_client.report.tables import COLUMNS, row_of
 
@@ -23,9 +23,9 @@ def is_run_folder(folder: Path) -> bool:
 def run_row(folder: Path) -> pd.DataFrame:
     """The one-row results table of a run folder (the columns of a grid's results.csv)."""
     folder = Path(folder)
-    kpis = json.loads((folder / "kpis.json").read_text())
+    kpis = read_json(folder / "kpis.json")
     run_path = folder / "run.json"
-    run = json.loads(run_path.read_text()) if run_path.exists() else None
+    run = read_json(run_path) if run_path.exists() else None
     row = row_of(folder.resolve().name, kpis, run)
     if not (run or {}).get("spec"):
         row["day"] = ""  # a grid's run.json knows its day; a single run's does not

@@ -8,13 +8,13 @@ as mean ± CI, in sections: fleet grid, the second day's forecasts, the H x N_S 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from services.json_file import read_json
 from services.timefmt import format_hhmm
 from simulator_client.experiments.grid import (
     ALGORITHMS,
@@ -71,8 +71,8 @@ def collect(out_dir: Path) -> pd.DataFrame:
     for kpis_path in sorted(Path(out_dir).glob("runs/*/kpis.json")):
         folder = kpis_path.parent
         run_path = folder / "run.json"
-        run = json.loads(run_path.read_text()) if run_path.exists() else None
-        rows.append(row_of(folder.name, json.loads(kpis_path.read_text()), run))
+        run = read_json(run_path) if run_path.exists() else None
+        rows.append(row_of(folder.name, read_json(kpis_path), run))
     frame = pd.DataFrame(rows, columns=list(COLUMNS))
     if frame.empty:
         return frame

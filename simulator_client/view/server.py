@@ -15,13 +15,14 @@ reading every id in the file allows) and maps every node column in one place.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from services.json_file import read_json
 
 if TYPE_CHECKING:  # pandas is imported where the run's files are read (not for `--help`)
     import pandas as pd
@@ -119,7 +120,7 @@ def read_run(run_dir: Path) -> RunFiles:
             raise FileNotFoundError(
                 f"{run_dir / name}: missing (ridepool simulate / replay --out writes it)"
             )
-    kpis = json.loads((run_dir / "kpis.json").read_text())
+    kpis = read_json(run_dir / "kpis.json")
     import pandas as pd
 
     events = pd.read_parquet(run_dir / "events.parquet")
