@@ -173,3 +173,37 @@ def test_ridepool_view_serves_a_simulated_run(tmp_path: Path) -> None:
         view.wait(timeout=15)
         if view.stdout is not None:
             view.stdout.close()
+
+
+def test_the_view_takes_the_runs_scenario_options_from_run_json(tmp_path) -> None:
+    import json
+
+    import pytest
+
+    from simulator_client.cli.main import build_parser
+    from simulator_client.view.server import take_run_options
+
+    made_in = tmp_path / "work"
+    made_in.mkdir()
+    (made_in / "base.csv").write_text("x\n")
+    run = tmp_path / "run"
+    run.mkdir()
+    arguments = {"trips": "base.csv", "date": "2022-05-16", "routing": "auto", "seed": 3}
+    record = {"cwd": str(made_in), "arguments": arguments}
+    (run / "run.json").write_text(json.dumps(record))
+    args = build_parser().parse_args(["view", str(run)])
+    said = take_run_options(args, run)
+    assert args.trips == made_in / "base.csv" and args.date == "2022-05-16"
+    assert said == [
+        f"view: --trips {made_in / 'base.csv'} (the run's, from run.json)",
+        "view: --date 2022-05-16 (the run's, from run.json)",
+    ]
+    mine = tmp_path / "mine.csv"
+    mine.write_text("x\n")
+    args = build_parser().parse_args(["view", str(run), "--trips", str(mine)])
+    take_run_options(args, run)
+    assert args.trips == mine  # given: kept
+    (made_in / "base.csv").unlink()
+    args = build_parser().parse_args(["view", str(run)])
+    with pytest.raises(ValueError, match=r"made with --trips base.csv, which is not at"):
+        take_run_options(args, run)

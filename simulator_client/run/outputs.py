@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as dt
 import importlib.metadata
 import json
+import os
 import platform
 import subprocess
 from collections.abc import Mapping, Sequence
@@ -203,6 +204,7 @@ def run_record(
     return {
         "command": command,
         "argv": list(argv),
+        "cwd": os.getcwd(),
         "arguments": {k: _plain(v) for k, v in sorted(arguments.items()) if k != "func"},
         "versions": versions,
         "git_commit": commit,

@@ -223,6 +223,50 @@ def create_view_app(run_dir: Path, scenario: Any) -> Any:
 # -- the command -------------------------------------------------------------------------------
 
 
+SCENARIO_OPTIONS = {
+    "trips": None,
+    "graphml": None,
+    "demand": "example_400",
+    "date": None,
+    "all_dates": False,
+    "subsample": None,
+    "time_factor": None,
+    "routing": "auto",
+}
+"""The scenario options a run's run.json records, with the view's defaults: an option left at
+its default takes the run's value, so the view rebuilds the run's own scenario."""
+
+
+def take_run_options(args: argparse.Namespace, run_dir: Path) -> list[str]:
+    """Set the scenario options not given to the run's (run.json; a relative path is taken
+    from the folder the run was made in); one line per option taken, to say so."""
+    record_path = run_dir / "run.json"
+    if not record_path.is_file():
+        return []
+    record = read_json(record_path)
+    made = record.get("arguments") or {}
+    cwd = record.get("cwd")
+    said = []
+    for key, default in SCENARIO_OPTIONS.items():
+        value = made.get(key, default)
+        if getattr(args, key, default) != default or value == default:
+            continue  # given here, or the run's is the default too
+        option = "--" + key.replace("_", "-")
+        if key in ("trips", "graphml"):
+            path = Path(value)
+            if not path.is_absolute() and cwd is not None:
+                path = Path(cwd) / path
+            if not path.is_file():
+                raise ValueError(
+                    f"{record_path}: the run was made with {option} {value}, which is not at "
+                    f"{path}; give {option}"
+                )
+            value = path
+        setattr(args, key, value)
+        said.append(f"view: {option} {value} (the run's, from run.json)")
+    return said
+
+
 def add_view_parser(sub: Any) -> None:
     from services.cli_options import add_scenario_options, tcp_port_or_any
 
@@ -231,7 +275,8 @@ def add_view_parser(sub: Any) -> None:
         help="watch a finished run on the fleet map (time slider, play/pause)",
         description="Serve the fleet map on a finished run's outputs (kpis.json, "
         "events.parquet, fleet_states.csv, zones.csv) on 127.0.0.1 and print its URL. "
-        "The scenario and seed default to the run's (kpis.json).",
+        "The scenario and seed default to the run's (kpis.json), the other scenario options "
+        "(--trips, --graphml, --date, ...) to the run's (run.json).",
     )
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a --out folder of a run")
     add_scenario_options(p, of_a_run=True)  # --scenario, --seed: the run's own, from kpis.json
@@ -276,6 +321,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     run = read_run(args.run_dir)
     args.scenario = args.scenario or run.kpis.get("scenario", "chicago")
     args.seed = run.kpis.get("seed", 0) if args.seed is None else args.seed
+    for line in take_run_options(args, Path(args.run_dir)):
+        stderr_line(line)
     scenario = build_scenario(scenario_config(args), progress=stderr_line)
     app = create_view_app(args.run_dir, scenario)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
