@@ -96,6 +96,19 @@ def test_ridepool_env_and_the_readme_list_them_all(capsys: pytest.CaptureFixture
         assert "${" + name in (ROOT / "docker-compose.yml").read_text(), name
 
 
+def test_ridepool_env_says_what_is_in_use_hiding_secrets(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("RIDEPOOL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("RIDEPOOL_REDIS_URL", "redis://:s3cret@127.0.0.1:6380/0")
+    monkeypatch.setenv("RIDEPOOL_TOKEN", "rp_abc")
+    assert main(["env"]) == 0
+    out = capsys.readouterr().out.split("In use here:", 1)[1]
+    assert f"cache folder  {tmp_path / 'cache'}" in out and "data folder   " in out
+    assert "RIDEPOOL_REDIS_URL=redis://:***@127.0.0.1:6380/0" in out
+    assert "RIDEPOOL_TOKEN=***" in out and "s3cret" not in out and "rp_abc" not in out
+
+
 def test_the_listing_check_catches_a_stray_name() -> None:
     assert listed("RIDEPOOL_DISPATCHER_MAX_SNAP_M")  # a dispatcher setting: the family
     assert not listed("RIDEPOOL_CACHEDIR")

@@ -146,9 +146,25 @@ def package_version() -> str:
 
 
 def cmd_env(_args: argparse.Namespace) -> int:
-    from services.env_vars import listing
+    import os
+
+    from services.cache import cache_dir
+    from services.data_paths import DataNotFound, data_dir
+    from services.env_vars import ENVIRONMENT, listing
+    from services.state.redis_url import redacted
 
     print(listing())  # noqa: T201
+    print("\nIn use here:")  # noqa: T201
+    try:
+        data = str(data_dir())
+    except DataNotFound as exc:
+        data = f"none ({exc})"
+    print(f"    data folder   {data}")  # noqa: T201
+    print(f"    cache folder  {cache_dir()}")  # noqa: T201
+    for v in ENVIRONMENT:
+        if (value := os.environ.get(v.name)) is not None:
+            shown = "***" if "TOKEN" in v.name else redacted(value) if "URL" in v.name else value
+            print(f"    {v.name}={shown}")  # noqa: T201
     return 0
 
 
