@@ -101,8 +101,26 @@ def add_scenario_options(p: argparse.ArgumentParser, *, of_a_run: bool = False) 
     )
 
 
+CHICAGO_ONLY = ("trips", "graphml", "date", "all_dates")
+"""Scenario options only the chicago scenario reads (`--demand` is fleetpy-example's)."""
+
+
+def ignored_scenario_options(args: argparse.Namespace) -> list[str]:
+    """The scenario options given that the chosen scenario does not read."""
+    if args.scenario == "fleetpy-example":
+        given = [k for k in CHICAGO_ONLY if getattr(args, k, None) not in (None, False)]
+    else:
+        given = ["demand"] if getattr(args, "demand", "example_400") != "example_400" else []
+    return ["--" + k.replace("_", "-") for k in given]
+
+
 def scenario_config(args: argparse.Namespace) -> ScenarioConfig:
-    """The `ScenarioConfig` of the options `add_scenario_options` added."""
+    """The `ScenarioConfig` of the options `add_scenario_options` added; a warning line for an
+    option the scenario does not read."""
+    for option in ignored_scenario_options(args):
+        stderr_line(
+            f"ridepool: warning: {option} is not read by --scenario {args.scenario}; ignored"
+        )
     return ScenarioConfig(
         name=args.scenario,
         trips=args.trips,

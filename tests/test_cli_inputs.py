@@ -243,3 +243,29 @@ def test_numbers_and_dates_in_range_are_taken() -> None:
     assert unit_interval("0") == 0.0 and unit_interval("1") == 1.0
     assert positive_count("3") == 3 and positive_seconds("2700") == 2700.0
     assert iso_date("2022-05-17") == "2022-05-17"
+
+
+@pytest.mark.parametrize(
+    ("words", "ignored"),
+    [
+        (["--scenario", "fleetpy-example", "--trips", "TRIPS"], ["--trips"]),
+        (["--scenario", "fleetpy-example", "--date", "2022-05-16", "--graphml", "TRIPS"],
+         ["--graphml", "--date"]),
+        (["--scenario", "fleetpy-example", "--all-dates"], ["--all-dates"]),
+        (["--demand", "example_100"], ["--demand"]),
+        (["--trips", "TRIPS", "--date", "2022-05-16"], []),
+        (["--scenario", "fleetpy-example", "--demand", "example_100"], []),
+    ],
+)  # fmt: skip
+def test_an_option_the_scenario_does_not_read_is_a_warning(
+    words: list[str], ignored: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from services.cli_options import scenario_config
+    from simulator_client.cli.main import build_parser
+
+    trips = tmp_path / "trips.csv"
+    trips.write_text("x\n")
+    argv = ["scenario", "show", *[str(trips) if w == "TRIPS" else w for w in words]]
+    scenario_config(build_parser().parse_args(argv))
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning:" in line]
+    assert [w.split()[2] for w in warnings] == ignored
