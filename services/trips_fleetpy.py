@@ -21,9 +21,12 @@ from services.trips import (
     mark,
     parse_numbers,
     read_columns,
+    require_trips,
 )
 
 FLEETPY_COLUMNS = {"time": "rq_time", "start": "start", "end": "end"}
+MAX_RQ_TIME_S = 48 * 3600.0
+"""A request time beyond two days is no time of the run's day (the window ends by 48 h)."""
 REASONS = ("malformed_fields", "malformed_time", "malformed_node", "unknown_node", "same_node")
 
 
@@ -50,7 +53,12 @@ def load_fleetpy_demand(
     time_s, _ = parse_numbers(col["time"])
     checks = [
         data.field_check(),
-        data.check("malformed_time", ~(time_s >= 0), "time", "is not a time in seconds >= 0"),
+        data.check(
+            "malformed_time",
+            ~((time_s >= 0) & (time_s <= MAX_RQ_TIME_S)),
+            "time",
+            f"is not a time in seconds from 0 to {MAX_RQ_TIME_S:g} (48 h)",
+        ),
     ]
     nodes = {}
     for end in ("start", "end"):
@@ -78,4 +86,6 @@ def load_fleetpy_demand(
         line=data.line[rows],
     )
     examples = malformed_examples(checks, data.line, max_examples)
-    return table, drop_report(str(path), REASONS, code, examples)
+    report = drop_report(str(path), REASONS, code, examples)
+    require_trips(path, report, code, data.line, REASONS)  # none kept: one error, as for Chicago
+    return table, report

@@ -273,6 +273,16 @@ def test_chicago_geography() -> None:
     assert areas.of(31).tolist() == [0] and areas.of(75).tolist() == [1]
 
 
+def test_a_fleetpy_demand_with_no_usable_row_is_an_error(tmp_path: Path, net: RoadNetwork) -> None:
+    path = tmp_path / "demand.csv"
+    path.write_text("rq_time,start,end,request_id\n")
+    with pytest.raises(NoTripsError, match="the file has a header but no trip rows"):
+        load_fleetpy_demand(path, net)
+    path.write_text("rq_time,start,end,request_id\n-5,100,101,0\n")
+    with pytest.raises(NoTripsError, match="none of the 1 rows is a usable trip"):
+        load_fleetpy_demand(path, net)
+
+
 def test_fleetpy_demand(tmp_path: Path, net: RoadNetwork) -> None:
     path = tmp_path / "demand.csv"
     path.write_text(
@@ -285,17 +295,18 @@ def test_fleetpy_demand(tmp_path: Path, net: RoadNetwork) -> None:
         "8,102,102,5\n"  # 7 same node
         "-1,100,101,6\n"  # 8 negative time
         "1,2\n"  # 9 too few fields
+        "1e12,100,101,7\n"  # 10 beyond 48 h
     )
     table, report = load_fleetpy_demand(path, net)
     assert report.dropped == {
         "malformed_fields": 1,
-        "malformed_time": 2,
+        "malformed_time": 3,
         "malformed_node": 1,
         "unknown_node": 1,
         "same_node": 1,
     }
-    assert (report.read, report.kept) == (8, 2)
-    assert [e.line for e in report.examples] == [4, 5, 6, 8, 9]
+    assert (report.read, report.kept) == (9, 2)
+    assert [e.line for e in report.examples] == [4, 5, 6, 8, 9, 10]
     assert report.examples[2].message == "end '999' is not a node of network 'test'"
     assert table.time_s.tolist() == [10.5, 30.0]
     assert table.origin.tolist() == [1, 0] and table.destination.tolist() == [4, 5]
