@@ -12,7 +12,7 @@ from repositioner.registry import make_repositioner
 from services.data_paths import data_dir
 from services.scenario import Scenario
 from services.scenario_build import DEFAULT_TRIPS, make_requests
-from services.trips import load_trips
+from services.trips import load_trip_days
 
 OTHER_TAXI_DAY = "taxi_trips_2022-05-17.csv"
 
@@ -46,7 +46,8 @@ def make_forecast_for(args: argparse.Namespace, scenario: Scenario) -> Forecast 
     if args.repositioning in ("none", "react"):
         return None
     if args.forecast in ("historical", "learned"):
-        trips, _report = load_trips(history_trips_path(args), scenario.network, seed=args.seed)
-        other = make_requests(trips, scenario.network, scenario.params)
-        return make_forecast(args.forecast, zoning=scenario.zoning, other_days=[other])
+        # each date of the history file is one history day (a one-day export: one day)
+        days = load_trip_days(history_trips_path(args), scenario.network, seed=args.seed)
+        others = [make_requests(trips, scenario.network, scenario.params) for trips in days]
+        return make_forecast(args.forecast, zoning=scenario.zoning, other_days=others)
     return make_forecast(args.forecast, zoning=scenario.zoning, requests=scenario.requests)

@@ -34,8 +34,8 @@ def add_repositioning_options(p: argparse.ArgumentParser) -> None:
         "--history-trips",
         type=input_file,
         default=None,
-        help="historical and learned forecasts: trips export of another day (default: the "
-        "other taxi day in data/chicago)",
+        help="historical and learned forecasts: trips export of another day, or of several "
+        "(each date one history day) (default: the other taxi day in data/chicago)",
     )
     r.add_argument(
         "--horizon-s",

@@ -58,6 +58,8 @@ from services.trips_report import (
 )
 
 __all__ = [
+    "SeveralDates",
+    "load_trip_days",
     "Check",
     "CsvColumns",
     "DropReport",
@@ -280,16 +282,40 @@ def _parse_rows(data: CsvColumns, geo: Geography) -> _Rows:
     return _Rows(day, of_day_s, seconds, miles, ends, checks)
 
 
+class SeveralDates(TripFileError):
+    """A trips file of several dates, loaded with neither a date nor all_dates."""
+
+    def __init__(self, message: str, dates: list[str]) -> None:
+        super().__init__(message)
+        self.dates = dates
+        """The dates (YYYY-MM-DD) that hold usable trips, in order."""
+
+
 def _check_dates(path: Path, rows: _Rows, code: np.ndarray) -> None:
     """Refuse trips on several dates (the caller passed neither a date nor all_dates)."""
     days, counts = np.unique(rows.day[(code == 0) & ~np.isnat(rows.day)], return_counts=True)
     if len(days) > 1:
         listed = ", ".join(f"{d} ({n})" for d, n in zip(days[:10], counts[:10], strict=True))
         more = f" and {len(days) - 10} more" if len(days) > 10 else ""
-        raise TripFileError(
+        raise SeveralDates(
             f"{path}: the trips start on {len(days)} dates: {listed}{more}; pick one with "
-            "--date YYYY-MM-DD, or stack them on one day with --all-dates"
+            "--date YYYY-MM-DD, or stack them on one day with --all-dates",
+            [str(d) for d in days],
         )
+
+
+def load_trip_days(
+    path: Path, network: RoadNetwork, *, geography: Geography | None = None, seed: int = 0
+) -> list[TripTable]:
+    """The trips of each date of a file, one table a date (a file of one date: one table);
+    history days for the historical and learned forecasts."""
+    try:
+        return [load_trips(path, network, geography=geography, seed=seed)[0]]
+    except SeveralDates as several:
+        return [
+            load_trips(path, network, geography=geography, date=day, seed=seed)[0]
+            for day in several.dates
+        ]
 
 
 def _filter(rows: _Rows, code: np.ndarray, date: np.datetime64 | None) -> None:

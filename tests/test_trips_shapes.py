@@ -257,6 +257,18 @@ def test_several_dates_refused_unless_picked_or_stacked(
         load_trips(path, net, geography=geo, date="2022-05-17", all_dates=True)
 
 
+def test_a_file_of_several_dates_gives_one_history_day_a_date(
+    tmp_path: Path, net: RoadNetwork, geo: Geography
+) -> None:
+    from services.trips import load_trip_days
+
+    times = ["05/16/2022 4:52:00 PM", "05/17/2022 4:52:00 PM", "05/17/2022 8:00:00 AM"]
+    days = load_trip_days(_portal(tmp_path, times), net, geography=geo)
+    assert [d.line.tolist() for d in days] == [[2], [4, 3]]
+    one = load_trip_days(_portal(tmp_path), net, geography=geo)
+    assert len(one) == 1 and len(one[0]) == 3
+
+
 @pytest.mark.parametrize(
     "name", ["taxi_trips_2022-05-16.csv", "tnc_shared_trips_2019_saturdays.csv"]
 )
