@@ -253,7 +253,7 @@ def take_run_options(args: argparse.Namespace, run_dir: Path) -> list[str]:
             continue  # given here, or the run's is the default too
         option = "--" + key.replace("_", "-")
         if key in ("trips", "graphml"):
-            path = Path(value)
+            path = Path(str(value))
             if not path.is_absolute() and cwd is not None:
                 path = Path(cwd) / path
             if not path.is_file():
