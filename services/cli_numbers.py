@@ -44,6 +44,14 @@ def positive_seconds(text: str) -> float:
     return value
 
 
+def non_negative(text: str) -> float:
+    """A finite number >= 0 (the objective's weights, `--value-of-time-ct-per-s`, ...)."""
+    value = _number(text)
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
 def positive_count(text: str) -> int:
     """A whole number >= 1 (`--samples`)."""
     try:
@@ -85,6 +93,7 @@ __all__ = [
     "MAX_SEED",
     "fraction",
     "iso_date",
+    "non_negative",
     "positive_count",
     "positive_seconds",
     "seed_number",

@@ -39,6 +39,11 @@ def data_dir() -> Path:
     """The data folder (module docstring); `DataNotFound` when there is none."""
     root = os.environ.get(ENV_VAR)
     if root:
+        if not holds_data(Path(root)):
+            raise DataNotFound(
+                f"{ENV_VAR}={root}: holds no {' or '.join(SCENARIO_FOLDERS)}/ folder; point it "
+                "at the project's data/ folder (or unset it to use the default places)"
+            )
         return Path(root)
     candidates = data_dir_candidates()
     for folder in candidates:

@@ -107,7 +107,7 @@ def test_a_folder_or_a_missing_file_is_one_error_line_before_any_work(
 @pytest.mark.parametrize(
     ("variable", "says"),
     [
-        ("RIDEPOOL_DATA_DIR", "a file stands where this path needs a folder"),
+        ("RIDEPOOL_DATA_DIR", "holds no chicago or fleetpy_example/ folder"),
         ("RIDEPOOL_CACHE_DIR", "a file stands where a folder is to be made"),
     ],
 )
@@ -209,6 +209,8 @@ NUMBERS = [
     ("--seed", "-1"),
     ("--seed", "4294967296"),
     ("--seed", "1.5"),
+    ("--value-of-time-ct-per-s", "-1"),
+    ("--distance-cost-ct-per-m", "nan"),
 ]
 
 
@@ -232,6 +234,7 @@ def test_numbers_and_dates_in_range_are_taken() -> None:
     from services.cli_numbers import (
         fraction,
         iso_date,
+        non_negative,
         positive_count,
         positive_seconds,
         seed_number,
@@ -239,6 +242,7 @@ def test_numbers_and_dates_in_range_are_taken() -> None:
     )
 
     assert seed_number("0") == 0 and seed_number("4294967295") == 2**32 - 1
+    assert non_negative("0") == 0.0 and non_negative("0.25") == 0.25
     assert fraction("1") == 1.0 and fraction("0.25") == 0.25
     assert unit_interval("0") == 0.0 and unit_interval("1") == 1.0
     assert positive_count("3") == 3 and positive_seconds("2700") == 2700.0

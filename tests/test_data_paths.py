@@ -34,8 +34,21 @@ def test_every_data_file_is_installed_by_a_wheel():
 
 
 def test_the_environment_variable_wins(tmp_path, monkeypatch):
+    (tmp_path / "chicago").mkdir()
     monkeypatch.setenv(data_paths.ENV_VAR, str(tmp_path))
     assert data_paths.data_dir() == tmp_path
+
+
+def test_a_variable_naming_no_data_folder_is_one_error_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(data_paths.ENV_VAR, str(tmp_path / "nowhere"))
+    monkeypatch.setenv("RIDEPOOL_CACHE_DIR", str(tmp_path / "cache"))
+    assert cli(["scenario", "show"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"ridepool: error: RIDEPOOL_DATA_DIR={tmp_path / 'nowhere'}: holds no chicago or "
+        "fleetpy_example/ folder; point it at the project's data/ folder (or unset it to use "
+        "the default places)"
+    ]
 
 
 def test_the_first_default_place_holding_data_is_taken(tmp_path, monkeypatch):
@@ -65,6 +78,7 @@ def test_no_data_anywhere_is_one_error_line_naming_the_variable(tmp_path, monkey
 
 def test_the_geography_follows_the_data_folder(tmp_path, monkeypatch):
     """The census tracts are read from $RIDEPOOL_DATA_DIR/chicago, not from the checkout."""
+    (tmp_path / "chicago").mkdir()
     monkeypatch.setenv(data_paths.ENV_VAR, str(tmp_path))
     with pytest.raises(FileNotFoundError, match=str(tmp_path / "chicago")):
         default_geography()

@@ -442,6 +442,9 @@ def test_a_base_fleet_below_one_is_refused_at_once(capsys: pytest.CaptureFixture
             main([*words, "--base-fleet", "0"])
         assert stop.value.code == 2
         assert "--base-fleet: '0' must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # --dry-run too: before anything is listed
+        main(["experiment", "paper", "--quick", "--dry-run", "--workers", "0"])
+    assert stop.value.code == 2 and "--workers: '0' must be at least 1" in capsys.readouterr().err
 
 
 def test_a_report_base_fleet_the_grid_does_not_have_is_refused(tmp_path: Path) -> None:

@@ -132,7 +132,7 @@ def _grid_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--workers",
-        type=int,
+        type=positive_count,
         default=2,
         help="worker processes of the local Dask cluster: simulations run at once (default "
         "%(default)s)",

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from services.cli_numbers import non_negative
 from services.cli_options import input_file
 from services.fleet_placement import PLACEMENTS
 from services.objective_names import (
@@ -81,14 +82,14 @@ def add_rules_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--value-of-time-ct-per-s",
-        type=float,
+        type=non_negative,
         default=FLEETPY_VALUE_OF_TIME_CT_PER_S,
         help="distance-and-user-times: cents per customer-second "
         f"(default {FLEETPY_VALUE_OF_TIME_CT_PER_S}, FleetPy's)",
     )
     g.add_argument(
         "--distance-cost-ct-per-m",
-        type=float,
+        type=non_negative,
         default=FLEETPY_DISTANCE_COST_CT_PER_M,
         help="distance-and-user-times: cents per vehicle metre "
         f"(default {FLEETPY_DISTANCE_COST_CT_PER_M}, FleetPy's)",
