@@ -147,7 +147,7 @@ def input_file(text: str) -> Path:
         raise argparse.ArgumentTypeError(f"{text!r}: no such file")
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
-    if path.exists() and not os.access(path, os.R_OK):
+    if not os.access(path, os.R_OK):
         raise argparse.ArgumentTypeError(f"{text!r} cannot be read (permission denied)")
     return path
 

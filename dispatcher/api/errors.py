@@ -120,9 +120,10 @@ async def _http_error(request: Request, exc: StarletteHTTPException) -> Response
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    errors = [describe(e) for e in exc.errors()]
+    found = exc.errors()
+    errors = [describe(e) for e in found]
     kind = request.headers.get("content-type", "")
-    if any(_whole_body_not_json(e) for e in exc.errors()) and kind and "json" not in kind:
+    if any(_whole_body_not_json(e) for e in found) and kind and "json" not in kind:
         # a JSON body sent as another Content-Type reaches the model as bytes: say so
         message = f"body: Content-Type {kind!r} is not JSON; send Content-Type: application/json"
         errors = [{"field": "body", "value": kind, "message": message}]

@@ -128,4 +128,9 @@ class Keys:
         return f"{self.prefix}:run"
 
     def health(self, process: str) -> str:
-        return f"{self.prefix}:health:{process}"
+        return f"{self.health_prefix}{process}"
+
+    @property
+    def health_prefix(self) -> str:
+        """The start of every heartbeat key (they keep their own time to live)."""
+        return f"{self.prefix}:health:"

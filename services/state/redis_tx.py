@@ -256,7 +256,7 @@ class Transactions:
     def _expire_written(self, pipe: Pipeline, at_ms: int) -> None:
         """Queue PEXPIREAT `at_ms` for every key the queued writes touch, but the heartbeats
         (they keep their own shorter time)."""
-        health = f"{self._keys.prefix}:health:"
+        health = self._keys.health_prefix
         touched: dict[str, None] = {}
         for args, _options in pipe.command_stack:
             command = str(args[0]).upper()

@@ -110,7 +110,7 @@ def expire_run(client: redis.Redis, run: str, at_ms: int) -> int:
     """Every key of `run` expires at `at_ms` (Unix ms on the server's clock; heartbeats keep
     their shorter time); how many keys got the time. The store that finished the run gives the
     keys its later writes touch the same time (`RedisFleetStore.expire_run`)."""
-    health = f"{Keys.for_run(run).prefix}:health:"
+    health = Keys.for_run(run).health_prefix
     found = [k for k in run_keys(client, run) if not text(k).startswith(health)]
     with client.pipeline(transaction=False) as pipe:
         for key in found:
