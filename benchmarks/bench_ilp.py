@@ -4,6 +4,8 @@
         --start 16h --end 17h --repositioning sampling --forecast perfect --workers 1 --out /tmp/x
     python benchmarks/bench_ilp.py compare --old /tmp/old-checkout --batches /tmp/ilp.pkl [--reps 3]
     python benchmarks/bench_ilp.py lp --batches /tmp/ilp.pkl
+    python benchmarks/bench_ilp.py floor --batches /tmp/ilp.pkl [--json /tmp/floor.json]
+    python benchmarks/bench_ilp.py highs --batches /tmp/ilp.pkl [--every 10]
 
 `capture` runs `ridepool simulate` with the given arguments in this process and saves every
 `solve_assignment` call's input (the bundles without their schedule tables, which the ILP does
@@ -12,6 +14,18 @@ not read) and answer. `compare` loads the other checkout's `dispatcher/ilp.py` a
 alternating which goes first; it fails if the two answers differ (chosen bundles, status,
 objective, variable count, limit flag) or differ from the captured answer, and prints CPU seconds
 (`time.process_time`) per call: median, p95, sum, for old and new.
+
+`floor` measures what the ILP costs however fast the rest of a batch gets: per saved batch, the
+wall and CPU time of `build_model` and of CP-SAT's solve call alone (`_solve`, the model built),
+and CP-SAT's own `wall_time` in its response, with the answer checked against the captured one.
+The solve is the same proto with the same parameters as in the run, so its time is a floor for a
+batch whose choices must stay CP-SAT's.
+
+`highs` asks whether another free exact solver is faster on the same models: every `--every`-th
+saved batch's model, as `lp_arrays` reads it, solved as a 0/1 program by HiGHS (scipy's `milp`,
+`mip_rel_gap=0`: proven optimal) and by CP-SAT as the dispatcher calls it, alternating which goes
+first; wall seconds of each solve (HiGHS's includes reading the proto), and in how many batches
+the two reach the same objective and choose the same variables. The dispatcher does not use HiGHS.
 
 `lp` (a measurement of "the LP relaxation first, CP-SAT only if it is fractional"; the dispatcher
 does not do this) solves every saved batch twice: with this checkout's `solve_assignment`
@@ -32,6 +46,7 @@ import argparse
 import atexit
 import importlib.util
 import json
+import os
 import pickle
 import sys
 import time
@@ -239,6 +254,78 @@ def lp_first(batches: Path, out_json: Path | None) -> int:
     return 0
 
 
+def floor(batches: Path, out_json: Path | None) -> int:
+    saved = pickle.loads(batches.read_bytes())
+    rows = []
+    for i, (per_vehicle, kw, sol) in enumerate(saved):
+        w0, c0 = time.perf_counter(), time.process_time()
+        built = new_ilp.build_model(
+            per_vehicle, new_requests=kw["new_requests"], assigned_requests=kw["assigned_requests"]
+        )
+        w1, c1 = time.perf_counter(), time.process_time()
+        status, solver = new_ilp._solve(built.model, kw["time_limit_s"], kw.get("seed", 0))
+        w2, c2 = time.perf_counter(), time.process_time()
+        if solver.status_name(status) != sol.status:
+            print(f"batch {i}: status {solver.status_name(status)}, captured {sol.status}",
+                  file=sys.stderr)  # fmt: skip
+            return 1
+        rows.append({
+            "variables": len(built.vehicle_of), "build_wall_s": w1 - w0, "build_cpu_s": c1 - c0,
+            "solve_wall_s": w2 - w1, "solve_cpu_s": c2 - c1, "cp_sat_wall_s": solver.wall_time,
+        })  # fmt: skip
+    summary: dict = {"batches": len(rows), "load_1min": os.getloadavg()[0]}
+    for key in ("variables", "build_wall_s", "build_cpu_s", "solve_wall_s", "solve_cpu_s",
+                "cp_sat_wall_s"):  # fmt: skip
+        v = np.array([r[key] for r in rows], dtype=float)
+        summary[key] = {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+                        "max": float(v.max()), "sum": float(v.sum())}  # fmt: skip
+    print(json.dumps(summary, indent=2))
+    if out_json is not None:
+        out_json.write_text(json.dumps({"summary": summary, "batches": rows}, indent=1))
+    return 0
+
+
+def highs(batches: Path, every: int) -> int:
+    from scipy.optimize import Bounds, LinearConstraint, milp
+
+    saved = pickle.loads(batches.read_bytes())[::every]
+    times: dict[str, list[float]] = {"highs": [], "cp_sat": []}
+    same_objective = same_choice = 0
+    for i, (per_vehicle, kw, _) in enumerate(saved):
+        built = new_ilp.build_model(
+            per_vehicle, new_requests=kw["new_requests"], assigned_requests=kw["assigned_requests"]
+        )
+        got: dict = {}
+        for side in ("highs", "cp_sat") if i % 2 == 0 else ("cp_sat", "highs"):
+            t0 = time.perf_counter()
+            if side == "highs":
+                cost, lo, hi, matrix = lp_arrays(built.model.proto)
+                res = milp(cost, constraints=LinearConstraint(matrix, lo, hi),
+                           integrality=np.ones(cost.size), bounds=Bounds(0, 1),
+                           options={"mip_rel_gap": 0.0})  # fmt: skip
+                x = None if res.x is None else np.rint(res.x).astype(np.int64)
+                got[side] = (res.fun, x)
+            else:
+                status, solver = new_ilp._solve(built.model, kw["time_limit_s"], kw.get("seed", 0))
+                got[side] = (solver.objective_value, np.array(solver.response_proto.solution))
+            times[side].append(time.perf_counter() - t0)
+        (h_obj, h_x), (c_obj, c_x) = got["highs"], got["cp_sat"]
+        if h_x is not None and abs(h_obj - c_obj) < 0.5:
+            same_objective += 1
+            same_choice += int(np.array_equal(h_x, c_x))
+    summary: dict = {"batches": len(saved), "same_objective": same_objective,
+                     "same_choice": same_choice, "load_1min": os.getloadavg()[0]}  # fmt: skip
+    for side, values in times.items():
+        v = np.array(values)
+        summary[f"{side}_wall_s"] = {
+            "median": float(np.median(v)),
+            "p95": float(np.percentile(v, 95)),
+            "sum": float(v.sum()),
+        }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -252,7 +339,17 @@ def main() -> int:
     lp = sub.add_parser("lp", help="CP-SAT vs the LP relaxation (GLOP) on saved batches")
     lp.add_argument("--batches", type=Path, required=True, help="a file `capture` wrote")
     lp.add_argument("--json", type=Path, default=None, help="also write every batch's row here")
+    fl = sub.add_parser("floor", help="the ILP's own cost on saved batches: build, CP-SAT solve")
+    fl.add_argument("--batches", type=Path, required=True, help="a file `capture` wrote")
+    fl.add_argument("--json", type=Path, default=None, help="also write every batch's row here")
+    hi = sub.add_parser("highs", help="HiGHS (scipy milp) vs CP-SAT on saved batches")
+    hi.add_argument("--batches", type=Path, required=True, help="a file `capture` wrote")
+    hi.add_argument("--every", type=int, default=1, help="every k-th saved batch (default 1)")
     args = ap.parse_args()
+    if args.command == "highs":
+        return highs(args.batches, args.every)
+    if args.command == "floor":
+        return floor(args.batches, args.json)
     if args.command == "capture":
         return capture(args.out, args.args)
     if args.command == "lp":
