@@ -89,8 +89,25 @@ def iso_date(text: str) -> str:
     return text
 
 
+def http_url(text: str) -> str:
+    """An http:// or https:// URL with a host (`--dispatcher`), kept as the text given."""
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(text.strip())
+        parts.port  # noqa: B018  (a port out of range or not a number raises here)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a URL ({exc})") from None
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not an http:// or https:// URL with a host (e.g. http://127.0.0.1:8000)"
+        )
+    return text.strip()
+
+
 __all__ = [
     "MAX_SEED",
+    "http_url",
     "fraction",
     "iso_date",
     "non_negative",

@@ -250,6 +250,31 @@ def test_numbers_and_dates_in_range_are_taken() -> None:
 
 
 @pytest.mark.parametrize(
+    "bad", ["127.0.0.1:8791", "localhost:9", "ftp://127.0.0.1:8000", "http://", "http://h:99999"]
+)
+def test_a_dispatcher_url_without_scheme_or_host_is_one_error_line(
+    bad: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`replay --dispatcher` is refused while the command line is read (it used to fail at the
+    first call as "cannot reach the dispatcher", exit 1), naming the option and the value."""
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stop:
+        main(["replay", "--fleet", "2", "--dispatcher", bad, "--out", str(out)])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "--dispatcher" in errors[0] and repr(bad) in errors[0], err
+    assert not out.exists()
+
+
+def test_a_dispatcher_url_is_taken_as_given() -> None:
+    from services.cli_numbers import http_url
+
+    for url in ("http://127.0.0.1:8000", "https://dispatch.example.org", "http://[::1]:8000/"):
+        assert http_url(url) == url
+
+
+@pytest.mark.parametrize(
     ("words", "ignored"),
     [
         (["--scenario", "fleetpy-example", "--trips", "TRIPS"], ["--trips"]),

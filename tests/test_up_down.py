@@ -92,9 +92,9 @@ def test_up_replay_down_and_up_fresh(secured: str, port: int, tmp_path: Path) ->
     first = ridepool(*replay, "--out", str(tmp_path / "a"))  # no --token: the file's
     assert first.returncode == 0, first.stderr
     again = ridepool(*replay, "--out", str(tmp_path / "b"))
-    assert again.returncode == 1 and "has already run batches" in again.stderr
+    assert again.returncode == 2 and "has already run batches" in again.stderr
     other = ridepool(*[w if w != "react" else "qt" for w in replay], "--out", str(tmp_path / "c"))
-    assert other.returncode == 1
+    assert other.returncode == 2
     assert other.stderr.splitlines()[-1].startswith(
         f"ridepool: error: repositioning: this replay has qt, run {run!r} has react; forecast: "
         f"this replay has perfect, run {run!r} has none"

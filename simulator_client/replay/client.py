@@ -46,7 +46,7 @@ from services.ids import RequestId, VehicleId
 from services.solver_counts import empty_block
 from services.state.rules import settings_mismatch
 from services.timefmt import format_hhmm
-from simulator_client.replay.http_client import DispatcherClient, ReplayError
+from simulator_client.replay.http_client import DispatcherClient, ReplayError, ReplayRefused
 from simulator_client.replay.wire_ids import WireIds
 from simulator_client.run.embedded import DEFAULT_MAX_DRAIN_S, finish_run, run_meta
 from simulator_client.run.kpis import RunResult
@@ -197,11 +197,11 @@ class _Replay:
 
     def check_fresh(self, start_s: float, end_s: float, repositioning_interval_s: float) -> None:
         """The dispatcher runs in replay mode, on this replay's slice and repositioning interval
-        (when its `GET /clock` says them), and has run no batch yet; else `ReplayError`."""
+        (when its `GET /clock` says them), and has run no batch yet; else `ReplayRefused`."""
         clock = self.api.get_clock()
         mode, now_s = clock.get("mode"), clock.get("now_s")
         if mode is not None and mode != "replay":
-            raise ReplayError(
+            raise ReplayRefused(
                 f"the dispatcher at {self.api.base_url} runs in {mode!r} mode; the replay needs "
                 "a dispatcher in replay mode"
             )
@@ -212,14 +212,14 @@ class _Replay:
         }
         self._check_same_run(clock, mine)
         if clock.get("batch_no") is not None or (now_s is not None and now_s > start_s):
-            raise ReplayError(
+            raise ReplayRefused(
                 f"the dispatcher at {self.api.base_url} has already run batches (clock "
                 f"{now_s}, batch_no {clock.get('batch_no')}): replay into a fresh run "
                 "(start the services with another --run, or `ridepool up --fresh`)"
             )
 
     def _check_same_run(self, clock: Mapping[str, Any], mine: Mapping[str, float]) -> None:
-        """`ReplayError` naming each of `mine` that the dispatcher's clock answers otherwise."""
+        """`ReplayRefused` naming each of `mine` that the dispatcher's clock answers otherwise."""
         theirs = {k: repr(float(clock[k])) for k in mine if clock.get(k) is not None}
         differ = settings_mismatch(
             theirs,
@@ -228,18 +228,18 @@ class _Replay:
             theirs=f"the dispatcher at {self.api.base_url}",
         )
         if differ is not None:
-            raise ReplayError(
+            raise ReplayRefused(
                 f"{differ}: replay with the dispatcher's --start, --end and "
                 "--repositioning-interval-s (or start the services with the replay's)"
             )
 
     def check_resumable(self, start_s: float, end_s: float, repositioning_interval_s: float) -> int:
-        """The dispatcher runs in replay mode on this replay's slice (`ReplayError` else); the
+        """The dispatcher runs in replay mode on this replay's slice (`ReplayRefused` else); the
         number of batches to replay from their stored answers (those before its last one)."""
         clock = self.api.get_clock()
         mode = clock.get("mode")
         if mode is not None and mode != "replay":
-            raise ReplayError(
+            raise ReplayRefused(
                 f"the dispatcher at {self.api.base_url} runs in {mode!r} mode; the replay needs "
                 "a dispatcher in replay mode"
             )
@@ -275,7 +275,7 @@ class _Replay:
             have = sorted(int(v["vehicle_id"]) for v in self.api.vehicles())
             mine = sorted(int(p.id) for p in self.world.plans())
             if have and have != mine:
-                raise ReplayError(
+                raise ReplayRefused(
                     f"the dispatcher at {self.api.base_url} holds {len(have)} vehicles, not "
                     f"this replay's {len(mine)} (--fleet): cannot resume"
                 )

@@ -13,6 +13,7 @@ DEFAULT_DISPATCHER_URL = "http://127.0.0.1:8000"
 
 def add_replay_parser(sub: Any) -> None:
     from repositioner.options import add_repositioning_options
+    from services.cli_numbers import http_url
     from services.cli_options import add_out_options, add_scenario_options, add_window_options
 
     p = sub.add_parser(
@@ -30,6 +31,7 @@ def add_replay_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--dispatcher",
+        type=http_url,
         default=os.environ.get(DISPATCHER_URL_ENV, DEFAULT_DISPATCHER_URL),
         help=f"dispatcher base URL (default ${DISPATCHER_URL_ENV} or {DEFAULT_DISPATCHER_URL})",
     )
@@ -93,7 +95,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     )
     from services.scenario_build import build_scenario
     from simulator_client.replay.client import run_replay
-    from simulator_client.replay.http_client import DispatcherClient, ReplayError
+    from simulator_client.replay.http_client import DispatcherClient, ReplayError, ReplayRefused
     from simulator_client.run.simulate import write_and_show
     from simulator_client.up.tokenfile import find_token
 
@@ -130,6 +132,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
             return write_and_show(
                 result, args.out, as_json=args.json, args=args, started_s=started_s
             )
+    except ReplayRefused as exc:  # the services' run does not take this replay's settings
+        stderr_line(f"ridepool: error: {exc}")
+        return 2
     except ReplayError as exc:
         stderr_line(f"ridepool: error: {exc}")
         return 1
@@ -140,13 +145,13 @@ def check_run(api: Any, args: argparse.Namespace) -> None:
     assignment, repositioning and forecast of `GET /run`'s settings), naming each difference."""
     from repositioner.worker_cli import forecast_label
     from services.state.rules import settings_mismatch
-    from simulator_client.replay.http_client import ReplayError
+    from simulator_client.replay.http_client import ReplayRefused
 
     run = api.get_run()
     if run is None:  # a dispatcher older than GET /run: nothing to compare
         return
     if args.run is not None and run.get("run") != args.run:
-        raise ReplayError(
+        raise ReplayRefused(
             f"--run {args.run}: the dispatcher at {api.base_url} serves run {run.get('run')!r}"
         )
     mine = {
@@ -159,7 +164,7 @@ def check_run(api: Any, args: argparse.Namespace) -> None:
         run.get("settings", {}), mine, who="this replay", theirs=f"run {run.get('run')!r}"
     )
     if differ is not None:
-        raise ReplayError(
+        raise ReplayRefused(
             f"{differ}: replay with the services' options (`ridepool runs show "
             f"{run.get('run')}`), or start the services with the replay's"
         )

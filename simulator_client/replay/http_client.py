@@ -51,6 +51,11 @@ class ReplayError(Exception):
     """Base of the replay client's errors."""
 
 
+class ReplayRefused(ReplayError):
+    """The services' run does not take this replay as asked (another run, mode, slice, settings
+    or fleet, or batches run already): an input error (`ridepool replay` exits 2)."""
+
+
 class DispatcherUnreachable(ReplayError):
     pass
 
