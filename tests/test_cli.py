@@ -4,6 +4,7 @@ before any work."""
 
 from __future__ import annotations
 
+import argparse
 import ast
 import importlib.metadata
 import re
@@ -15,7 +16,7 @@ import pytest
 
 from services.cli_options import out_folder
 from services.env_vars import COMPOSE_ONLY, ENVIRONMENT
-from simulator_client.cli.main import main
+from simulator_client.cli.main import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 RIDEPOOL = [sys.executable, "-m", "simulator_client.cli"]
@@ -49,6 +50,42 @@ def test_a_bare_command_group_prints_its_help(
 ) -> None:
     assert main([group]) == 0
     assert capsys.readouterr().out.startswith(f"usage: ridepool {group}")
+
+
+def _commands(parser: argparse.ArgumentParser, words: tuple[str, ...] = ()) -> list:
+    """Every (words, parser) of the command tree, the root included."""
+    out = [(words, parser)]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                out += _commands(child, (*words, name))
+    return out
+
+
+@pytest.mark.parametrize("words", [w for w, _ in _commands(build_parser())], ids=" ".join)
+def test_a_usage_error_is_one_line_naming_the_command(
+    words: tuple[str, ...], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """argparse's own errors (an unknown option, a bad choice, a missing required option) are
+    one line and exit 2, like every other input error: no usage block before them."""
+    with pytest.raises(SystemExit) as stop:
+        main([*words, "--no-such-option-x"])
+    assert stop.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.splitlines()  # the unknown option, or a required one missing first
+    assert len(lines) == 1 and lines[0].startswith("ridepool") and " error: " in lines[0], lines
+    assert lines[0].endswith("--help`)"), lines
+
+
+def test_a_bad_choice_names_the_command_and_its_help(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(["simulate", "--fleet", "2", "--repositioning", "smapling", "--out", "x"])
+    assert stop.value.code == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "ridepool simulate: error: argument --repositioning: invalid choice: 'smapling' (choose "
+        "from 'none', 'react', 'qt', 'hor', 'sampling') (see `ridepool simulate --help`)"
+    ]
 
 
 def test_version_is_the_package_version() -> None:

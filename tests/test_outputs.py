@@ -161,7 +161,10 @@ def test_report_of_a_run_folder_writes_only_to_out(
         main(["report", str(run_folder)])
     assert stop.value.code == 2
     err = capsys.readouterr().err
-    assert err.startswith("usage: ridepool report") and "--out DIR" in err
+    assert err.splitlines() == [
+        f"ridepool report: error: give --out DIR for the tables and figures, or --in-place to "
+        f"write into {run_folder} (see `ridepool report --help`)"
+    ]
     with pytest.raises(SystemExit):
         main(["report", str(tmp_path / "nothing"), "--out", str(out)])
     assert "neither a run folder" in capsys.readouterr().err

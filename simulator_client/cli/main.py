@@ -7,7 +7,7 @@ import functools
 import json
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from services.cli_options import add_scenario_options, scenario_config, stderr_line
 from services.runtime import tune_gc
@@ -53,8 +53,17 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
     return 0
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """A usage error is one line (`ridepool simulate: error: ...; see ...--help`), not argparse's
+    usage block before it, as for every other input error; exit status 2. The commands' parsers
+    are made by `add_subparsers`, which gives them this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="ridepool",
         description="Ride-pooling dispatch with predictive vehicle repositioning "
         "(Engelhardt, Mahmassani, Bogenberger).",
