@@ -204,6 +204,7 @@ def _assemble(
         "access_nodes": int(network.access.sum()),
         "zones": zoning.zone_count,
         "zones_optimal": bool(getattr(zoning, "optimal", True)),
+        "zones_given": getattr(zoning, "solver", "") == "file",
         "requests": len(requests),
         "requests_per_hour": [int(x) for x in hours],
         "first_request_s": float(times.min()) if len(times) else None,

@@ -2,11 +2,11 @@
 
 A process compiles (first run) or loads from its cache (later runs) each compiled kernel the first
 time it is called, i.e. inside the first assignment batch or repositioning step that needs it:
-about 45 s on a first run, 0.5-1 s warm. Counted in that step, it is the step's maximum and
-says nothing about the step. The kernel modules call `install()` when they import numba; from
-then on the wall time numba holds its compiler lock (its "numba:compiler_lock" events, outermost
-only, by thread: compiling, loading a cached kernel, its target's set-up on the first load) is
-summed, and `step_seconds` subtracts what fell inside a step from its time.
+74-81 s on a first run with sampling (2 cores), 0.5-1 s warm. Counted in that step, it is the
+step's maximum and says nothing about the step. The kernel modules call `install()` when they
+import numba; from then on the wall time numba holds its compiler lock (its "numba:compiler_lock"
+events, outermost only, by thread: compiling, loading a cached kernel, its target's set-up on the
+first load) is summed, and `step_seconds` subtracts what fell inside a step from its time.
 `compiled_s()` is this thread's sum, reported beside the step times (`kernel_compile_s`).
 
 This module imports no numba: a run that never calls a kernel never installs the clock and

@@ -132,6 +132,10 @@ def test_demand_by_path_and_a_bad_name(tmp_path, capsys):
                  "--json"]) == 0  # fmt: skip
     shown = json.loads(capsys.readouterr().out)
     assert shown["requests"] == 10 and shown["source"] == "mine.csv"
+    assert shown["zones_given"] is True  # FleetPy's own zones, not the set cover's
+    assert main(["scenario", "show", "--scenario", "fleetpy-example", "--demand", str(path)]) == 0
+    zones = [line for line in capsys.readouterr().out.splitlines() if line.startswith("zones")]
+    assert zones == ["zones               6 (the scenario's own, read from its files)"]
     assert main(["scenario", "show", "--scenario", "fleetpy-example", "--demand", "x3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "demand 'x3' is neither a bundled demand" in err[0]

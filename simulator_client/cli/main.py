@@ -25,6 +25,14 @@ Environment variables (RIDEPOOL_*, an option given always wins): `ridepool env` 
 """
 
 
+def _zones_note(summary: dict) -> str:
+    """How the zones came: read from the scenario's own files, or the set cover (proven optimal
+    or not)."""
+    if summary.get("zones_given"):
+        return " (the scenario's own, read from its files)"
+    return "" if summary["zones_optimal"] else " (not proven optimal)"
+
+
 def cmd_scenario_show(args: argparse.Namespace) -> int:
     from services.scenario_build import build_scenario
 
@@ -37,8 +45,7 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
         f"scenario            {s['scenario']} ({s['source']})",
         f"nodes               {s['nodes']:,} ({s['access_nodes']:,} access)",
         f"edges               {s['edges']:,}",
-        f"zones               {s['zones']}"
-        + ("" if s["zones_optimal"] else " (not proven optimal)"),
+        f"zones               {s['zones']}" + _zones_note(s),
         f"requests            {s['requests']:,} of {s['rows_read']:,} rows",
         f"calibration factor  {s['calibration_factor']:.3f}"
         + ("" if s["calibrated"] else " (given, not calibrated)"),
