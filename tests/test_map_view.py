@@ -167,6 +167,8 @@ def test_ridepool_view_serves_a_simulated_run(tmp_path: Path) -> None:
         assert len(frame["vehicles"]) == 5 and frame["now_s"] == 600.0
         bad = httpx.get(f"{url}/view/frame", params={"t": -5}, timeout=30)
         assert bad.status_code == 422 and "t=-5.0: outside the run's" in bad.json()["detail"]
+        typo = httpx.get(f"{url}/view/frame", params={"t": "abc"}, timeout=30)
+        assert typo.status_code == 422 and typo.json()["detail"].startswith('t="abc": '), typo.text
         assert "window.fleetMap" in httpx.get(f"{url}/map", timeout=30).text
     finally:
         view.terminate()

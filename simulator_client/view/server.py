@@ -182,7 +182,10 @@ def create_view_app(run_dir: Path, scenario: Any) -> Any:
         times = frames.times_s()
     step_s = times[1] - times[0] if len(times) > 1 else 60.0
 
+    from dispatcher.api.errors import install_error_handlers
+
     app = FastAPI(title="ridepool view", description=f"The fleet map of the run in {run_dir}.")
+    install_error_handlers(app)  # a malformed query answers as the dispatcher's: field=value: why
 
     @app.get("/", include_in_schema=False)
     def root() -> RedirectResponse:
