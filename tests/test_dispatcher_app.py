@@ -181,6 +181,30 @@ def test_the_dispatcher_falls_back_to_the_workers_variables(monkeypatch) -> None
         build_parser().parse_args(["dispatcher", "--log-level", "verbose"])
 
 
+def test_a_bad_setting_from_the_environment_names_the_variable(monkeypatch, capsys) -> None:
+    """A value read from RIDEPOOL_DISPATCHER_* is named by its variable (the user typed no
+    option), one from the command line by its option; a variable that names no setting (a typo)
+    is a warning line, not ignored without a word."""
+    from simulator_client.cli.main import main
+
+    monkeypatch.setenv("RIDEPOOL_DISPATCHER_MAX_SNAP_M", "-5")
+    monkeypatch.setenv("RIDEPOOL_DISPATCHER_STRAT_S", "1")
+    monkeypatch.setenv("RIDEPOOL_DISPATCHER_URL", "http://127.0.0.1:9")  # the replay's: no warning
+    assert main(["dispatcher"]) == 2  # refused before the port is bound
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        "ridepool: warning: RIDEPOOL_DISPATCHER_STRAT_S is not a dispatcher setting; ignored "
+        "(`ridepool env` lists the variables, `ridepool dispatcher --help` the settings)",
+        "ridepool: error: RIDEPOOL_DISPATCHER_MAX_SNAP_M='-5': Input should be greater than 0",
+    ], err
+    monkeypatch.delenv("RIDEPOOL_DISPATCHER_STRAT_S")
+    monkeypatch.setenv("RIDEPOOL_DISPATCHER_MAX_SNAP_M", "300")
+    assert main(["dispatcher", "--max-snap-m", "-7"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "ridepool: error: --max-snap-m=-7.0: Input should be greater than 0"
+    ]
+
+
 @pytest.mark.anyio
 async def test_live_mode_runs_its_batches_in_the_lifespan(sc) -> None:
     app = app_for(MemoryFleetStore(), sc, clock="live")

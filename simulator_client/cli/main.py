@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -162,8 +163,6 @@ def package_version() -> str:
 
 
 def cmd_env(_args: argparse.Namespace) -> int:
-    import os
-
     from services.cache import cache_dir
     from services.data_paths import DataNotFound, data_dir
     from services.env_vars import ENVIRONMENT, listing
@@ -192,7 +191,11 @@ def one_line(exc: BaseException) -> str:
         return str(exc)
     parts = []
     for err in exc.errors():
-        name = "--" + "-".join(str(p) for p in err["loc"]).replace("_", "-")
+        field = "_".join(str(p) for p in err["loc"])
+        name = "--" + field.replace("_", "-")
+        variable = f"RIDEPOOL_DISPATCHER_{field.upper()}"
+        if exc.title == "DispatcherSettings" and os.environ.get(variable) == err.get("input"):
+            name = variable  # the value came from the environment, not the command line
         parts.append(f"{name}={err.get('input')!r}: {err['msg']}")
     return "; ".join(parts)
 
