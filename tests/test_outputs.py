@@ -168,3 +168,32 @@ def test_report_of_a_run_folder_writes_only_to_out(
     with pytest.raises(SystemExit):
         main(["report", str(tmp_path / "nothing"), "--out", str(out)])
     assert "neither a run folder" in capsys.readouterr().err
+
+
+def test_report_and_view_point_a_seeds_folder_to_its_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A folder of `simulate --seeds` is not a run: `report` and `view` say which folders in it
+    are, and a folder that does not exist is said to be missing (not 'neither a run...')."""
+    from simulator_client.run.folders import not_a_run
+    from simulator_client.view.server import read_run
+
+    seeds = tmp_path / "seeds"
+    for s in (0, 1, 10, 2):
+        (seeds / f"seed_{s}").mkdir(parents=True)
+        (seeds / f"seed_{s}" / "kpis.json").write_text("{}")
+    (seeds / "seeds.json").write_text("{}")
+    why = not_a_run(seeds)
+    assert why is not None and "4 runs of `simulate --seeds` (seed_0 ... seed_10" in why
+    assert why.endswith(f"give one of them, e.g. {seeds / 'seed_0'}")
+    assert not_a_run(seeds / "seed_1") is None and not_a_run(tmp_path) is None
+    with pytest.raises(SystemExit) as stop:
+        main(["report", str(seeds), "--out", str(tmp_path / "rep")])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "runs of `simulate --seeds`" in err[0], err
+    with pytest.raises(FileNotFoundError, match="runs of `simulate --seeds`"):
+        read_run(seeds)
+    with pytest.raises(SystemExit):
+        main(["report", str(tmp_path / "nope"), "--out", str(tmp_path / "rep")])
+    assert f"{tmp_path / 'nope'}: no such folder" in capsys.readouterr().err

@@ -270,12 +270,14 @@ def cmd_report(args: argparse.Namespace) -> int:
     from simulator_client.report.figures import make_report
     from simulator_client.report.single_run import is_run_folder, report_run
     from simulator_client.report.tables import write_tables
+    from simulator_client.run.folders import not_a_run
 
     parser = args.report_parser
     single, grid = is_run_folder(args.dir), (args.dir / "runs").is_dir()
     if not single and not grid:
         parser.error(
-            f"{args.dir} is neither a run folder (no kpis.json) nor a grid folder (no runs/)"
+            not_a_run(args.dir)
+            or f"{args.dir} is neither a run folder (no kpis.json) nor a grid folder (no runs/)"
         )
     if args.out is None and not args.in_place:
         parser.error(
