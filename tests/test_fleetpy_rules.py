@@ -164,12 +164,19 @@ def test_initial_positions_from_a_csv(tmp_path, capsys):
         read_positions(path, net, 5, 0)
 
 
-def test_seeds_write_one_folder_each_and_the_summary(tmp_path, capsys):
+def test_seeds_write_one_folder_each_and_the_summary(tmp_path, capsys, monkeypatch):
+    import services.solver_counts
+
+    # every run warns: each seed's warning line must say which seed it is of
+    monkeypatch.setattr(services.solver_counts, "warning_line", lambda block: "warning: shortcut")
     out = tmp_path / "seeds"
     argv = ["simulate", *RUN, "--seed", "3", "--seeds", "3", "--no-progress", "--out", str(out)]
     assert main(argv) == 0
-    table = capsys.readouterr().out
+    captured = capsys.readouterr()
+    table = captured.out
     assert "mean over 3 seeds" in table and "95 % CI" in table
+    warnings = [line for line in captured.err.splitlines() if "warning: shortcut" in line]
+    assert warnings == [f"seed {s}: warning: shortcut" for s in (3, 4, 5)], captured.err
     summary = json.loads((out / "seeds.json").read_text())
     assert summary["seeds"] == [3, 4, 5]
     per_seed = [json.loads((out / f"seed_{s}" / "kpis.json").read_text()) for s in (3, 4, 5)]

@@ -161,7 +161,9 @@ def _run_seeds(
         folder = Path(args.out) / f"seed_{seed}"
         seeded = argparse.Namespace(**{**vars(args), "seed": seed, "seeds": 1})
         with contextlib.redirect_stdout(io.StringIO()):
-            write_and_show(result, folder, as_json=True, args=seeded, started_s=t0)
+            write_and_show(
+                result, folder, as_json=True, args=seeded, started_s=t0, label=f"seed {seed}: "
+            )
         runs.append({**result.kpis, "wall_s": wall_s})
     summary = seed_summary(seeds, runs)
     summary["rules"] = runs[0].get("rules")
@@ -184,10 +186,12 @@ def write_and_show(
     as_json: bool,
     args: argparse.Namespace | None = None,
     started_s: float | None = None,
+    label: str = "",
 ) -> int:
     """A run's outputs to `out` (with run.json when `args` are given: the command's arguments
     and its wall time since `started_s`), its KPIs to stdout (JSON, or a table and where the
-    files went); the command's exit status."""
+    files went); the command's exit status. `label` prefixes the run's warning line (one run of
+    several, e.g. "seed 3: ")."""
     from services.solver_counts import warning_line
     from simulator_client.run.kpis import format_kpi_table, write_outputs
     from simulator_client.run.outputs import run_record
@@ -209,6 +213,7 @@ def write_and_show(
         sys.stderr.write(f"outputs in {out}\n")
     warning = warning_line(result.kpis.get("solver"))
     if warning is not None:  # with the summary; on stderr when stdout is JSON for a script
+        warning = label + warning
         if as_json:
             sys.stderr.write(warning + "\n")
         else:

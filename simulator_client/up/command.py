@@ -338,7 +338,8 @@ def _start(
             from services.state.runs import delete_run
 
             count = delete_run(client, args.run)
-            stderr_line(f"ridepool up: --fresh: deleted run {args.run!r} ({count} keys)")
+            done = f"deleted run {args.run!r} ({count} keys)" if count else "nothing to delete"
+            stderr_line(f"ridepool up: --fresh: {done}")
         token, record = new_token(Role.OPERATOR, label=f"ridepool up {url} run {args.run}")
         from services.state.tokens import RedisTokenStore
 
