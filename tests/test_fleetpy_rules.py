@@ -197,3 +197,16 @@ def test_summary_statistics():
     assert s["ci95"] == pytest.approx([2.5 - half, 2.5 + half])
     one = summarise([7.0])
     assert one["sd"] is None and one["ci95"] is None
+
+
+def test_run_json_says_which_scenario_options_were_ignored(tmp_path, capsys):
+    trips = tmp_path / "trips.csv"
+    trips.write_text("not read\n")
+    out = tmp_path / "run"
+    assert main(["simulate", *RUN, "--trips", str(trips), "--no-progress", "--out", str(out)]) == 0
+    assert "warning: --trips is not read by --scenario fleetpy-example" in capsys.readouterr().err
+    record = json.loads((out / "run.json").read_text())
+    assert record["ignored_options"] == ["--trips"] and record["arguments"]["trips"] == str(trips)
+    plain = tmp_path / "plain"
+    assert main(["simulate", *RUN, "--no-progress", "--out", str(plain)]) == 0
+    assert json.loads((plain / "run.json").read_text())["ignored_options"] == []

@@ -165,8 +165,9 @@ def test_report_of_a_run_folder_writes_only_to_out(
         f"ridepool report: error: give --out DIR for the tables and figures, or --in-place to "
         f"write into {run_folder} (see `ridepool report --help`)"
     ]
+    (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit):
-        main(["report", str(tmp_path / "nothing"), "--out", str(out)])
+        main(["report", str(tmp_path / "empty"), "--out", str(out)])
     assert "neither a run folder" in capsys.readouterr().err
 
 

@@ -7,6 +7,7 @@ node column `X` has `X_lat`, `X_lon` beside it (WGS84). `docs/OUTPUTS.md` lists 
 
 from __future__ import annotations
 
+import argparse
 import datetime as dt
 import importlib.metadata
 import json
@@ -193,7 +194,11 @@ def _git_commit(folder: Path) -> tuple[str | None, bool | None]:
 def run_record(
     *, command: str, argv: Sequence[str], arguments: Mapping[str, Any], wall_s: float
 ) -> dict[str, Any]:
-    """run.json: how the run was made (command line, arguments, versions, commit, wall time)."""
+    """run.json: how the run was made (command line, arguments, versions, commit, wall time);
+    `ignored_options`: the scenario options given that its scenario does not read (warned about
+    when the run started), so that the record does not pass them off as used."""
+    from services.cli_options import ignored_scenario_options
+
     versions: dict[str, str | None] = {"python": platform.python_version()}
     for name in VERSIONED:
         try:
@@ -201,11 +206,14 @@ def run_record(
         except importlib.metadata.PackageNotFoundError:
             versions[name] = None
     commit, dirty = _git_commit(Path(__file__).resolve().parents[1])
+    given = argparse.Namespace(**arguments)
+    ignored = ignored_scenario_options(given) if hasattr(given, "scenario") else []
     return {
         "command": command,
         "argv": list(argv),
         "cwd": os.getcwd(),
         "arguments": {k: _plain(v) for k, v in sorted(arguments.items()) if k != "func"},
+        "ignored_options": ignored,
         "versions": versions,
         "git_commit": commit,
         "git_dirty": dirty,
