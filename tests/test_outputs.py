@@ -176,7 +176,7 @@ def test_report_and_view_point_a_seeds_folder_to_its_runs(
 ) -> None:
     """A folder of `simulate --seeds` is not a run: `report` and `view` say which folders in it
     are, and a folder that does not exist is said to be missing (not 'neither a run...')."""
-    from simulator_client.run.folders import not_a_run
+    from services.run_folders import not_a_run
     from simulator_client.view.server import read_run
 
     seeds = tmp_path / "seeds"

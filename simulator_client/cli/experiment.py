@@ -267,10 +267,10 @@ def _summary(report: GridReport, csv_path: Path, md_path: Path) -> str:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from services.run_folders import not_a_run
     from simulator_client.report.figures import make_report
     from simulator_client.report.single_run import is_run_folder, report_run
     from simulator_client.report.tables import write_tables
-    from simulator_client.run.folders import not_a_run
 
     parser = args.report_parser
     single, grid = is_run_folder(args.dir), (args.dir / "runs").is_dir()

@@ -112,7 +112,7 @@ class RunFiles:
 
 
 def read_run(run_dir: Path) -> RunFiles:
-    from simulator_client.run.folders import not_a_run
+    from services.run_folders import not_a_run
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
