@@ -93,8 +93,9 @@ def http_url(text: str) -> str:
     """An http:// or https:// URL with a host (`--dispatcher`), kept as the text given."""
     from urllib.parse import urlsplit
 
+    url = text.strip()
     try:
-        parts = urlsplit(text.strip())
+        parts = urlsplit(url)
         parts.port  # noqa: B018  (a port out of range or not a number raises here)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"{text!r} is not a URL ({exc})") from None
@@ -102,7 +103,7 @@ def http_url(text: str) -> str:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not an http:// or https:// URL with a host (e.g. http://127.0.0.1:8000)"
         )
-    return text.strip()
+    return url
 
 
 __all__ = [

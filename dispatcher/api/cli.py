@@ -210,7 +210,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         own = f"RIDEPOOL_DISPATCHER_{name.upper()}"
         if given[name] is None and own not in os.environ and variable in os.environ:
             given[name] = os.environ[variable]
-    warn_unknown_settings(DispatcherSettings.model_fields)
+    warn_unknown_settings(DispatcherSettings)
     settings = DispatcherSettings(**{k: v for k, v in given.items() if v is not None})
     if settings.clock != "live" and (args.speed is not None or args.time_of_day):
         raise ValueError("--speed and --time-of-day are for --clock live")
@@ -230,16 +230,17 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     return settings
 
 
-def warn_unknown_settings(fields: Any) -> None:
-    """A warning line for each `RIDEPOOL_DISPATCHER_*` variable that names no setting (a typo
-    would otherwise be ignored without a word); `RIDEPOOL_DISPATCHER_URL` is the replay's."""
+def warn_unknown_settings(settings: Any) -> None:
+    """A warning line for each variable of the `settings` model's prefix
+    (`RIDEPOOL_DISPATCHER_*`) that names none of its fields (a typo would otherwise be ignored
+    without a word); `RIDEPOOL_DISPATCHER_URL` is the replay's."""
     from services.cli_options import stderr_line
 
-    prefix = "RIDEPOOL_DISPATCHER_"
+    prefix = settings.model_config["env_prefix"]
     for variable in sorted(os.environ):
         if not variable.startswith(prefix) or variable == "RIDEPOOL_DISPATCHER_URL":
             continue
-        if variable.removeprefix(prefix).lower() not in fields:
+        if variable.removeprefix(prefix).lower() not in settings.model_fields:
             stderr_line(
                 f"ridepool: warning: {variable} is not a dispatcher setting; ignored "
                 "(`ridepool env` lists the variables, `ridepool dispatcher --help` the settings)"

@@ -37,10 +37,11 @@ from dispatcher.service.counters import Counters
 from dispatcher.service.errors import AckTimeout, BadInput, Conflict
 from dispatcher.service.health import BatchHealth
 from dispatcher.service.live_batch import run_live_batch, skip_batch
+from dispatcher.service.order_writes import order_writes
 from dispatcher.types import AssignmentConfig, BatchInput, BatchResult
 from services.domain import Request
 from services.faults import fault_point
-from services.ids import NodeId, RequestId, VehicleId
+from services.ids import RequestId, VehicleId
 from services.schedules import timing_for
 from services.state.protocol import BackendError, FleetStore, RunLost, StaleWrite
 from services.state.records import OrderRecord, RequestRecord, RequestStatus, VehicleRecord
@@ -421,32 +422,10 @@ class Lockstep:
     def _order_writes(
         self, orders: Sequence[OrderRecord], now_s: float
     ) -> tuple[list[VehicleRecord], list[OrderRecord]]:
-        """The vehicles `orders` send (idle ones, not to where they are, as the world) at the
-        revision read, and the orders applied.
-
-        An order whose vehicle already has exactly that leg (the orders were applied before, in
-        live mode by a call whose `ack_orders` failed after) counts as applied again, so the
-        world still gets it."""
+        """`order_writes` of the vehicles as the store holds them now."""
         if not orders:
             return [], []
-        n = self.network.node_count
-        records = {r.id: r for r in self.store.vehicles()}
-        writes: dict[VehicleId, VehicleRecord] = {}
-        applied: list[OrderRecord] = []
-        for order in sorted(orders, key=lambda o: o.vehicle_id):
-            rec = writes.get(order.vehicle_id) or records.get(order.vehicle_id)
-            target = int(order.target_node)
-            if rec is None or not 0 <= target < n:
-                log.warning("order %s names an unknown vehicle or node: skipped", order)
-                continue
-            plan = rec.plan.at(now_s)
-            arrival_s = plan.time_s + self.timing.tt(plan.node, target)
-            leg = (NodeId(target), arrival_s)
-            if rec.id not in writes and rec.repositioning == leg and not plan.schedule:
-                applied.append(OrderRecord(rec.id, NodeId(target), plan.node))  # applied before
-                continue
-            if not rec.is_idle or target == plan.node:
-                continue  # as the world: idle vehicles only, and never to where they are
-            writes[rec.id] = replace(rec, repositioning=leg)
-            applied.append(OrderRecord(rec.id, NodeId(target), plan.node))
-        return list(writes.values()), applied
+        return order_writes(
+            self.store.vehicles(), orders, now_s,
+            node_count=self.network.node_count, timing=self.timing,
+        )  # fmt: skip

@@ -189,12 +189,16 @@ def one_line(exc: BaseException) -> str:
 
     if not isinstance(exc, ValidationError):
         return str(exc)
+    from dispatcher.api.settings import DispatcherSettings
+
+    settings = exc.title == DispatcherSettings.__name__  # RIDEPOOL_DISPATCHER_<FIELD> read too
+    prefix = DispatcherSettings.model_config["env_prefix"]
     parts = []
     for err in exc.errors():
         field = "_".join(str(p) for p in err["loc"])
         name = "--" + field.replace("_", "-")
-        variable = f"RIDEPOOL_DISPATCHER_{field.upper()}"
-        if exc.title == "DispatcherSettings" and os.environ.get(variable) == err.get("input"):
+        variable = f"{prefix}{field.upper()}"
+        if settings and os.environ.get(variable) == err.get("input"):
             name = variable  # the value came from the environment, not the command line
         parts.append(f"{name}={err.get('input')!r}: {err['msg']}")
     return "; ".join(parts)

@@ -112,13 +112,13 @@ class RunFiles:
 
 
 def read_run(run_dir: Path) -> RunFiles:
-    from services.run_folders import not_a_run
+    from services.run_folders import not_a_run, seed_runs
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: no such run folder")
-    if (why := not_a_run(run_dir)) is not None and "--seeds" in why:
-        raise FileNotFoundError(why)
+    if not (run_dir / "kpis.json").is_file() and seed_runs(run_dir):
+        raise FileNotFoundError(not_a_run(run_dir))
     for name in ("kpis.json", "events.parquet"):
         if not (run_dir / name).is_file():
             raise FileNotFoundError(
